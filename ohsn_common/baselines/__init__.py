@@ -1,0 +1,1 @@
+"""Robot policies: the common interface and the reactive baselines (ORCA, social force)."""

@@ -1,0 +1,61 @@
+"""The `orca` baseline: the robot runs ORCA towards its goal among the people it sees.
+
+It assumes every person reciprocates (ORCA's premise), which non-cooperative
+people violate; that is the failure mode the paper attributes to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ohsn_common.baselines.base import RobotPolicy, velocity_to_unicycle
+from ohsn_common.sim.config import Scenario
+from ohsn_common.sim.orca import agent_velocity
+from ohsn_common.state import Command, Observation, RobotState
+
+
+@dataclass(frozen=True)
+class OrcaRobotConfig:
+    neighbor_dist: float = 10.0
+    max_neighbors: int = 10
+    time_horizon: float = 5.0
+    safety_space: float = 0.1  # m added to the robot's radius inside ORCA
+
+
+class OrcaRobot(RobotPolicy):
+    name = "orca"
+
+    def __init__(self, scenario: Scenario, config: OrcaRobotConfig | None = None) -> None:
+        self.sc = scenario
+        self.cfg = config or OrcaRobotConfig()
+        self._out = np.zeros(2)
+
+    def act(self, robot: RobotState, goal: np.ndarray, obs: Observation) -> Command:
+        sc, cfg = self.sc, self.cfg
+        n = len(obs)
+        pos = np.vstack([robot.position[None, :], obs.pos])
+        vel = np.vstack([robot.velocity[None, :], obs.vel])
+        radius = np.concatenate(
+            [[sc.robot.radius + cfg.safety_space], np.full(n, sc.humans.radius)]
+        )
+        to_goal = goal - robot.position
+        dist = float(np.hypot(*to_goal))
+        pref = to_goal / dist * min(sc.robot.v_max, dist / sc.dt) if dist > 1e-9 else np.zeros(2)
+        agent_velocity(
+            0,
+            pos,
+            vel,
+            radius,
+            float(pref[0]),
+            float(pref[1]),
+            sc.robot.v_max,
+            np.ones(n + 1, dtype=np.bool_),
+            cfg.neighbor_dist,
+            cfg.max_neighbors,
+            cfg.time_horizon,
+            sc.dt,
+            self._out,
+        )
+        return velocity_to_unicycle(robot, self._out, sc.robot, sc.dt)

@@ -1,0 +1,1 @@
+"""The benchmark harness: methods registry, episode runner, `ohsn bench`, figures."""

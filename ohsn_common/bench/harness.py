@@ -1,0 +1,184 @@
+"""`ohsn bench`: methods × scenarios × episodes, in parallel workers, into results.json.
+
+Episodes are split into small chunks so the progress bar moves and both
+workers stay busy; each worker builds a policy once per (method, scenario)
+and keeps it (model loading and solver set-up happen once).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TextColumn
+
+from ohsn_common.baselines.base import RobotPolicy
+from ohsn_common.bench import methods
+from ohsn_common.bench.runner import run_episode
+from ohsn_common.sim.config import Scenario
+from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize
+from ohsn_common.sim.scenarios import make_episode
+
+CHUNK = 5
+
+
+@dataclass(frozen=True)
+class Task:
+    method: str
+    scenario: Scenario
+    seed: int
+    indices: tuple[int, ...]
+
+
+_POLICIES: dict[tuple[str, str], RobotPolicy] = {}
+
+
+def _worker_init() -> None:
+    # One thread per worker: the workers are the parallelism, and torch's own
+    # pool would fight them for the same two cores.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # torch is a dependency; keep the harness usable without it anyway
+        pass
+
+
+def run_task(task: Task) -> list[EpisodeRecord]:
+    key = (task.method, task.scenario.name)
+    policy = _POLICIES.get(key)
+    if policy is None:
+        policy = _POLICIES[key] = methods.build(task.method, task.scenario)
+    return [
+        run_episode(policy, make_episode(task.scenario, task.seed, i), method=task.method)
+        for i in task.indices
+    ]
+
+
+def make_tasks(
+    method_names: list[str], scenarios: list[Scenario], episodes: int, seed: int, first: int = 0
+) -> list[Task]:
+    tasks = []
+    for m in method_names:
+        for sc in scenarios:
+            for start in range(first, first + episodes, CHUNK):
+                idx = tuple(range(start, min(start + CHUNK, first + episodes)))
+                tasks.append(Task(m, sc, seed, idx))
+    return tasks
+
+
+def run_tasks(tasks: list[Task], workers: int, label: str = "episodes") -> list[EpisodeRecord]:
+    """Run tasks with a progress bar; `workers=1` runs in this process (for debugging)."""
+    total = sum(len(t.indices) for t in tasks)
+    records: list[EpisodeRecord] = []
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[last]}"),
+    )
+    with Progress(*columns, transient=False) as progress:
+        bar = progress.add_task(label, total=total, last="")
+        if workers <= 1:
+            _worker_init()
+            for t in tasks:
+                records.extend(run_task(t))
+                progress.update(bar, advance=len(t.indices), last=f"{t.method}/{t.scenario.name}")
+            return records
+        ctx = get_context("fork")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+            pending: set[Future[list[EpisodeRecord]]] = {pool.submit(run_task, t) for t in tasks}
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    recs = fut.result()
+                    records.extend(recs)
+                    progress.update(
+                        bar, advance=len(recs), last=f"{recs[0].method}/{recs[0].scenario}"
+                    )
+    return records
+
+
+def group(records: list[EpisodeRecord]) -> dict[tuple[str, str], list[EpisodeRecord]]:
+    cells: dict[tuple[str, str], list[EpisodeRecord]] = {}
+    for r in records:
+        cells.setdefault((r.method, r.scenario), []).append(r)
+    for recs in cells.values():
+        recs.sort(key=lambda r: r.index)
+    return cells
+
+
+def machine_info() -> dict[str, Any]:
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return {
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "command": " ".join(["ohsn", *sys.argv[1:]]),
+        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores".strip(),
+        "python": platform.python_version(),
+        "git_commit": commit,
+    }
+
+
+def bench(
+    method_names: list[str],
+    scenarios: list[Scenario],
+    episodes: int,
+    seed: int,
+    workers: int,
+    out: Path,
+) -> dict[str, Any]:
+    tasks = make_tasks(method_names, scenarios, episodes, seed)
+    t0 = time.perf_counter()
+    records = run_tasks(tasks, workers)
+    wall = time.perf_counter() - t0
+    cells = group(records)
+    rows = []
+    for m in method_names:
+        for sc in scenarios:
+            row = summarize(cells[(m, sc.name)])
+            row.update(method_info(m))
+            rows.append(row)
+    meta = machine_info()
+    meta.update(
+        {
+            "seed": seed,
+            "workers": workers,
+            "wall_s": wall,
+            "episodes_per_s": len(records) / wall if wall > 0 else None,
+        }
+    )
+    result = {"meta": meta, "results": rows}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(result, indent=2))
+    with open(out / "episodes.jsonl", "w") as fh:
+        for r in sorted(records, key=lambda r: (r.method, r.scenario, r.index)):
+            fh.write(json.dumps(r.to_dict()) + "\n")
+    table = markdown_table(rows)
+    (out / "table.md").write_text(table)
+    from ohsn_common.bench.figures import plot_success_rates
+
+    plot_success_rates(rows, out / "success_rates.png")
+    return result
+
+
+def method_info(name: str) -> dict[str, Any]:
+    """Extra fields a method declares about itself for results.json (e.g. its coop source)."""
+    info = getattr(methods.factory(name), "info", None)
+    return dict(info) if info else {}

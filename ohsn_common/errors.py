@@ -1,0 +1,13 @@
+"""User-facing errors: raised for user mistakes, printed by the CLI without a traceback."""
+
+
+class OhsnError(Exception):
+    """A problem the user can fix (bad file, bad flag, missing weights)."""
+
+
+class ConfigError(OhsnError):
+    """A configuration or scenario file is invalid; the message names the field."""
+
+
+class WeightsError(OhsnError):
+    """Model weights are missing or corrupt; the message names the file and the fix."""

@@ -1,0 +1,1 @@
+"""The simulated world: robot, humans (ORCA or recorded), sensing, scenarios, metrics."""

@@ -1,0 +1,134 @@
+"""Every parameter of the simulated world, with the DESIGN.md §2 defaults.
+
+A `Scenario` is the whole protocol of one crowd: the built-in `low`, `mid`,
+`high`, or a TOML file with the same fields (see `scenarios.py`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    radius: float = 0.3  # m
+    v_min: float = -0.5  # m/s; backing up is allowed (the kinematic reward penalises it)
+    v_max: float = 1.0  # m/s
+    omega_max: float = 2.0  # rad/s
+    accel_max: float = 2.0  # m/s², bound on |dv/dt|
+    goal_tolerance: float = 0.3  # m, success when the centre is this close to the goal
+
+    def __post_init__(self) -> None:
+        if not (self.v_min <= 0.0 < self.v_max):
+            raise ValueError("need v_min <= 0 < v_max")
+        if min(self.radius, self.omega_max, self.accel_max, self.goal_tolerance) <= 0:
+            raise ValueError("radius, omega_max, accel_max and goal_tolerance must be positive")
+
+
+@dataclass(frozen=True)
+class HumanConfig:
+    cooperative: int = 0  # humans that see the robot and yield to it
+    non_cooperative: int = 20  # humans for which the robot does not exist
+    radius: float = 0.3  # m
+    v_pref: float = 1.0  # m/s, used when v_pref_range is empty
+    v_pref_range: tuple[float, ...] = ()  # (lo, hi): v_pref ~ U(lo, hi) per human
+    goal_change_interval: float = 5.0  # s between goal-change draws
+    goal_change_prob: float = 0.5  # probability of a new goal at each draw
+    goal_tolerance: float = 0.3  # m, a human at its goal takes a new one
+    max_heading_change_deg: float = 45.0  # per step, the paper's curvature limit
+
+    def __post_init__(self) -> None:
+        if self.cooperative < 0 or self.non_cooperative < 0:
+            raise ValueError("human counts must be >= 0")
+        if self.v_pref_range and (
+            len(self.v_pref_range) != 2 or not 0 < self.v_pref_range[0] <= self.v_pref_range[1]
+        ):
+            raise ValueError("v_pref_range must be [lo, hi] with 0 < lo <= hi")
+        if self.radius <= 0 or self.v_pref <= 0:
+            raise ValueError("radius and v_pref must be positive")
+        if not 0.0 <= self.goal_change_prob <= 1.0:
+            raise ValueError("goal_change_prob must be in [0, 1]")
+
+    @property
+    def count(self) -> int:
+        return self.cooperative + self.non_cooperative
+
+
+@dataclass(frozen=True)
+class OrcaConfig:
+    """ORCA parameters of the simulated humans (RVO2 names)."""
+
+    neighbor_dist: float = 10.0
+    max_neighbors: int = 10
+    time_horizon: float = 5.0
+    time_horizon_obst: float = 5.0  # kept for RVO2 parity; the world has no static obstacles
+    safety_space: float = 0.15  # m added to every agent's radius inside ORCA
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    range: float = 5.0  # m, centre distance
+    fov_deg: float = 360.0
+    n_rays: int = 720
+    position_noise: float = 0.0  # m, std of Gaussian noise on observed positions
+    velocity_noise: float = 0.0  # m/s, std of Gaussian noise on observed velocities
+
+    def __post_init__(self) -> None:
+        if self.range <= 0 or self.n_rays < 1 or not 0 < self.fov_deg <= 360:
+            raise ValueError("need range > 0, n_rays >= 1, 0 < fov_deg <= 360")
+        if self.position_noise < 0 or self.velocity_noise < 0:
+            raise ValueError("noise levels must be >= 0")
+
+
+@dataclass(frozen=True)
+class SpawnConfig:
+    """Where the robot and the ORCA humans start."""
+
+    arena_half: float = 6.0  # robot start and goal uniform in [-a, a]²
+    min_start_goal_dist: float = 8.0  # m
+    circle_radius: float = 6.0 * math.sqrt(2.0)  # m, humans start on this circle
+    noise: float = 0.5  # m, uniform jitter of human start and goal
+    clearance: float = 0.2  # m of free space required between spawned agents
+
+
+@dataclass(frozen=True)
+class RecordedConfig:
+    """Humans replayed from an ETH/UCY file instead of simulated by ORCA."""
+
+    file: str = ""  # path, relative to the scenario file if not absolute
+    min_start_goal_dist: float = 8.0  # m, shrunk for small scenes (see recorded.py)
+    start_clearance: float = 1.0  # m between the robot start and any person at t0
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    discomfort_dist: float = 0.25  # m of surface distance (AIR)
+    frozen_speed: float = 0.05  # m/s; slower than this away from the goal counts as frozen
+    frozen_goal_dist: float = 1.0  # m; "away from the goal"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "custom"
+    humans_source: Literal["orca", "recorded"] = "orca"
+    dt: float = 0.25  # s
+    time_limit: float = 50.0  # s, timeout when t >= time_limit
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    humans: HumanConfig = field(default_factory=HumanConfig)
+    orca: OrcaConfig = field(default_factory=OrcaConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    spawn: SpawnConfig = field(default_factory=SpawnConfig)
+    recorded: RecordedConfig = field(default_factory=RecordedConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+    def __post_init__(self) -> None:
+        if self.dt <= 0 or self.time_limit <= self.dt:
+            raise ValueError("need dt > 0 and time_limit > dt")
+        if self.humans_source == "recorded" and not self.recorded.file:
+            raise ValueError("humans_source = 'recorded' needs recorded.file")
+
+    @property
+    def max_steps(self) -> int:
+        return int(math.ceil(self.time_limit / self.dt - 1e-9))

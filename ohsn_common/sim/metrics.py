@@ -1,0 +1,128 @@
+"""Table I metrics (DESIGN.md §3) from per-episode records.
+
+Rates are fractions in machine output; the printed table multiplies by 100.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+@dataclass
+class EpisodeRecord:
+    """What one episode leaves behind; enough to recompute every metric."""
+
+    method: str
+    scenario: str
+    seed: int
+    index: int
+    outcome: str  # success | collision | timeout
+    time_s: float
+    path_length_m: float
+    steps: int
+    intrusion_steps: int  # steps ending with robot-human surface distance < discomfort
+    frozen_steps: int  # steps ending with speed < frozen_speed away from the goal
+    min_separation_m: float  # smallest robot-human surface distance, swept over steps
+    human_collisions: int  # human-human contacts (simulator sanity)
+    horizons: list[int] = field(default_factory=list)  # MPC horizon per step, if any
+    solve_ms: list[float] = field(default_factory=list)  # controller time per step
+    fallbacks: int = 0  # controller steps that fell back (solver failure)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate; sensible at 0 % and 100 %."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _mean(xs: list[float]) -> float | None:
+    return float(np.mean(xs)) if xs else None
+
+
+def summarize(records: list[EpisodeRecord]) -> dict[str, Any]:
+    """Aggregate metrics of one (method, scenario) cell."""
+    n = len(records)
+    if n == 0:
+        raise ValueError("no episodes to summarize")
+    counts = Counter(r.outcome for r in records)
+    succ = [r for r in records if r.outcome == "success"]
+    total_steps = sum(r.steps for r in records)
+    lo, hi = wilson_interval(counts["success"], n)
+    out: dict[str, Any] = {
+        "method": records[0].method,
+        "scenario": records[0].scenario,
+        "episodes": n,
+        "seed": records[0].seed,
+        "sr": counts["success"] / n,
+        "cr": counts["collision"] / n,
+        "or": counts["timeout"] / n,
+        "sr_ci95": [lo, hi],
+        "ant_s": _mean([r.time_s for r in succ]),
+        "atl_m": _mean([r.path_length_m for r in succ]),
+        # AIR: mean over episodes of the share of steps in discomfort.
+        "air": float(np.mean([r.intrusion_steps / max(r.steps, 1) for r in records])),
+        "frozen": sum(r.frozen_steps for r in records) / max(total_steps, 1),
+        "min_separation_m": {
+            "mean": float(np.mean([r.min_separation_m for r in records])),
+            "min": float(np.min([r.min_separation_m for r in records])),
+        },
+        "human_collisions_per_episode": sum(r.human_collisions for r in records) / n,
+        "fallback_rate": sum(r.fallbacks for r in records) / max(total_steps, 1),
+    }
+    horizons = [h for r in records for h in r.horizons]
+    if horizons:
+        hist = Counter(horizons)
+        out["horizon_mean"] = float(np.mean(horizons))
+        out["horizon_hist"] = {str(k): hist[k] for k in sorted(hist)}
+    solve = [s for r in records for s in r.solve_ms]
+    if solve:
+        arr = np.asarray(solve)
+        out["solve_ms"] = {
+            "median": float(np.median(arr)),
+            "p99": float(np.percentile(arr, 99)),
+            "max": float(arr.max()),
+        }
+    return out
+
+
+def _pct(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:.1f}"
+
+
+def _num(x: float | None, fmt: str = "{:.2f}") -> str:
+    return "—" if x is None else fmt.format(x)
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """Table I layout, one row per (method, scenario), in the paper's units."""
+    head = (
+        "| method | scenario | episodes | SR % (95 % CI) | CR % | OR % | ANT s | ATL m | AIR % "
+        "| min sep m | frozen % | horizon |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for r in rows:
+        lo, hi = r["sr_ci95"]
+        lines.append(
+            f"| {r['method']} | {r['scenario']} | {r['episodes']} "
+            f"| {_pct(r['sr'])} ({100 * lo:.1f}–{100 * hi:.1f}) | {_pct(r['cr'])} | {_pct(r['or'])} "
+            f"| {_num(r['ant_s'])} | {_num(r['atl_m'])} | {_pct(r['air'])} "
+            f"| {_num(r['min_separation_m']['mean'])} | {_pct(r['frozen'])} "
+            f"| {_num(r.get('horizon_mean'), '{:.1f}')} |"
+        )
+    return head + "\n".join(lines) + "\n"

@@ -1,0 +1,87 @@
+"""Ray-cast sensing: which humans the robot sees, with range, field of view and occlusion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def visible_mask(
+    origin: np.ndarray,
+    heading: float,
+    pos: np.ndarray,
+    radius: np.ndarray,
+    present: np.ndarray,
+    sensor_range: float,
+    fov: float,
+    n_rays: int,
+) -> np.ndarray:
+    """Boolean mask of the humans some ray hits first, among those within `sensor_range`.
+
+    `n_rays` rays are spread evenly over the field of view `fov` (radians,
+    centred on `heading`; 2*pi means all around). Each human is only cast
+    against the rays inside its angular extent, so the cost scales with the
+    rays that hit something, not with n_rays * n_humans.
+    """
+    n = pos.shape[0]
+    full = fov >= 2.0 * math.pi - 1e-9
+    if full:
+        step = 2.0 * math.pi / n_rays
+        start = 0.0
+    else:
+        step = fov / max(n_rays - 1, 1)
+        start = heading - 0.5 * fov
+    ray_t = np.full(n_rays, np.inf)
+    ray_owner = np.full(n_rays, -1, dtype=np.int64)
+    inside = -1
+    for j in range(n):
+        if not present[j]:
+            continue
+        cx = pos[j, 0] - origin[0]
+        cy = pos[j, 1] - origin[1]
+        d2 = cx * cx + cy * cy
+        r = radius[j]
+        if d2 <= r * r:
+            inside = j  # the sensor is inside this human: it sees nothing else
+            continue
+        d = math.sqrt(d2)
+        if d - r > sensor_range:
+            continue  # too far to occlude anyone within range along any ray
+        half = math.asin(min(1.0, r / d))
+        centre = math.atan2(cy, cx)
+        k_lo = int(math.ceil((centre - half - start) / step))
+        k_hi = int(math.floor((centre + half - start) / step))
+        for kk in range(k_lo, k_hi + 1):
+            if full:
+                k = kk % n_rays
+            else:
+                if kk < 0 or kk >= n_rays:
+                    continue
+                k = kk
+            ang = start + k * step
+            ux = math.cos(ang)
+            uy = math.sin(ang)
+            b = ux * cx + uy * cy
+            disc = b * b - (d2 - r * r)
+            if disc < 0.0 or b <= 0.0:
+                continue  # numerical edge of the extent
+            t = b - math.sqrt(disc)
+            if t < ray_t[k]:
+                ray_t[k] = t
+                ray_owner[k] = j
+    out = np.zeros(n, dtype=np.bool_)
+    if inside >= 0:
+        out[inside] = True
+        return out
+    r2 = sensor_range * sensor_range
+    for k in range(n_rays):
+        j = ray_owner[k]
+        if j >= 0 and not out[j]:
+            cx = pos[j, 0] - origin[0]
+            cy = pos[j, 1] - origin[1]
+            if cx * cx + cy * cy <= r2:
+                out[j] = True
+    return out

@@ -1,0 +1,144 @@
+"""The CrowdNav-style world: a unicycle robot among ORCA or recorded humans.
+
+`World.step(v, omega)` applies one command for one time step and reports
+collision (swept over the step), success and timeout. `World.observe()` is
+all a robot policy gets: the humans some sensor ray hits first, with stable
+ids and velocities (optionally noisy), never their goals or flags.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ohsn_common.sim.config import RobotConfig, Scenario
+from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_distances, wrap_angle
+from ohsn_common.sim.scenarios import Episode
+from ohsn_common.sim.sensor import visible_mask
+from ohsn_common.state import Command, Observation, RobotState
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    t: float  # s, time after the step
+    collision: bool
+    success: bool
+    timeout: bool
+    min_surface_dist: float  # m, robot surface to nearest present human surface, swept over the step
+    human_collisions: int  # human-human pairs that touched during the step
+
+    @property
+    def done(self) -> bool:
+        return self.collision or self.success or self.timeout
+
+    @property
+    def outcome(self) -> str:
+        if self.collision:
+            return "collision"
+        if self.success:
+            return "success"
+        if self.timeout:
+            return "timeout"
+        return "running"
+
+
+def apply_limits(cmd: Command, v_prev: float, rc: RobotConfig, dt: float) -> Command:
+    """Clip a command to the robot's speed, turn-rate and acceleration limits."""
+    dv = rc.accel_max * dt
+    v = float(np.clip(cmd.v, v_prev - dv, v_prev + dv))
+    v = float(np.clip(v, rc.v_min, rc.v_max))
+    w = float(np.clip(cmd.omega, -rc.omega_max, rc.omega_max))
+    return Command(v, w)
+
+
+def unicycle_step(x: float, y: float, theta: float, v: float, w: float, dt: float):
+    """Midpoint-heading integration, shared with the MPC's prediction model."""
+    tm = theta + 0.5 * w * dt
+    return x + v * dt * math.cos(tm), y + v * dt * math.sin(tm), wrap_angle(theta + w * dt)
+
+
+class World:
+    def __init__(self, episode: Episode) -> None:
+        self.episode = episode
+        self.scenario: Scenario = episode.scenario
+        sc = self.scenario
+        x, y, th = episode.robot_start
+        self.robot = RobotState(float(x), float(y), float(th), 0.0, 0.0)
+        self.goal = np.asarray(episode.goal, dtype=float)
+        self.crowd = episode.crowd
+        self.t = 0.0
+        self.steps = 0
+        self.done = False
+        self._robot_vel = np.zeros(2)
+        self._noise = episode.noise_rng
+        self._fov = math.radians(sc.sensor.fov_deg)
+        self._swept = np.empty(self.crowd.n)
+
+    # -- what the robot senses -------------------------------------------------
+    def visible(self) -> np.ndarray:
+        sc = self.scenario
+        return visible_mask(
+            self.robot.position,
+            self.robot.theta,
+            self.crowd.pos,
+            self.crowd.radius,
+            self.crowd.present,
+            sc.sensor.range,
+            self._fov,
+            sc.sensor.n_rays,
+        )
+
+    def observe(self) -> Observation:
+        sens = self.scenario.sensor
+        mask = self.visible()
+        pos = self.crowd.pos[mask].copy()
+        vel = self.crowd.vel[mask].copy()
+        if sens.position_noise > 0:
+            pos += self._noise.normal(0.0, sens.position_noise, pos.shape)
+        if sens.velocity_noise > 0:
+            vel += self._noise.normal(0.0, sens.velocity_noise, vel.shape)
+        return Observation(t=self.t, ids=self.crowd.ids[mask].copy(), pos=pos, vel=vel)
+
+    # -- dynamics ----------------------------------------------------------------
+    def step(self, cmd: Command) -> StepInfo:
+        if self.done:
+            raise RuntimeError("episode is over; build a new World")
+        sc = self.scenario
+        rc = sc.robot
+        cmd = apply_limits(cmd, self.robot.v, rc, sc.dt)
+        r0 = self.robot.position
+        x, y, th = unicycle_step(self.robot.x, self.robot.y, self.robot.theta, cmd.v, cmd.omega, sc.dt)
+        r1 = np.array([x, y])
+
+        h0 = self.crowd.pos.copy()
+        present0 = self.crowd.present.copy()
+        self.crowd.step(r0, self._robot_vel)
+        h1 = self.crowd.pos
+        present = self.crowd.present
+        # Someone who just entered a recorded scene has no start-of-step position.
+        h0 = np.where(present0[:, None], h0, h1)
+
+        self.robot = RobotState(x, y, th, cmd.v, cmd.omega)
+        self._robot_vel = (r1 - r0) / sc.dt
+        self.t = (self.steps + 1) * sc.dt
+        self.steps += 1
+
+        swept = self._swept
+        swept_min_distances(r0, r1, h0, h1, swept)
+        surface = np.where(present, swept - self.crowd.radius - rc.radius, np.inf)
+        min_surface = float(surface.min()) if surface.size else math.inf
+        collision = min_surface < 0.0
+        success = (not collision) and float(np.hypot(*(r1 - self.goal))) < rc.goal_tolerance
+        timeout = (not collision) and (not success) and self.steps >= sc.max_steps
+        human_hits = count_swept_pair_collisions(h0, h1, self.crowd.radius, present & present0)
+        info = StepInfo(self.t, collision, success, timeout, min_surface, human_hits)
+        self.done = info.done
+        return info
+
+    def surface_distances(self) -> np.ndarray:
+        """Robot-surface to human-surface distance of every present human (truth, for metrics)."""
+        d = np.hypot(*(self.crowd.pos - self.robot.position).T) - self.crowd.radius
+        d = d - self.scenario.robot.radius
+        return np.where(self.crowd.present, d, np.inf)
