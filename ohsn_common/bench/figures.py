@@ -8,11 +8,11 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ohsn_common.bench.runner import Trace  # noqa: E402
-from ohsn_common.sim.scenarios import Episode  # noqa: E402
+from ohsn_common.bench.runner import Trace
+from ohsn_common.sim.scenarios import Episode
 
 COOP_COLOR = "#2ca02c"
 NONCOOP_COLOR = "#d62728"
@@ -67,12 +67,18 @@ def render_episode(
     stamp_every = max(1, round(2.0 / sc.dt))  # a time stamp every 2 s
     for k in range(0, len(trace.t), stamp_every):
         ax.annotate(
-            f"{trace.t[k]:.0f}s", robot[k, :2], fontsize=7, color=ROBOT_COLOR,
-            xytext=(3, 3), textcoords="offset points",
+            f"{trace.t[k]:.0f}s",
+            robot[k, :2],
+            fontsize=7,
+            color=ROBOT_COLOR,
+            xytext=(3, 3),
+            textcoords="offset points",
         )
     ax.add_patch(plt.Circle(robot[-1, :2], sc.robot.radius, color=ROBOT_COLOR, alpha=0.8))
     ax.add_patch(
-        plt.Circle(robot[-1, :2], sc.sensor.range, fill=False, ls="--", color=ROBOT_COLOR, alpha=0.4)
+        plt.Circle(
+            robot[-1, :2], sc.sensor.range, fill=False, ls="--", color=ROBOT_COLOR, alpha=0.4
+        )
     )
     plan = next((p for p in reversed(trace.plans) if p is not None), None)
     if plan is not None:
@@ -97,4 +103,3 @@ def render_episode(
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-

@@ -39,7 +39,7 @@ class Trace:
 
 def truth_of(world: World) -> Truth:
     crowd = world.crowd
-    return Truth({int(i): bool(c) for i, c in zip(crowd.ids, crowd.cooperative)})
+    return Truth({int(i): bool(c) for i, c in zip(crowd.ids, crowd.cooperative, strict=False)})
 
 
 def run_episode(

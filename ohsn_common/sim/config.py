@@ -131,4 +131,4 @@ class Scenario:
 
     @property
     def max_steps(self) -> int:
-        return int(math.ceil(self.time_limit / self.dt - 1e-9))
+        return math.ceil(self.time_limit / self.dt - 1e-9)

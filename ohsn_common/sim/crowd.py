@@ -76,7 +76,9 @@ class OrcaCrowd:
         self._all_pos = np.zeros((n + 1, 2))
         self._all_vel = np.zeros((n + 1, 2))
         self._pref = np.zeros((n + 1, 2))
-        self._steps_per_goal_draw = max(1, round(scenario.humans.goal_change_interval / scenario.dt))
+        self._steps_per_goal_draw = max(
+            1, round(scenario.humans.goal_change_interval / scenario.dt)
+        )
         self._step_count = 0
 
     def step(self, robot_pos: np.ndarray, robot_vel: np.ndarray) -> None:

@@ -50,7 +50,9 @@ def parse_rows(path: Path) -> np.ndarray:
             continue
         parts = line.split()
         if len(parts) != 4:
-            raise ConfigError(f"{path}:{lineno}: expected 4 columns (frame id x y), got {len(parts)}")
+            raise ConfigError(
+                f"{path}:{lineno}: expected 4 columns (frame id x y), got {len(parts)}"
+            )
         try:
             vals = [float(p) for p in parts]
         except ValueError:
@@ -72,7 +74,7 @@ def load_recording(path_str: str, dt: float) -> Recording:
     t_rows = (rows[:, 0] - frames[0]) / frame_step * FRAME_PERIOD_S
     ids = np.unique(rows[:, 1]).astype(np.int64)
     t_end = float(t_rows.max())
-    n_steps = int(math.floor(t_end / dt + 1e-9)) + 1
+    n_steps = math.floor(t_end / dt + 1e-9) + 1
     grid = np.arange(n_steps) * dt
     pos = np.zeros((n_steps, ids.size, 2))
     vel = np.zeros((n_steps, ids.size, 2))

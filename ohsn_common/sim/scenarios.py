@@ -18,7 +18,7 @@ import numpy as np
 from ohsn_common.dataconf import from_dict, load_toml
 from ohsn_common.errors import ConfigError
 from ohsn_common.sim.config import HumanConfig, Scenario
-from ohsn_common.sim.crowd import OrcaCrowd, circle_point
+from ohsn_common.sim.crowd import OrcaCrowd
 from ohsn_common.sim.recorded import RecordedCrowd, load_recording
 
 BUILTIN: dict[str, Scenario] = {
@@ -110,7 +110,9 @@ def make_episode(scenario: Scenario, base_seed: int, index: int) -> Episode:
     )
 
 
-def _robot_start_goal(scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _robot_start_goal(
+    scenario: Scenario, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     sp = scenario.spawn
     for _ in range(10_000):
         start = rng.uniform(-sp.arena_half, sp.arena_half, 2)

@@ -52,8 +52,8 @@ def visible_mask(
             continue  # too far to occlude anyone within range along any ray
         half = math.asin(min(1.0, r / d))
         centre = math.atan2(cy, cx)
-        k_lo = int(math.ceil((centre - half - start) / step))
-        k_hi = int(math.floor((centre + half - start) / step))
+        k_lo = math.ceil((centre - half - start) / step)
+        k_hi = math.floor((centre + half - start) / step)
         for kk in range(k_lo, k_hi + 1):
             if full:
                 k = kk % n_rays

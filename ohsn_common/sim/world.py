@@ -26,7 +26,9 @@ class StepInfo:
     collision: bool
     success: bool
     timeout: bool
-    min_surface_dist: float  # m, robot surface to nearest present human surface, swept over the step
+    min_surface_dist: (
+        float  # m, robot surface to nearest present human surface, swept over the step
+    )
     human_collisions: int  # human-human pairs that touched during the step
 
     @property
@@ -109,7 +111,9 @@ class World:
         rc = sc.robot
         cmd = apply_limits(cmd, self.robot.v, rc, sc.dt)
         r0 = self.robot.position
-        x, y, th = unicycle_step(self.robot.x, self.robot.y, self.robot.theta, cmd.v, cmd.omega, sc.dt)
+        x, y, th = unicycle_step(
+            self.robot.x, self.robot.y, self.robot.theta, cmd.v, cmd.omega, sc.dt
+        )
         r1 = np.array([x, y])
 
         h0 = self.crowd.pos.copy()
