@@ -73,6 +73,34 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from ohsn_common.mpc.benchmark import bench_mpc, format_rows
+
+    horizons = [int(h) for h in args.horizons.split(",")]
+    res = bench_mpc(
+        horizons, args.states, args.ipopt_states, args.seed, args.no_filter, args.figure
+    )
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(format_rows(res))
+        print(f"targets at h = 10: median <= 1 ms, p99 <= 3 ms; figure: {res.get('figure')}")
+    return 0
+
+
+def cmd_sweep_horizon(args: argparse.Namespace) -> int:
+    from ohsn_common.bench.sweep import format_sweep, sweep_horizon
+
+    horizons = list(range(1, args.h_max + 1))
+    res = sweep_horizon(
+        horizons, _scenarios(args.scenarios), args.episodes, args.seed, args.workers, args.out,
+        "-nocoop" if args.nocoop else "",
+    )  # fmt: skip
+    print(json.dumps(res, indent=2) if args.json else format_sweep(res))
+    print(f"wrote {args.out}/sweep.json and sweep.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ohsn", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -101,6 +129,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_bench_sim)
+
+    m = sub.add_parser("bench-mpc", help="MPC solve time per horizon; PIQP vs CasADi + IPOPT")
+    m.add_argument("--horizons", default="1,2,3,4,5,6,7,8,9,10")
+    m.add_argument("--states", type=_positive_int, default=600, help="states sampled from episodes")
+    m.add_argument(
+        "--ipopt-states", type=int, default=40, help="states also solved by IPOPT (0: skip)"
+    )
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument(
+        "--no-filter", action="store_true", help="every human gets CBF rows (stress test)"
+    )
+    m.add_argument("--figure", type=Path, default=Path("out/bench_mpc.png"))
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=cmd_bench_mpc)
+
+    w = sub.add_parser("sweep-horizon", help="success vs fixed MPC horizon (the paper's Fig. 1)")
+    w.add_argument("--scenarios", default="low,mid,high")
+    w.add_argument("--episodes", type=_positive_int, default=250)
+    w.add_argument("--h-max", type=_positive_int, default=10)
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--workers", type=_positive_int, default=2)
+    w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
+    w.add_argument("--out", type=Path, default=Path("out/sweep"))
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_sweep_horizon)
     return p
 
 

@@ -33,7 +33,33 @@ FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf}
 # The rows of Table I, in the paper's order; `--methods all` expands to these.
 TABLE_I: list[str] = ["orca", "sf"]
 
-_PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] = []
+
+def _mpc(m: re.Match[str]) -> Factory:
+    h = int(m.group(1))
+    variant = m.group(2) or ""
+
+    def build(sc: Scenario) -> RobotPolicy:
+        from ohsn_common.mpc.config import MpcConfig
+        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop, OracleCoop
+
+        cfg = MpcConfig(dt=sc.dt)
+        if not 1 <= h <= cfg.h_max:
+            from ohsn_common.errors import OhsnError
+
+            raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
+        coop = NoCoop() if variant == "-nocoop" else OracleCoop()
+        return MpcPolicy(sc, FixedHorizon(h), coop, cfg)
+
+    build.info = {  # type: ignore[attr-defined]
+        "horizon": h,
+        "coop_source": "none" if variant == "-nocoop" else "oracle",
+    }
+    return build
+
+
+_PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] = [
+    (re.compile(r"^mpc-h(\d+)(-nocoop|-oracle)?$"), _mpc),
+]
 
 
 def known_methods() -> str:

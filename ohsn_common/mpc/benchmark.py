@@ -1,0 +1,304 @@
+"""`ohsn bench-mpc`: MPC solve time per horizon on states from real episodes, and the same
+MPC as a nonlinear program in CasADi + IPOPT on the same states (speed ratio, cost gap).
+
+States: episodes of the three scenarios driven by the MPC (h = 6, no
+cooperation); at each step the controller is handed *all 20 humans* (true
+positions and velocities, no occlusion), the worst case of the target
+"20 pedestrians". The reach filter of `MpcController.select` stays on as in
+operation; `--no-filter` puts every human into the QP as a stress test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.progress import track
+
+from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.controller import MpcController, rollout
+from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
+from ohsn_common.sim.scenarios import BUILTIN, make_episode
+from ohsn_common.sim.world import World
+from ohsn_common.state import RobotState
+
+
+@dataclass(frozen=True)
+class State:
+    robot: RobotState
+    goal: np.ndarray
+    pos: np.ndarray  # (20, 2) every human
+    vel: np.ndarray
+    episode: int
+
+
+def sample_states(n_states: int, seed: int) -> list[State]:
+    states: list[State] = []
+    per = math.ceil(n_states / 3)
+    for name in ("low", "mid", "high"):
+        sc = BUILTIN[name]
+        policy = MpcPolicy(sc, FixedHorizon(6), NoCoop())
+        ep = 0
+        got = 0
+        while got < per:
+            world = World(make_episode(sc, seed, ep))
+            policy.reset()
+            while not world.done and got < per:
+                c = world.crowd
+                states.append(State(world.robot, world.goal.copy(), c.pos.copy(), c.vel.copy(), ep))
+                got += 1
+                world.step(policy.act(world.robot, world.goal, world.observe()))
+            ep += 1
+    return states[:n_states]
+
+
+class IpoptMpc:
+    """The same problem without the QP approximations: nonlinear dynamics, exact CBF, exact cost."""
+
+    def __init__(self, h: int, n_peds: int, cfg: MpcConfig, accel_max: float):
+        import casadi as ca
+
+        self.h, self.n, self.cfg = h, n_peds, cfg
+        u = ca.SX.sym("u", 2, h)
+        x = ca.SX.sym("x", 3, h)
+        s = ca.SX.sym("s", h)
+        par = ca.SX.sym("p", 3 + 2 + 2 + 1 + 6 * n_peds)
+        x0, u_prev, goal, scale = par[0:3], par[3:5], par[5:7], par[7]
+        peds = ca.reshape(par[8:], n_peds, 6)  # px py vx vy R pc  (R = 0 marks an unused slot)
+        dt = cfg.dt
+        cost = 0
+        g = []
+        lbg = []
+        ubg = []
+        xs = [x0] + [x[:, k] for k in range(h)]
+        for k in range(h):
+            v, w = u[0, k], u[1, k]
+            th = xs[k][2] + 0.5 * w * dt
+            nxt = ca.vertcat(
+                xs[k][0] + v * dt * ca.cos(th), xs[k][1] + v * dt * ca.sin(th), xs[k][2] + w * dt
+            )
+            g.append(x[:, k] - nxt)
+            lbg += [0, 0, 0]
+            ubg += [0, 0, 0]
+            vp = u_prev[0] if k == 0 else u[0, k - 1]
+            wp = u_prev[1] if k == 0 else u[1, k - 1]
+            cost += (
+                cfg.r_v * v**2
+                + cfg.r_omega * w**2
+                + cfg.r_dv * (v - vp) ** 2
+                + cfg.r_domega * (w - wp) ** 2
+            )
+            if k > 0:
+                g.append(u[0, k] - u[0, k - 1])
+                lbg.append(-cfg.dt * accel_max)
+                ubg.append(cfg.dt * accel_max)
+            p = x[0:2, k]
+            wk = cfg.q_goal * scale + (cfg.q_terminal * scale if k == h - 1 else 0)
+            cost += wk * ca.sumsqr(p - goal)
+            for i in range(n_peds):
+                q1 = peds[i, 0:2].T + (k + 1) * dt * peds[i, 2:4].T
+                q0 = peds[i, 0:2].T + k * dt * peds[i, 2:4].T
+                used = ca.if_else(peds[i, 4] > 0, 1, 0)
+                d2 = ca.sumsqr(p - q1)
+                pc = peds[i, 5]
+                cost += (
+                    used
+                    * cfg.social_weight
+                    * (
+                        pc * ca.exp(-d2 / cfg.sigma_coop**2)
+                        + (1 - pc) * ca.exp(-d2 / cfg.sigma_noncoop**2)
+                    )
+                )
+                h1 = ca.sqrt(d2 + 1e-9) - peds[i, 4]
+                h0 = ca.sqrt(ca.sumsqr(xs[k][0:2] - q0) + 1e-9) - peds[i, 4]
+                g.append(used * (h1 - (1 - cfg.gamma) * h0) + s[k])
+                lbg.append(0)
+                ubg.append(ca.inf)
+            cost += cfg.slack_penalty * cfg.slack_decay**k * s[k] + cfg.slack_quad * s[k] ** 2
+        z = ca.vertcat(ca.reshape(u, -1, 1), ca.reshape(x, -1, 1), s)
+        self.nz = z.shape[0]
+        self.f = ca.Function("f", [z, par], [cost])
+        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-6}
+        self.solver = ca.nlpsol(
+            "mpc", "ipopt", {"x": z, "f": cost, "g": ca.vertcat(*g), "p": par}, opts
+        )
+        self.lbg, self.ubg = lbg, ubg
+
+    def params(self, robot: RobotState, goal: np.ndarray, pos, vel, radius, coop) -> np.ndarray:
+        peds = np.zeros((self.n, 6))
+        m = pos.shape[0]
+        peds[:m, 0:2], peds[:m, 2:4], peds[:m, 4], peds[:m, 5] = pos, vel, radius, coop
+        scale = 1.0 / max(math.hypot(robot.x - goal[0], robot.y - goal[1]), 1.0)
+        head = [robot.x, robot.y, robot.theta, robot.v, robot.omega, goal[0], goal[1], scale]
+        return np.concatenate([head, peds.reshape(-1, order="F")])
+
+    def bounds(self, robot: RobotState, rc) -> tuple[np.ndarray, np.ndarray]:
+        h = self.h
+        lo = np.full(self.nz, -np.inf)
+        hi = np.full(self.nz, np.inf)
+        lo[0 : 2 * h : 2], hi[0 : 2 * h : 2] = rc.v_min, rc.v_max
+        lo[1 : 2 * h : 2], hi[1 : 2 * h : 2] = -rc.omega_max, rc.omega_max
+        dv = rc.accel_max * self.cfg.dt
+        lo[0] = max(rc.v_min, min(rc.v_max, robot.v - dv))
+        hi[0] = min(rc.v_max, max(rc.v_min, robot.v + dv))
+        lo[5 * h :] = 0.0
+        return lo, hi
+
+    def pack(self, u: np.ndarray, x0: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """z for inputs u: states by roll-out, slacks the smallest that make every CBF row hold."""
+        xs = rollout(x0, u, self.cfg.dt)
+        g = np.asarray(self.g_rows(xs, p))
+        return np.concatenate([u.reshape(-1), xs[1:].reshape(-1), np.maximum(0.0, -g.min(axis=1))])
+
+    def g_rows(self, xs: np.ndarray, p: np.ndarray) -> np.ndarray:
+        peds = p[8:].reshape(6, self.n).T
+        rows = np.zeros((self.h, max(self.n, 1)))
+        for k in range(self.h):
+            for i in range(self.n):
+                if peds[i, 4] <= 0:
+                    continue
+                q1 = peds[i, 0:2] + (k + 1) * self.cfg.dt * peds[i, 2:4]
+                q0 = peds[i, 0:2] + k * self.cfg.dt * peds[i, 2:4]
+                h1 = np.hypot(*(xs[k + 1, :2] - q1)) - peds[i, 4]
+                h0 = np.hypot(*(xs[k, :2] - q0)) - peds[i, 4]
+                rows[k, i] = h1 - (1 - self.cfg.gamma) * h0
+        return rows
+
+
+def bench_mpc(
+    horizons: list[int],
+    n_states: int,
+    ipopt_states: int,
+    seed: int,
+    no_filter: bool,
+    out: Path | None,
+) -> dict[str, Any]:
+    cfg = MpcConfig()
+    if no_filter:
+        cfg = dataclasses.replace(cfg, cbf_range=math.inf, reach_buffer=math.inf)
+    sc = BUILTIN["mid"]
+    states = sample_states(n_states, seed)
+    try:
+        import casadi  # noqa: F401
+
+        have_casadi = ipopt_states > 0
+    except ImportError:
+        have_casadi = False
+    rows = []
+    all_times: dict[int, np.ndarray] = {}
+    for h in track(horizons, description="bench-mpc"):
+        mpc = MpcController(sc.robot, sc.humans.radius, cfg)
+        times, n_in_qp, fails = [], [], 0
+        last_ep = -1
+        sols = []
+        for st in states:
+            if st.episode != last_ep:
+                mpc.reset()
+                last_ep = st.episode
+            r = mpc.solve(st.robot, st.goal, st.pos, st.vel, np.zeros(st.pos.shape[0]), h)
+            times.append(r.solve_ms)
+            n_in_qp.append(r.n_peds)
+            fails += int(not r.ok)
+            sols.append(r)
+        arr = np.asarray(times)
+        all_times[h] = arr
+        row: dict[str, Any] = {
+            "horizon": h,
+            "states": len(states),
+            "median_ms": float(np.median(arr)),
+            "p99_ms": float(np.percentile(arr, 99)),
+            "max_ms": float(arr.max()),
+            "mean_peds_in_qp": float(np.mean(n_in_qp)),
+            "solver_failures": fails,
+        }
+        if have_casadi:
+            row.update(_compare_ipopt(h, states, sols, cfg, sc, ipopt_states))
+        rows.append(row)
+    res: dict[str, Any] = {"filter": not no_filter, "humans": 20, "rows": rows}
+    if out is not None:
+        _plot(all_times, out)
+        res["figure"] = str(out)
+    return res
+
+
+def _compare_ipopt(h, states, sols, cfg: MpcConfig, sc, n_cmp: int) -> dict[str, Any]:
+    nlp = None
+    ratios, gaps, ip_ms = [], [], []
+    step = max(1, len(states) // n_cmp)
+    for st, r in list(zip(states, sols))[::step][:n_cmp]:
+        if not r.ok:
+            continue
+        mpc = MpcController(sc.robot, sc.humans.radius, cfg)
+        x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
+        pos, vel, coop = mpc.select(x0, st.pos, st.vel, np.zeros(st.pos.shape[0]), h)
+        radius = sc.robot.radius + sc.humans.radius + cfg.d_safety(coop)
+        if nlp is None:
+            nlp = IpoptMpc(h, 20, cfg, sc.robot.accel_max)
+        p = nlp.params(st.robot, st.goal, pos, vel, radius, coop)
+        lo, hi = nlp.bounds(st.robot, sc.robot)
+        init = np.tile([st.robot.v, st.robot.omega], (h, 1))
+        z0 = nlp.pack(init, x0, p)
+        t0 = time.perf_counter()
+        sol = nlp.solver(x0=z0, p=p, lbx=lo, ubx=hi, lbg=nlp.lbg, ubg=nlp.ubg)
+        t_ip = (time.perf_counter() - t0) * 1e3
+        if not nlp.solver.stats()["success"]:
+            continue
+        j_ip = float(nlp.f(sol["x"], p))
+        j_qp = float(nlp.f(nlp.pack(r.inputs, x0, p), p))
+        ip_ms.append(t_ip)
+        ratios.append(t_ip / max(r.solve_ms, 1e-6))
+        gaps.append((j_qp - j_ip) / max(abs(j_ip), 1e-9))
+    if not ratios:
+        return {"ipopt_compared": 0}
+    return {
+        "ipopt_compared": len(ratios),
+        "ipopt_median_ms": float(np.median(ip_ms)),
+        "speed_ratio_median": float(np.median(ratios)),
+        "cost_gap_median": float(np.median(gaps)),
+        "cost_gap_p90": float(np.percentile(gaps, 90)),
+    }
+
+
+def _plot(times: dict[int, np.ndarray], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    hs = sorted(times)
+    ax.boxplot([times[h] for h in hs], positions=hs, showfliers=False)
+    ax.plot(hs, [np.percentile(times[h], 99) for h in hs], "r.", label="p99")
+    ax.axhline(1.0, ls="--", color="gray", lw=1, label="median target (h = 10)")
+    ax.axhline(3.0, ls=":", color="gray", lw=1, label="p99 target (h = 10)")
+    ax.set_xlabel("horizon h")
+    ax.set_ylabel("build + solve [ms]")
+    ax.set_title("MPC step time, 20 humans, states from real episodes")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def format_rows(res: dict[str, Any]) -> str:
+    head = "| h | median ms | p99 ms | max ms | peds in QP | failures | IPOPT ms | IPOPT/ours | cost gap (median, p90) |\n"
+    head += "|---|---|---|---|---|---|---|---|---|\n"
+    lines = []
+    for r in res["rows"]:
+        ip = (
+            f"{r['ipopt_median_ms']:.1f} | {r['speed_ratio_median']:.0f}x | "
+            f"{100 * r['cost_gap_median']:+.2f} %, {100 * r['cost_gap_p90']:+.2f} %"
+            if r.get("ipopt_compared")
+            else "— | — | —"
+        )
+        lines.append(
+            f"| {r['horizon']} | {r['median_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} "
+            f"| {r['mean_peds_in_qp']:.1f} | {r['solver_failures']} | {ip} |"
+        )
+    return head + "\n".join(lines) + "\n"

@@ -1,0 +1,65 @@
+"""MPC parameters in one place (the paper's eqs 13–17 leave most of them open).
+
+Defaults are ours; change them only with a measurement that says why
+(`ohsn sweep-horizon`, `ohsn bench` on development seeds, never test seeds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    dt: float = 0.25  # s, prediction step = control step
+    h_max: int = 10  # longest horizon the policy may pick
+    h_default: int = 6  # horizon when no (fresh) horizon decision is available
+    # Cost (eq 14). Position terms are divided by the current distance to the
+    # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.
+    q_goal: float = 1.0  # stage goal tracking, per step
+    q_terminal: float = 6.0  # terminal stand-in for the remaining distance
+    r_v: float = 0.02  # effort on v
+    r_omega: float = 0.05  # effort on omega
+    r_dv: float = 0.2  # smoothness: change of v between steps
+    r_domega: float = 0.05  # smoothness: change of omega between steps
+    # Gaussian social cost (eq 15), in expectation over P(cooperative).
+    social_weight: float = 0.6  # eta
+    sigma_coop: float = 0.45  # m, narrower: the robot may pass cooperative people closer
+    sigma_noncoop: float = 0.9  # m
+    # DTCBF (eqs 16–17): h = |p_r - p_i| - (r_r + r_i + d_safety(c)).
+    gamma: float = 0.6  # decay rate in (0, 1]
+    d0: float = 0.05  # m, margin everyone gets
+    d_coop: float = 0.0  # m, extra margin for a cooperative person
+    d_noncoop: float = 0.25  # m, extra margin for a non-cooperative person
+    slack_penalty: float = 200.0  # exact L1 penalty per metre of CBF violation
+    slack_decay: float = 0.8  # the price of step k's slack is multiplied by slack_decay**k
+    slack_quad: float = 1.0  # small quadratic on the slack keeps the QP strictly convex
+    cbf_range: float = 6.0  # m; people farther than this (centre) get no CBF rows
+    reach_buffer: float = (
+        1.0  # m; people who cannot come this close to the robot's reach are left out
+    )
+    # Sequential QP: relinearise dynamics, CBF and social cost around the last solution.
+    sqp_iters: int = 2  # at most; stops early once the inputs move less than sqp_tol
+    sqp_tol: float = 0.02  # max change of (v [m/s], omega [rad/s]) between SQP iterations
+    heading_trust: float = 0.7  # rad, |theta_k - reference theta_k| per SQP iteration
+    # PIQP tolerances: control needs mm/mrad, not 1e-9.
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-5
+    eps_gap: float = (
+        1e-3  # duality gap (abs and rel); PIQP's 1e-8 default costs ~50 % more iterations
+    )
+    max_iter: int = 60
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError("gamma must be in (0, 1]")
+        if self.h_max < 1 or not 1 <= self.h_default <= self.h_max:
+            raise ValueError("need 1 <= h_default <= h_max")
+        if self.sqp_iters < 1:
+            raise ValueError("sqp_iters must be >= 1")
+        if min(self.sigma_coop, self.sigma_noncoop, self.dt) <= 0:
+            raise ValueError("sigmas and dt must be positive")
+
+    def d_safety(self, p_coop):
+        """Expected safety margin: linear in c, so the expectation is the same formula in P(c)."""
+        return self.d0 + p_coop * self.d_coop + (1.0 - p_coop) * self.d_noncoop

@@ -1,0 +1,209 @@
+"""The MPC core: state, goal, pedestrians (+ P(cooperative)) and a horizon in; (v, ω) and a plan out.
+
+Pure: no transport, no simulator. It keeps its previous solution (to
+linearise around it next step) and one PIQP solver per (horizon, pedestrian
+slots) pattern, built on first use and updated in place afterwards.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ohsn_common.errors import OhsnError
+from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.qp import PiqpQp, weights_vector
+from ohsn_common.sim.config import RobotConfig
+from ohsn_common.state import Command, RobotState
+
+# Pedestrian slot counts with a prebuilt pattern; the visible count is rounded up.
+SLOT_BUCKETS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
+
+
+class InvalidInputError(OhsnError):
+    """Non-finite or ill-shaped MPC input; the caller must stop the robot."""
+
+
+@dataclass(frozen=True)
+class MpcResult:
+    command: Command
+    plan: np.ndarray  # (h+1, 3) predicted states, plan[0] = current state
+    inputs: np.ndarray  # (h, 2) planned (v, omega)
+    horizon: int
+    ok: bool  # the QP was solved (no fallback)
+    fallback: str  # "" | "shifted_plan" | "brake"
+    status: str  # PIQP status of the last QP
+    solve_ms: float  # build + solve, all SQP iterations
+    iterations: int  # SQP iterations that solved
+    n_peds: int  # pedestrians with CBF rows
+    max_slack: float  # largest CBF relaxation used (m); 0 when every CBF holds
+
+
+def rollout(x0: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """Nonlinear midpoint unicycle roll-out (the world's integrator), headings unwrapped."""
+    x = np.empty((u.shape[0] + 1, 3))
+    x[0] = x0
+    for k in range(u.shape[0]):
+        v, w = u[k]
+        tm = x[k, 2] + 0.5 * w * dt
+        x[k + 1, 0] = x[k, 0] + v * dt * math.cos(tm)
+        x[k + 1, 1] = x[k, 1] + v * dt * math.sin(tm)
+        x[k + 1, 2] = x[k, 2] + w * dt
+    return x
+
+
+def _finite(name: str, a: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        raise InvalidInputError(f"{name}: expected shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError(f"{name}: contains NaN or inf")
+    return a
+
+
+class MpcController:
+    def __init__(
+        self, robot: RobotConfig, human_radius: float, cfg: MpcConfig | None = None
+    ) -> None:
+        self.robot_cfg = robot
+        self.human_radius = human_radius
+        self.cfg = cfg or MpcConfig()
+        self._w = weights_vector(self.cfg)
+        self._lim = np.array([robot.v_min, robot.v_max, robot.omega_max, robot.accel_max])
+        self._v_reach = max(abs(robot.v_min), robot.v_max)
+        self._qps: dict[tuple[int, int], PiqpQp] = {}
+        self.failures = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev_u: np.ndarray | None = None
+
+    def _qp(self, h: int, n_slots: int) -> PiqpQp:
+        key = (h, n_slots)
+        qp = self._qps.get(key)
+        if qp is None:
+            qp = self._qps[key] = PiqpQp(h, n_slots, self.cfg)
+        return qp
+
+    def _reference_inputs(self, h: int, robot: RobotState) -> np.ndarray:
+        """Previous solution shifted by one step (last input repeated), else constant velocity."""
+        if self._prev_u is None or self._prev_u.shape[0] < 2:
+            return np.tile([robot.v, robot.omega], (h, 1))
+        shifted = self._prev_u[1:]
+        if shifted.shape[0] >= h:
+            return shifted[:h].copy()
+        pad = np.tile(shifted[-1], (h - shifted.shape[0], 1))
+        return np.vstack([shifted, pad])
+
+    def select(
+        self, x0: np.ndarray, ped_pos: np.ndarray, ped_vel: np.ndarray, p_coop: np.ndarray, h: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pedestrians that get CBF rows and social cost, nearest first, at most 64.
+
+        Someone whose predicted path stays farther from x0 than the robot can
+        travel by then, plus their margin and a buffer, cannot make any row
+        bind within the horizon: leaving them out changes no solution and
+        keeps the QP small (its size, not its data, sets PIQP's time).
+        """
+        if ped_pos.shape[0] == 0:
+            return ped_pos, ped_vel, p_coop
+        cfg = self.cfg
+        t = cfg.dt * np.arange(h + 1)
+        pred = ped_pos[:, None, :] + t[None, :, None] * ped_vel[:, None, :]
+        dist = np.hypot(pred[..., 0] - x0[0], pred[..., 1] - x0[1])  # (n, h+1)
+        reach = self._v_reach * t
+        outer = self.robot_cfg.radius + self.human_radius + cfg.d_safety(0.0) + cfg.reach_buffer
+        gap = (dist - reach[None, :]).min(axis=1)
+        d0 = dist[:, 0]
+        keep = (gap < outer) & (d0 < cfg.cbf_range)
+        order = np.argsort(d0, kind="stable")
+        order = order[keep[order]][: SLOT_BUCKETS[-1]]
+        return ped_pos[order], ped_vel[order], p_coop[order]
+
+    def solve(
+        self,
+        robot: RobotState,
+        goal: np.ndarray,
+        ped_pos: np.ndarray,
+        ped_vel: np.ndarray,
+        p_coop: np.ndarray,
+        horizon: int,
+    ) -> MpcResult:
+        t_start = time.perf_counter()
+        cfg = self.cfg
+        x0 = _finite("robot state", [robot.x, robot.y, robot.theta], (3,))
+        u_prev = _finite("robot velocity", [robot.v, robot.omega], (2,))
+        goal = _finite("goal", goal, (2,))
+        ped_pos = _finite("pedestrian positions", ped_pos, (None, 2))
+        n_all = ped_pos.shape[0]
+        ped_vel = _finite("pedestrian velocities", ped_vel, (n_all, 2))
+        p_coop = _finite("P(cooperative)", p_coop, (n_all,))
+        if np.any((p_coop < 0) | (p_coop > 1)):
+            raise InvalidInputError("P(cooperative): values outside [0, 1]")
+        if not isinstance(horizon, int | np.integer) or not 1 <= horizon <= cfg.h_max:
+            raise InvalidInputError(
+                f"horizon: expected an integer in 1..{cfg.h_max}, got {horizon!r}"
+            )
+        h = int(horizon)
+
+        pos, vel, coop = self.select(x0, ped_pos, ped_vel, p_coop, h)
+        n = pos.shape[0]
+        n_slots = next(b for b in SLOT_BUCKETS if b >= n)
+        radius = self.robot_cfg.radius + self.human_radius + cfg.d_safety(coop)
+        qp = self._qp(h, n_slots)
+
+        ref_u = self._reference_inputs(h, robot)
+        ref_x = rollout(x0, ref_u, cfg.dt)
+        best_u: np.ndarray | None = None
+        max_slack = 0.0
+        status = "not_run"
+        iters = 0
+        for _ in range(cfg.sqp_iters):
+            qp.fill(x0, ref_x, ref_u, u_prev, goal, pos, vel, radius, coop, self._lim, self._w)
+            ok, z, st = qp.solve()
+            status = st.name if hasattr(st, "name") else str(st)
+            if not ok:
+                break
+            iters += 1
+            new_u = z[: 5 * h].reshape(h, 5)[:, :2].copy()
+            np.clip(new_u[:, 0], self._lim[0], self._lim[1], out=new_u[:, 0])
+            np.clip(new_u[:, 1], -self._lim[2], self._lim[2], out=new_u[:, 1])
+            step = float(np.abs(new_u - ref_u).max())
+            ref_u = best_u = new_u
+            ref_x = rollout(x0, ref_u, cfg.dt)
+            max_slack = float(z[5 * h : 6 * h].max()) if n else 0.0
+            if step < cfg.sqp_tol:
+                break  # converged: relinearising again would change nothing
+
+        if best_u is not None:
+            self._prev_u = best_u
+            cmd = Command(float(best_u[0, 0]), float(best_u[0, 1]))
+            return MpcResult(
+                cmd, ref_x, best_u, h, True, "", status,
+                (time.perf_counter() - t_start) * 1e3, iters, n, max_slack,
+            )  # fmt: skip
+        return self._fallback(x0, robot, h, status, n, t_start)
+
+    def _fallback(
+        self, x0: np.ndarray, robot: RobotState, h: int, status: str, n: int, t_start: float
+    ) -> MpcResult:
+        """Solver failed: follow the previous plan shifted by one step, else brake."""
+        self.failures += 1
+        rc = self.robot_cfg
+        if self._prev_u is not None and self._prev_u.shape[0] >= 2:
+            u = self._prev_u[1:]
+            kind = "shifted_plan"
+        else:
+            dv = rc.accel_max * self.cfg.dt
+            v = math.copysign(max(abs(robot.v) - dv, 0.0), robot.v)
+            u = np.array([[v, 0.0]])
+            kind = "brake"
+        self._prev_u = u if u.shape[0] >= 2 else None
+        plan = rollout(x0, u, self.cfg.dt)
+        return MpcResult(
+            Command(float(u[0, 0]), float(u[0, 1])), plan, u, h, False, kind, status,
+            (time.perf_counter() - t_start) * 1e3, 0, n, 0.0,
+        )  # fmt: skip

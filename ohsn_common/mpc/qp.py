@@ -1,0 +1,420 @@
+"""The MPC as a sparse QP: fixed sparsity pattern per (horizon, pedestrian slots), numba fill.
+
+Decision vector z = [u_0, x_1, u_1, x_2, ..., u_{h-1}, x_h, s_(0,0)..s_(N-1,h-1)]
+(interleaved so the KKT system is banded), with u = (v, omega), x = (px, py,
+theta) and one CBF slack per step k, shared by that step's pedestrian rows
+(an exact L-infinity penalty per step). Per step, not per pedestrian, so that
+an unavoidable violation late in the horizon does not loosen the next step;
+priced by step (near steps dearer), so that when the crowd leaves no feasible
+plan the QP gives up the far future first. A slack per row was measured too:
+the same success rate at twice the solve time (PIQP's time grows with the
+variable count); a second, dearer slack tier for contact bought nothing. PIQP solves
+
+    min ½ zᵀPz + cᵀz   s.t.  Az = b,  h_l <= Gz <= h_u,  x_l <= z <= x_u.
+
+One kernel (`fill_qp`) writes every matrix entry as a (row, col, value)
+triplet in a fixed order that depends only on (h, N); the layout turns the
+triplets into CSC once, and every later solve only permutes new values into
+the same CSC arrays. PIQP's `update` silently corrupts its factorisation if
+the pattern changes, so `PiqpQp` checks the pattern on every update.
+
+Convexity: the Gaussian social cost (eq 15) is not convex. Around the
+reference it is replaced by its gradient plus the positive part of its
+Hessian (the radial eigenvalue when positive, the tangential one dropped),
+a convex local model that pushes outwards and never rewards staying close.
+The CBF rows (eqs 16–17) use h linearised at the reference: the tangent
+half-space of the inflated disc, which lies inside the true safe set because
+the distance is convex.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+from numba import njit
+
+from ohsn_common.mpc.config import MpcConfig
+
+INF = 1e30  # PIQP treats |bound| >= 1e30 as no bound
+
+
+def n_vars(h: int, n_slots: int) -> int:
+    return 6 * h
+
+
+@njit(cache=True)
+def _put(rows, cols, vals, k, r, c, v):
+    rows[k] = r
+    cols[k] = c
+    vals[k] = v
+    return k + 1
+
+
+@njit(cache=True)
+def fill_qp(
+    h: int,
+    n_slots: int,
+    x0: np.ndarray,  # (3,) current state
+    ref_x: np.ndarray,  # (h+1, 3) reference states (ref_x[0] == x0)
+    ref_u: np.ndarray,  # (h, 2) reference inputs
+    u_prev: np.ndarray,  # (2,) input applied last step
+    goal: np.ndarray,  # (2,)
+    ped_pos: np.ndarray,  # (n, 2) n <= n_slots, nearest first
+    ped_vel: np.ndarray,  # (n, 2)
+    ped_radius: np.ndarray,  # (n,) r_r + r_i + d_safety(c_i)
+    ped_coop: np.ndarray,  # (n,) P(cooperative)
+    lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
+    w: np.ndarray,  # cost and CBF weights, see weights_vector()
+    p_rows,
+    p_cols,
+    p_vals,
+    c,
+    a_rows,
+    a_cols,
+    a_vals,
+    b,
+    g_rows,
+    g_cols,
+    g_vals,
+    h_l,
+    h_u,
+    x_l,
+    x_u,
+) -> np.ndarray:
+    """Write the QP of one SQP iteration; returns the counts (nnz P, nnz A, nnz G, rows G)."""
+    dt = w[0]
+    q_goal, q_term, r_v, r_w, r_dv, r_dw = w[1], w[2], w[3], w[4], w[5], w[6]
+    eta, sig_c, sig_n = w[7], w[8], w[9]
+    gamma, slack_lin, slack_quad, theta_prox, trust = w[10], w[11], w[12], w[13], w[14]
+    slack_decay = w[15]
+    n = ped_pos.shape[0]
+    nv = 6 * h
+    for i in range(nv):
+        c[i] = 0.0
+        x_l[i] = -INF
+        x_u[i] = INF
+
+    dist0 = math.sqrt((x0[0] - goal[0]) ** 2 + (x0[1] - goal[1]) ** 2)
+    scale = 1.0 / max(dist0, 1.0)
+
+    # ---- cost P (upper triangle) and c ----
+    kp = 0
+    for k in range(h):
+        iv = 5 * k
+        iw = iv + 1
+        diag_v = 2.0 * r_v + 2.0 * r_dv * (2.0 if k < h - 1 else 1.0)
+        diag_w = 2.0 * r_w + 2.0 * r_dw * (2.0 if k < h - 1 else 1.0)
+        if k > 0:
+            kp = _put(p_rows, p_cols, p_vals, kp, iv - 5, iv, -2.0 * r_dv)
+        kp = _put(p_rows, p_cols, p_vals, kp, iv, iv, diag_v)
+        if k > 0:
+            kp = _put(p_rows, p_cols, p_vals, kp, iw - 5, iw, -2.0 * r_dw)
+        kp = _put(p_rows, p_cols, p_vals, kp, iw, iw, diag_w)
+        if k == 0:
+            c[iv] += -2.0 * r_dv * u_prev[0]
+            c[iw] += -2.0 * r_dw * u_prev[1]
+        # Position block of x_{k+1}: goal tracking + convexified social cost.
+        ipx = iv + 2
+        ipy = iv + 3
+        ith = iv + 4
+        wk = q_goal * scale
+        if k == h - 1:
+            wk += q_term * scale
+        hxx = 2.0 * wk
+        hxy = 0.0
+        hyy = 2.0 * wk
+        cx = -2.0 * wk * goal[0]
+        cy = -2.0 * wk * goal[1]
+        px = ref_x[k + 1, 0]
+        py = ref_x[k + 1, 1]
+        tk = (k + 1) * dt
+        for i in range(n):
+            qx = ped_pos[i, 0] + tk * ped_vel[i, 0]
+            qy = ped_pos[i, 1] + tk * ped_vel[i, 1]
+            rx = px - qx
+            ry = py - qy
+            d2 = rx * rx + ry * ry
+            for comp in range(2):
+                if comp == 0:
+                    wt = eta * ped_coop[i]
+                    s2 = sig_c * sig_c
+                else:
+                    wt = eta * (1.0 - ped_coop[i])
+                    s2 = sig_n * sig_n
+                if wt <= 0.0 or d2 > 16.0 * s2:
+                    continue  # exp(-16) is below anything that matters
+                e = wt * math.exp(-d2 / s2)
+                gx = -2.0 * e * rx / s2
+                gy = -2.0 * e * ry / s2
+                lam = e * (4.0 * d2 / (s2 * s2) - 2.0 / s2)  # radial curvature
+                hx = hy = hxy_ = 0.0
+                if lam > 0.0 and d2 > 1e-12:
+                    hx = lam * rx * rx / d2
+                    hy = lam * ry * ry / d2
+                    hxy_ = lam * rx * ry / d2
+                hxx += hx
+                hyy += hy
+                hxy += hxy_
+                # gradᵀ(p - p̄) + ½(p - p̄)ᵀH(p - p̄)  ->  c += grad - H p̄
+                cx += gx - (hx * px + hxy_ * py)
+                cy += gy - (hxy_ * px + hy * py)
+        kp = _put(p_rows, p_cols, p_vals, kp, ipx, ipx, hxx)
+        kp = _put(p_rows, p_cols, p_vals, kp, ipx, ipy, hxy)
+        kp = _put(p_rows, p_cols, p_vals, kp, ipy, ipy, hyy)
+        # Heading is free; a tiny proximal term keeps P definite without biasing it.
+        kp = _put(p_rows, p_cols, p_vals, kp, ith, ith, 2.0 * theta_prox)
+        c[ipx] += cx
+        c[ipy] += cy
+        c[ith] += -2.0 * theta_prox * ref_x[k + 1, 2]
+    for k in range(h):
+        j = 5 * h + k
+        kp = _put(p_rows, p_cols, p_vals, kp, j, j, 2.0 * slack_quad)
+        c[j] = slack_lin * slack_decay**k
+        x_l[j] = 0.0
+        x_u[j] = INF if n > 0 else 0.0
+
+    # ---- dynamics A z = b (midpoint unicycle linearised at the reference) ----
+    ka = 0
+    for k in range(h):
+        iv = 5 * k
+        iw = iv + 1
+        vb = ref_u[k, 0]
+        thm = ref_x[k, 2] + 0.5 * ref_u[k, 1] * dt
+        cs = math.cos(thm)
+        sn = math.sin(thm)
+        r0 = 3 * k
+        nx = iv + 2  # x_{k+1}
+        ox = iv - 3  # x_k (k >= 1)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0, nx, 1.0)
+        if k > 0:
+            ka = _put(a_rows, a_cols, a_vals, ka, r0, ox, -1.0)
+            ka = _put(a_rows, a_cols, a_vals, ka, r0, ox + 2, vb * dt * sn)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0, iv, -dt * cs)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0, iw, 0.5 * vb * dt * dt * sn)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0 + 1, nx + 1, 1.0)
+        if k > 0:
+            ka = _put(a_rows, a_cols, a_vals, ka, r0 + 1, ox + 1, -1.0)
+            ka = _put(a_rows, a_cols, a_vals, ka, r0 + 1, ox + 2, -vb * dt * cs)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0 + 1, iv, -dt * sn)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0 + 1, iw, -0.5 * vb * dt * dt * cs)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0 + 2, nx + 2, 1.0)
+        if k > 0:
+            ka = _put(a_rows, a_cols, a_vals, ka, r0 + 2, ox + 2, -1.0)
+        ka = _put(a_rows, a_cols, a_vals, ka, r0 + 2, iw, -dt)
+        b[r0] = vb * dt * sn * thm
+        b[r0 + 1] = -vb * dt * cs * thm
+        b[r0 + 2] = 0.0
+        if k == 0:
+            # x_0 is data: move A_0 x_0 to the right-hand side.
+            b[r0] += x0[0] - vb * dt * sn * x0[2]
+            b[r0 + 1] += x0[1] + vb * dt * cs * x0[2]
+            b[r0 + 2] += x0[2]
+
+    # ---- inequalities: acceleration rows, then CBF rows ----
+    v_min, v_max, w_max, acc = lim[0], lim[1], lim[2], lim[3]
+    dv = acc * dt
+    kg = 0
+    row = 0
+    for k in range(1, h):
+        kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * (k - 1), -1.0)
+        kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k, 1.0)
+        h_l[row] = -dv
+        h_u[row] = dv
+        row += 1
+    one_m_g = 1.0 - gamma
+    for i in range(n_slots):
+        active = i < n
+        for k in range(h):
+            j_s = 5 * h + k
+            # n_{k+1}ᵀ p_{k+1} - (1-γ) n_kᵀ p_k + s_i >= rhs
+            ex, ey, nqx, nqy = 0.0, 0.0, 0.0, 0.0
+            fx, fy = 0.0, 0.0
+            # An unused slot's row reads s_k >= -1: always true, O(1) so it does not
+            # distort PIQP's residual scaling, and finite because PIQP warns on
+            # every solve about rows unbounded both ways.
+            rhs = -1.0
+            if active:
+                rad = ped_radius[i]
+                t1 = (k + 1) * dt
+                q1x = ped_pos[i, 0] + t1 * ped_vel[i, 0]
+                q1y = ped_pos[i, 1] + t1 * ped_vel[i, 1]
+                dx = ref_x[k + 1, 0] - q1x
+                dy = ref_x[k + 1, 1] - q1y
+                dn = math.sqrt(dx * dx + dy * dy)
+                if dn < 1e-9:  # reference on the person's centre: push away from where we are
+                    dx = x0[0] - q1x
+                    dy = x0[1] - q1y
+                    dn = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                ex = dx / dn
+                ey = dy / dn
+                rhs = rad + ex * q1x + ey * q1y
+                if k == 0:
+                    h0 = (
+                        math.sqrt((x0[0] - ped_pos[i, 0]) ** 2 + (x0[1] - ped_pos[i, 1]) ** 2) - rad
+                    )
+                    rhs += one_m_g * h0
+                else:
+                    t0 = k * dt
+                    q0x = ped_pos[i, 0] + t0 * ped_vel[i, 0]
+                    q0y = ped_pos[i, 1] + t0 * ped_vel[i, 1]
+                    gx = ref_x[k, 0] - q0x
+                    gy = ref_x[k, 1] - q0y
+                    gn = math.sqrt(gx * gx + gy * gy)
+                    if gn < 1e-9:
+                        gx, gy, gn = ex, ey, 1.0
+                    nqx = gx / gn
+                    nqy = gy / gn
+                    fx = -one_m_g * nqx
+                    fy = -one_m_g * nqy
+                    rhs -= one_m_g * (rad + nqx * q0x + nqy * q0y)
+            if k > 0:
+                kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k - 3, fx)
+                kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k - 2, fy)
+            kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k + 2, ex)
+            kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k + 3, ey)
+            kg = _put(g_rows, g_cols, g_vals, kg, row, j_s, 1.0)
+            h_l[row] = rhs
+            h_u[row] = INF
+            row += 1
+
+    # ---- input bounds; heading trust region ----
+    # The dynamics are linear in position but not in heading: outside a band
+    # around the reference heading the linear model (and so every CBF row) is
+    # fiction, and the SQP step can jump to a plan the robot cannot fly.
+    for k in range(1, h + 1):
+        x_l[5 * (k - 1) + 4] = ref_x[k, 2] - trust
+        x_u[5 * (k - 1) + 4] = ref_x[k, 2] + trust
+    for k in range(h):
+        x_l[5 * k] = v_min
+        x_u[5 * k] = v_max
+        x_l[5 * k + 1] = -w_max
+        x_u[5 * k + 1] = w_max
+    x_l[0] = max(v_min, min(v_max, u_prev[0] - dv))
+    x_u[0] = min(v_max, max(v_min, u_prev[0] + dv))
+    return np.array([kp, ka, kg, row])
+
+
+def weights_vector(cfg: MpcConfig) -> np.ndarray:
+    return np.array(
+        [
+            cfg.dt,
+            cfg.q_goal,
+            cfg.q_terminal,
+            cfg.r_v,
+            cfg.r_omega,
+            cfg.r_dv,
+            cfg.r_domega,
+            cfg.social_weight,
+            cfg.sigma_coop,
+            cfg.sigma_noncoop,
+            cfg.gamma,
+            cfg.slack_penalty,
+            cfg.slack_quad,
+            1e-6,
+            cfg.heading_trust,
+            cfg.slack_decay,
+        ]
+    )
+
+
+def nnz_counts(h: int, n_slots: int) -> tuple[int, int, int, int]:
+    """(nnz P, nnz A, nnz G, rows of G) for horizon h and n_slots pedestrian slots."""
+    nnz_p = 2 * h + 2 * (h - 1) + 4 * h + h
+    nnz_a = 8 + 13 * (h - 1)  # fill_qp: 8 entries for step 0, 13 for every later step
+    nnz_g = 2 * (h - 1) + n_slots * (3 * h + 2 * (h - 1))
+    rows_g = (h - 1) + n_slots * h
+    return nnz_p, nnz_a, nnz_g, rows_g
+
+
+class PatternChangedError(RuntimeError):
+    """An update would change the sparsity pattern PIQP was set up with."""
+
+
+class _Csc:
+    """A CSC matrix whose pattern is fixed; new triplet values are permuted into .data."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape) -> None:
+        order = np.arange(1, rows.size + 1, dtype=float)
+        probe = sp.csc_matrix((order, (rows, cols)), shape=shape)
+        if probe.nnz != rows.size:
+            raise ValueError("duplicate entries in QP pattern")
+        probe.sort_indices()
+        self.perm = (probe.data - 1).astype(np.int64)
+        self.rows = rows.copy()
+        self.cols = cols.copy()
+        self.m = sp.csc_matrix(
+            (vals[self.perm], probe.indices.copy(), probe.indptr.copy()), shape=shape
+        )
+
+    def set(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> sp.csc_matrix:
+        if not (np.array_equal(rows, self.rows) and np.array_equal(cols, self.cols)):
+            raise PatternChangedError("QP sparsity pattern changed; rebuild the solver")
+        self.m.data[:] = vals[self.perm]
+        return self.m
+
+
+class PiqpQp:
+    """One PIQP sparse solver for one (h, n_slots) pattern, set up once, updated in place."""
+
+    def __init__(self, h: int, n_slots: int, cfg: MpcConfig) -> None:
+        self.h = h
+        self.n_slots = n_slots
+        nv = n_vars(h, n_slots)
+        nnz_p, nnz_a, nnz_g, rows_g = nnz_counts(h, n_slots)
+        self.counts = (nnz_p, nnz_a, nnz_g, rows_g)
+        self.nv = nv
+        self.p = (np.zeros(nnz_p, np.int64), np.zeros(nnz_p, np.int64), np.zeros(nnz_p))
+        self.a = (np.zeros(nnz_a, np.int64), np.zeros(nnz_a, np.int64), np.zeros(nnz_a))
+        self.g = (np.zeros(nnz_g, np.int64), np.zeros(nnz_g, np.int64), np.zeros(nnz_g))
+        self.c = np.zeros(nv)
+        self.b = np.zeros(3 * h)
+        self.h_l = np.zeros(rows_g)
+        self.h_u = np.zeros(rows_g)
+        self.x_l = np.zeros(nv)
+        self.x_u = np.zeros(nv)
+        self.shapes = ((nv, nv), (3 * h, nv), (rows_g, nv))
+        self.cfg = cfg
+        self.solver: piqp.SparseSolver | None = None
+        self._P: _Csc | None = None
+        self._A: _Csc | None = None
+        self._G: _Csc | None = None
+
+    def fill(self, *args) -> None:
+        counts = fill_qp(
+            self.h, self.n_slots, *args, *self.p, self.c, *self.a, self.b, *self.g,
+            self.h_l, self.h_u, self.x_l, self.x_u,
+        )  # fmt: skip
+        if tuple(counts) != self.counts:  # the kernel and nnz_counts() disagree: a bug, not input
+            raise AssertionError(f"QP fill wrote {tuple(counts)}, layout expects {self.counts}")
+
+    def solve(self) -> tuple[bool, np.ndarray, piqp.Status]:
+        """Solve the filled QP; (ok, z, status). Sets the solver up on first use."""
+        if self.solver is None:
+            self._P = _Csc(*self.p, self.shapes[0])
+            self._A = _Csc(*self.a, self.shapes[1])
+            self._G = _Csc(*self.g, self.shapes[2])
+            s = piqp.SparseSolver()
+            s.settings.eps_abs = self.cfg.eps_abs
+            s.settings.eps_rel = self.cfg.eps_rel
+            s.settings.max_iter = self.cfg.max_iter
+            s.settings.eps_duality_gap_abs = self.cfg.eps_gap
+            s.settings.eps_duality_gap_rel = self.cfg.eps_gap
+            s.settings.verbose = False
+            s.setup(
+                self._P.m, self.c, self._A.m, self.b, self._G.m,
+                self.h_l, self.h_u, self.x_l, self.x_u,
+            )  # fmt: skip
+            self.solver = s
+        else:
+            assert self._P is not None and self._A is not None and self._G is not None
+            self.solver.update(
+                P=self._P.set(*self.p), c=self.c, A=self._A.set(*self.a), b=self.b,
+                G=self._G.set(*self.g), h_l=self.h_l, h_u=self.h_u, x_l=self.x_l, x_u=self.x_u,
+            )  # fmt: skip
+        status = self.solver.solve()
+        z = np.asarray(self.solver.result.x)
+        ok = status == piqp.PIQP_SOLVED and bool(np.all(np.isfinite(z)))
+        return ok, z, status
