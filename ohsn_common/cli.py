@@ -98,6 +98,77 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(json.dumps(res, indent=2) if args.json else format_sweep(res))
     print(f"wrote {args.out}/sweep.json and sweep.png")
+    if args.ship:
+        from ohsn_common.bench.methods import FIXED_HORIZON_FILE
+
+        one = res["best_single_horizon"] | {
+            "seed": args.seed,
+            "episodes": args.episodes,
+            "command": res["meta"]["command"],
+        }
+        FIXED_HORIZON_FILE.write_text(json.dumps(one, indent=2) + "\n")
+        print(f"ours-fixed-h will use h = {one['horizon']} (wrote {FIXED_HORIZON_FILE})")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    command = (
+        " ".join(["ohsn", *sys.argv[1:]])
+        if sys.argv[0].endswith("ohsn")
+        else f"ohsn train {args.what}"
+    )
+    if args.what == "coop":
+        from ohsn_common.coop import model as coop_model
+        from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
+        from ohsn_common.coop.train import train
+
+        dcfg = CoopDataConfig()
+        if args.episodes:
+            dcfg = dataclasses.replace(dcfg, episodes_per_scenario=args.episodes)
+        tcfg = CoopTrainConfig(seed=args.seed)
+        if args.epochs:
+            tcfg = dataclasses.replace(tcfg, epochs=args.epochs)
+        out = args.out or coop_model.DEFAULT_WEIGHTS
+        info = train(dcfg, CoopModelConfig(), tcfg, out, command)
+        near = info["test"]["by_distance"]["near (< 1.5 m)"]
+        print(
+            f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; test near: "
+            f"balanced acc {near['balanced_accuracy']:.3f}, ROC-AUC {near['roc_auc']:.3f}"
+        )
+        return 0
+    if args.what == "horizon":
+        from ohsn_common.horizon.config import HorizonEnvConfig, HorizonTrainConfig
+        from ohsn_common.horizon.network import WEIGHTS
+        from ohsn_common.horizon.train import train as train_horizon
+
+        tcfg = HorizonTrainConfig(seed=args.seed)
+        if args.steps:
+            tcfg = dataclasses.replace(
+                tcfg, total_steps=args.steps, eval_every=min(tcfg.eval_every, args.steps)
+            )
+        out = args.out or WEIGHTS
+        info = train_horizon(HorizonEnvConfig(), tcfg, out, command)
+        b = info["best"]
+        print(
+            f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; best validation "
+            f"mean SR {b['sr_mean']:.3f} at step {b['steps']}"
+        )
+        return 0
+    raise OhsnError(f"unknown training target {args.what!r}")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from ohsn_common.coop.evaluate import eval_coop, format_eval
+
+    scen = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
+    res = eval_coop(args.seed, args.episodes, scen, args.weights, args.figure)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(format_eval(res))
+        print(f"reliability diagram: {res.get('figure')}")
     return 0
 
 
@@ -153,7 +224,29 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
     w.add_argument("--out", type=Path, default=Path("out/sweep"))
     w.add_argument("--json", action="store_true")
+    w.add_argument(
+        "--ship", action="store_true", help="record the best single horizon for ours-fixed-h"
+    )
     w.set_defaults(func=cmd_sweep_horizon)
+
+    t = sub.add_parser("train", help="train a model and write its weights + model card")
+    t.add_argument("what", choices=["coop", "horizon"])
+    t.add_argument("--steps", type=_positive_int, help="environment steps (horizon)")
+    t.add_argument("--episodes", type=_positive_int, help="episodes per scenario (data)")
+    t.add_argument("--epochs", type=_positive_int)
+    t.add_argument("--seed", type=int, default=0, help="training seed")
+    t.add_argument("--out", type=Path, help="weights path (default: the shipped weights)")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="evaluate a trained model on fresh episodes")
+    e.add_argument("what", choices=["coop"])
+    e.add_argument("--seed", type=int, default=2000, help="episode seed (not the training seed)")
+    e.add_argument("--episodes", type=_positive_int, default=100, help="per scenario")
+    e.add_argument("--scenarios", default="low,mid,high")
+    e.add_argument("--weights", type=Path)
+    e.add_argument("--figure", type=Path, default=Path("out/coop_reliability.png"))
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_eval)
     return p
 
 

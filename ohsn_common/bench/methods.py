@@ -6,8 +6,10 @@ names (`mpc-h<k>`, `mpc-h<k>-nocoop`) are parsed here too.
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Callable
+from pathlib import Path
 
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.errors import OhsnError
@@ -34,27 +36,69 @@ FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf}
 TABLE_I: list[str] = ["orca", "sf"]
 
 
+def _coop_source(kind: str):
+    from ohsn_common.mpc.policy import NoCoop, OracleCoop
+
+    if kind == "stage1":
+        from ohsn_common.coop.infer import StageICoop
+
+        return StageICoop()
+    return NoCoop() if kind == "none" else OracleCoop()
+
+
 def _mpc(m: re.Match[str]) -> Factory:
+    """mpc-h<k>: fixed horizon k; P(cooperative) from Stage I, none (-nocoop) or the truth (-oracle)."""
     h = int(m.group(1))
-    variant = m.group(2) or ""
+    coop = {"": "stage1", "-nocoop": "none", "-oracle": "oracle"}[m.group(2) or ""]
 
     def build(sc: Scenario) -> RobotPolicy:
         from ohsn_common.mpc.config import MpcConfig
-        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop, OracleCoop
+        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy
 
         cfg = MpcConfig(dt=sc.dt)
         if not 1 <= h <= cfg.h_max:
-            from ohsn_common.errors import OhsnError
-
             raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
-        coop = NoCoop() if variant == "-nocoop" else OracleCoop()
-        return MpcPolicy(sc, FixedHorizon(h), coop, cfg)
+        return MpcPolicy(sc, FixedHorizon(h), _coop_source(coop), cfg)
 
-    build.info = {  # type: ignore[attr-defined]
-        "horizon": h,
-        "coop_source": "none" if variant == "-nocoop" else "oracle",
-    }
+    build.info = {"horizon": h, "coop_source": coop}  # type: ignore[attr-defined]
     return build
+
+
+FIXED_HORIZON_FILE = Path(__file__).resolve().parents[1] / "weights" / "fixed_horizon.json"
+
+
+def best_fixed_horizon() -> int:
+    """The single fixed horizon of ablation (i), chosen by `ohsn sweep-horizon --ship`."""
+    try:
+        return int(json.loads(FIXED_HORIZON_FILE.read_text())["horizon"])
+    except (OSError, ValueError, KeyError) as exc:
+        raise OhsnError(
+            f"{FIXED_HORIZON_FILE}: no best fixed horizon ({exc}); run "
+            "`ohsn sweep-horizon --seed 100 --ship` to choose it on development seeds"
+        ) from None
+
+
+def _ours(horizon: str, coop: str) -> Factory:
+    def build(sc: Scenario) -> RobotPolicy:
+        from ohsn_common.mpc.config import MpcConfig
+        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy
+
+        if horizon == "learned":
+            from ohsn_common.horizon.infer import LearnedHorizon
+
+            source = LearnedHorizon(sc.robot)
+        else:
+            source = FixedHorizon(best_fixed_horizon())
+        return MpcPolicy(sc, source, _coop_source(coop), MpcConfig(dt=sc.dt))
+
+    build.info = {"horizon": horizon, "coop_source": coop}  # type: ignore[attr-defined]
+    return build
+
+
+FIXED["ours"] = _ours("learned", "stage1")
+FIXED["ours-fixed-h"] = _ours("best_fixed", "stage1")
+FIXED["ours-no-coop"] = _ours("learned", "none")
+TABLE_I.extend(["ours", "ours-fixed-h", "ours-no-coop"])
 
 
 _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] = [

@@ -1,17 +1,23 @@
-"""Run one episode of one policy in the world and keep its record (and, if asked, its trace)."""
+"""Run one episode of one policy in the world and keep its record (and, if asked, its trace).
+
+`EpisodeMeter` is the one place where per-step metrics accumulate; the
+in-process runner and the simulator service both use it, so an episode
+measured over Zenoh is measured exactly like one in `ohsn bench`.
+"""
 
 from __future__ import annotations
 
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ohsn_common.baselines.base import RobotPolicy, Truth
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode
-from ohsn_common.sim.world import World
+from ohsn_common.sim.world import StepInfo, World
 
 
 @dataclass
@@ -39,62 +45,82 @@ class Trace:
 
 def truth_of(world: World) -> Truth:
     crowd = world.crowd
-    return Truth({int(i): bool(c) for i, c in zip(crowd.ids, crowd.cooperative, strict=False)})
+    return Truth({int(i): bool(c) for i, c in zip(crowd.ids, crowd.cooperative)})
+
+
+class EpisodeMeter:
+    """Accumulates the metrics of DESIGN.md §3 step by step."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self.path = 0.0
+        self.intrusion = self.frozen = self.human_hits = self.fallbacks = 0
+        self.min_sep = math.inf
+        self.horizons: list[int] = []
+        self.solve_ms: list[float] = []
+        self.last: StepInfo | None = None
+        self._p0 = world.robot.position
+
+    def before_step(self) -> None:
+        self._p0 = self.world.robot.position
+
+    def after_step(self, info: StepInfo, stats: dict[str, Any], elapsed_ms: float) -> None:
+        w = self.world
+        mc = w.scenario.metrics
+        self.last = info
+        self.path += float(np.hypot(*(w.robot.position - self._p0)))
+        self.min_sep = min(self.min_sep, info.min_surface_dist)
+        self.human_hits += info.human_collisions
+        surf = w.surface_distances()
+        if surf.size and float(surf.min()) < mc.discomfort_dist:
+            self.intrusion += 1
+        far = float(np.hypot(*(w.robot.position - w.goal))) > mc.frozen_goal_dist
+        if abs(w.robot.v) < mc.frozen_speed and far:
+            self.frozen += 1
+        if "horizon" in stats:
+            self.horizons.append(int(stats["horizon"]))
+        self.solve_ms.append(float(stats.get("solve_ms", elapsed_ms)))
+        self.fallbacks += int(bool(stats.get("fallback", False)))
+
+    def record(self, method: str, episode: Episode) -> EpisodeRecord:
+        assert self.last is not None, "no step was taken"
+        w = self.world
+        return EpisodeRecord(
+            method=method,
+            scenario=w.scenario.name,
+            seed=episode.base_seed,
+            index=episode.index,
+            outcome=self.last.outcome,
+            time_s=w.t,
+            path_length_m=self.path,
+            steps=w.steps,
+            intrusion_steps=self.intrusion,
+            frozen_steps=self.frozen,
+            min_separation_m=self.min_sep if math.isfinite(self.min_sep) else 99.0,
+            human_collisions=self.human_hits,
+            horizons=self.horizons,
+            solve_ms=self.solve_ms,
+            fallbacks=self.fallbacks,
+        )
 
 
 def run_episode(
     policy: RobotPolicy, episode: Episode, method: str | None = None, trace: Trace | None = None
 ) -> EpisodeRecord:
     world = World(episode)
-    sc = episode.scenario
-    mc = sc.metrics
     policy.reset(truth_of(world) if policy.uses_truth else None)
-    path = 0.0
-    intrusion = frozen = human_hits = fallbacks = 0
-    min_sep = math.inf
-    horizons: list[int] = []
-    solve_ms: list[float] = []
+    meter = EpisodeMeter(world)
     if trace is not None:
         trace.add(world)
-    info = None
     while not world.done:
         obs = world.observe()
         t0 = time.perf_counter()
         cmd = policy.act(world.robot, world.goal, obs)
         elapsed = (time.perf_counter() - t0) * 1e3
         stats = policy.step_stats()
-        p0 = world.robot.position
+        meter.before_step()
         info = world.step(cmd)
-        path += float(np.hypot(*(world.robot.position - p0)))
-        min_sep = min(min_sep, info.min_surface_dist)
-        human_hits += info.human_collisions
-        surf = world.surface_distances()
-        if surf.size and float(surf.min()) < mc.discomfort_dist:
-            intrusion += 1
-        far = float(np.hypot(*(world.robot.position - world.goal))) > mc.frozen_goal_dist
-        if abs(world.robot.v) < mc.frozen_speed and far:
-            frozen += 1
-        if "horizon" in stats:
-            horizons.append(int(stats["horizon"]))
-        solve_ms.append(float(stats.get("solve_ms", elapsed)))
-        fallbacks += int(bool(stats.get("fallback", False)))
+        meter.after_step(info, stats, elapsed)
         if trace is not None:
             trace.add(world, stats.get("plan"), stats.get("horizon"))
-    assert info is not None
-    return EpisodeRecord(
-        method=method or policy.name,
-        scenario=sc.name,
-        seed=episode.base_seed,
-        index=episode.index,
-        outcome=info.outcome,
-        time_s=world.t,
-        path_length_m=path,
-        steps=world.steps,
-        intrusion_steps=intrusion,
-        frozen_steps=frozen,
-        min_separation_m=min_sep if math.isfinite(min_sep) else 99.0,
-        human_collisions=human_hits,
-        horizons=horizons,
-        solve_ms=solve_ms,
-        fallbacks=fallbacks,
-    )
+    return meter.record(method or policy.name, episode)

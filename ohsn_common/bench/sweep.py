@@ -39,7 +39,18 @@ def sweep_horizon(
         mine = [r for r in rows if r["scenario"] == sc.name]
         top = max(mine, key=lambda r: (r["sr"], -r["cr"]))
         best[sc.name] = top["horizon"]
-    result = {"meta": machine_info() | {"seed": seed}, "best_horizon": best, "results": rows}
+    by_h = {h: sum(r["sr"] for r in rows if r["horizon"] == h) / len(scenarios) for h in horizons}
+    overall = max(horizons, key=lambda h: (by_h[h], -h))
+    result = {
+        "meta": machine_info() | {"seed": seed},
+        "best_horizon": best,
+        "best_single_horizon": {
+            "horizon": overall,
+            "mean_sr": by_h[overall],
+            "variant": variant or "stage1",
+        },
+        "results": rows,
+    }
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(result, indent=2))
     plot_sweep(rows, scenarios, out / "sweep.png")
@@ -80,4 +91,8 @@ def format_sweep(result: dict[str, Any]) -> str:
             f"| {100 * r['cr']:.1f} | {100 * r['or']:.1f} | {ant} |"
         )
     best = ", ".join(f"{k}: h = {v}" for k, v in result["best_horizon"].items())
-    return "\n".join(lines) + f"\n\nbest fixed horizon by SR: {best}\n"
+    one = result["best_single_horizon"]
+    return "\n".join(lines) + (
+        f"\n\nbest fixed horizon by SR: {best}; best single horizon over all scenarios: "
+        f"h = {one['horizon']} (mean SR {100 * one['mean_sr']:.1f} %)\n"
+    )

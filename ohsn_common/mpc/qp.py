@@ -408,12 +408,14 @@ class PiqpQp:
                 self.h_l, self.h_u, self.x_l, self.x_u,
             )  # fmt: skip
             self.solver = s
-        else:
-            assert self._P is not None and self._A is not None and self._G is not None
-            self.solver.update(
-                P=self._P.set(*self.p), c=self.c, A=self._A.set(*self.a), b=self.b,
-                G=self._G.set(*self.g), h_l=self.h_l, h_u=self.h_u, x_l=self.x_l, x_u=self.x_u,
-            )  # fmt: skip
+        # Every solve goes through update(), the first one too: PIQP's setup path
+        # and update path differ in the last bits, and the same problem must give
+        # the same answer whether or not the solver has solved others before.
+        assert self._P is not None and self._A is not None and self._G is not None
+        self.solver.update(
+            P=self._P.set(*self.p), c=self.c, A=self._A.set(*self.a), b=self.b,
+            G=self._G.set(*self.g), h_l=self.h_l, h_u=self.h_u, x_l=self.x_l, x_u=self.x_u,
+        )  # fmt: skip
         status = self.solver.solve()
         z = np.asarray(self.solver.result.x)
         ok = status == piqp.PIQP_SOLVED and bool(np.all(np.isfinite(z)))

@@ -1,0 +1,163 @@
+"""The only library module that imports zenoh: sessions, publishing, an inbox, liveliness.
+
+Zenoh callbacks do nothing but append the raw payload to a bounded per-key
+queue (drop oldest) and wake the service's loop; decoding, validation and
+all real work happen in the loop. Every service counts what it rejects.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from ohsn_common import messages as m
+from ohsn_common import topics
+from ohsn_common.errors import ConfigError
+
+DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
+
+
+@dataclass(frozen=True)
+class Received:
+    key: str
+    payload: bytes
+    t_recv: float  # time.monotonic() at arrival
+
+
+def zenoh_config(
+    profile_or_path: str, connect: list[str] | None = None, listen: list[str] | None = None
+):
+    """A Zenoh config from deploy/zenoh/<profile>.json5 (or a path), endpoints overridable."""
+    path = Path(profile_or_path)
+    if not path.suffix:
+        path = DEPLOY_DIR / "zenoh" / f"{profile_or_path}.json5"
+    try:
+        conf = zenoh.Config.from_file(str(path))
+    except Exception as exc:  # zenoh reports parse and I/O errors alike
+        raise ConfigError(f"{path}: cannot load Zenoh config ({exc})") from None
+    if connect is not None:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    return conf
+
+
+class Inbox:
+    """Bounded per-key queues fed by Zenoh callbacks; one condition wakes the owner."""
+
+    def __init__(self, depth: int = 64) -> None:
+        self.depth = depth
+        self._queues: dict[str, deque[Received]] = {}
+        self._cv = threading.Condition()
+        self.dropped = 0
+
+    def put(self, key: str, payload: bytes) -> None:
+        with self._cv:
+            q = self._queues.get(key)
+            if q is None:
+                q = self._queues[key] = deque(maxlen=self.depth)
+            if len(q) == q.maxlen:
+                self.dropped += 1  # oldest goes: fresh data beats complete data
+            q.append(Received(key, payload, time.monotonic()))
+            self._cv.notify_all()
+
+    def wait(self, timeout: float) -> None:
+        with self._cv:
+            if not any(self._queues.values()):
+                self._cv.wait(timeout)
+
+    def pop_all(self) -> list[Received]:
+        """Everything queued, oldest first across keys."""
+        with self._cv:
+            items = [r for q in self._queues.values() for r in q]
+            for q in self._queues.values():
+                q.clear()
+        items.sort(key=lambda r: r.t_recv)
+        return items
+
+
+class Bus:
+    def __init__(self, name: str, robot_id: str, conf: Any) -> None:
+        self.name = name
+        self.robot_id = topics.check_robot_id(robot_id)
+        try:
+            self.session = zenoh.open(conf)
+        except Exception as exc:
+            raise ConfigError(f"cannot open Zenoh session ({exc})") from None
+        self._pubs: dict[str, Any] = {}
+        self._seq: dict[str, int] = {}
+        self._subs: list[Any] = []
+        self._token = self.session.liveliness().declare_token(topics.alive_key(robot_id, name))
+
+    # -- publishing -----------------------------------------------------------
+    def publish(
+        self,
+        topic: topics.Topic | str,
+        schema: m.Schema,
+        body: dict[str, Any],
+        key: str | None = None,
+    ) -> int:
+        """Encode, validate and put; returns the header.seq used."""
+        k = key or topics.key(self.robot_id, topic)
+        seq = self._seq.get(k, 0)
+        self._seq[k] = seq + 1
+        self.put_raw(k, m.encode(schema, body, seq, time.time_ns(), self.name))
+        return seq
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA_HIGH,
+            )
+        pub.put(payload)
+
+    def heartbeat(self, state: str, counters: dict[str, int]) -> None:
+        self.publish(
+            f"health/{self.name}",
+            m.HEARTBEAT,
+            {"service": self.name, "state": state, "counters": counters},
+        )
+
+    # -- subscribing ------------------------------------------------------------
+    def subscribe(self, key_exprs: Iterable[str], inbox: Inbox) -> None:
+        def on_sample(sample: zenoh.Sample, _inbox: Inbox = inbox) -> None:
+            _inbox.put(str(sample.key_expr), sample.payload.to_bytes())
+
+        for k in key_exprs:
+            self._subs.append(self.session.declare_subscriber(k, on_sample))
+
+    def watch_alive(self, services: Iterable[str], on_change) -> None:
+        """on_change(service, alive: bool) from Zenoh's thread; keep it trivial."""
+        wanted = set(services)
+        prefix = topics.alive_key(self.robot_id, "")
+
+        def on_token(sample: zenoh.Sample) -> None:
+            svc = str(sample.key_expr)[len(prefix) :]
+            if svc in wanted:
+                on_change(svc, sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(
+                topics.alive_key(self.robot_id, "*"), on_token, history=True
+            )
+        )
+
+    def close(self) -> None:
+        try:
+            self._token.undeclare()
+            for s in self._subs:
+                s.undeclare()
+            self.session.close()
+        except Exception:  # closing a session whose router is gone must not raise at exit
+            pass

@@ -1,0 +1,1 @@
+"""Stage I: the spatio-temporal Transformer that infers who is cooperative."""

@@ -1,0 +1,87 @@
+"""`ohsn eval coop`: Stage I on freshly simulated episodes of a seed training never used."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from ohsn_common.coop import model as coop_model
+from ohsn_common.coop.config import CoopDataConfig
+from ohsn_common.coop.dataset import generate
+from ohsn_common.coop.train import evaluate, predict
+from ohsn_common.errors import OhsnError
+
+
+def eval_coop(
+    seed: int,
+    episodes: int,
+    scenarios: tuple[str, ...],
+    weights: Path | None,
+    figure: Path | None,
+    workers: int = 2,
+) -> dict[str, Any]:
+    net = coop_model.load(weights)
+    if seed == CoopDataConfig().seed:
+        raise OhsnError(f"seed {seed} is the training data seed; evaluate on a fresh one")
+    dcfg = dataclasses.replace(
+        CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=scenarios
+    )
+    scenes = generate(dcfg, net.cfg, workers, label="fresh episodes")
+    res = evaluate(scenes, predict(net, scenes), scenarios)
+    res["seed"] = seed
+    res["episodes_per_scenario"] = episodes
+    if figure is not None:
+        reliability_figure(res, figure)
+        res["figure"] = str(figure)
+    return res
+
+
+def reliability_figure(res: dict[str, Any], path: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+    for name, m in [("all", res["overall"]), *res["by_distance"].items()]:
+        tab = m["reliability"]
+        axes[0].plot(
+            [t["mean_p"] for t in tab],
+            [t["frac_coop"] for t in tab],
+            "o-",
+            label=f"{name} (ECE {m['ece']:.3f})",
+        )
+    axes[0].plot([0, 1], [0, 1], "k--", lw=1)
+    axes[0].set_xlabel("predicted P(cooperative)")
+    axes[0].set_ylabel("observed share cooperative")
+    axes[0].set_title("reliability")
+    axes[0].legend(fontsize=7)
+    tab = res["overall"]["reliability"]
+    axes[1].bar([(t["lo"] + t["hi"]) / 2 for t in tab], [t["n"] for t in tab], width=0.09)
+    axes[1].set_xlabel("predicted P(cooperative)")
+    axes[1].set_ylabel("person-windows")
+    axes[1].set_yscale("log")
+    axes[1].set_title(f"fresh episodes, seed {res['seed']}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def format_eval(res: dict[str, Any]) -> str:
+    def f(x):
+        return "—" if x is None else f"{x:.3f}"
+
+    lines = ["| subset | n | coop share | acc | bal. acc | ROC-AUC | F1 | ECE | confusion tp/fp/tn/fn |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [("all", res["overall"]), *res["by_distance"].items()]
+    for name, sc in res["by_scenario"].items():
+        rows += [(f"{name}: all", sc["all"]), (f"{name}: near < 1.5 m", sc["near"])]
+    for name, m in rows:
+        c = m["confusion"]
+        lines.append(
+            f"| {name} | {m['n']} | {f(m['coop_share'])} | {f(m['accuracy'])} | {f(m['balanced_accuracy'])} "
+            f"| {f(m['roc_auc'])} | {f(m['f1'])} | {f(m['ece'])} | {c['tp']}/{c['fp']}/{c['tn']}/{c['fn']} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,91 @@
+"""The spatio-temporal graph observation of eqs 5–6, as fixed-size arrays.
+
+Robot node (eq 5) in its own frame: speed, turn rate, goal offset and
+distance, goal bearing, v_ref, radius, and the horizon chosen last step.
+Pedestrian nodes (eq 6): Δp, Δv, c for the nearest N visible people (spatial
+edges: visibility), each carrying the same person's previous frame (temporal
+edges), all in the robot's current frame. Pure: the env and the horizon
+inference core build observations with this one class.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ohsn_common.horizon.config import GraphConfig
+from ohsn_common.sim.config import RobotConfig
+from ohsn_common.state import Observation, RobotState
+
+ROBOT_FEATURES = 10
+PED_FRAME_FEATURES = 5  # dx, dy, dvx, dvy, c
+
+
+def ped_features(cfg: GraphConfig) -> int:
+    return PED_FRAME_FEATURES * cfg.frames + (cfg.frames - 1)  # + "seen in that frame" flags
+
+
+class GraphObservation:
+    def __init__(self, cfg: GraphConfig, robot_cfg: RobotConfig, h_max: int) -> None:
+        self.cfg = cfg
+        self.rc = robot_cfg
+        self.h_max = h_max
+        self.reset()
+
+    def reset(self) -> None:
+        self._past: list[dict[int, tuple[np.ndarray, np.ndarray, float]]] = []
+        self.prev_h = 0
+
+    def build(
+        self, robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        cfg = self.cfg
+        c, s = math.cos(-robot.theta), math.sin(-robot.theta)
+        rot = np.array([[c, -s], [s, c]])
+        g = (goal - robot.position) @ rot.T
+        dist = float(np.hypot(*g))
+        robot_node = np.array(
+            [
+                robot.v / self.rc.v_max,
+                robot.omega / self.rc.omega_max,
+                g[0] / cfg.goal_scale,
+                g[1] / cfg.goal_scale,
+                min(dist / cfg.goal_scale, 2.0),
+                g[0] / max(dist, 1e-6),
+                g[1] / max(dist, 1e-6),
+                self.rc.v_max,
+                self.rc.radius,
+                self.prev_h / self.h_max,
+            ],
+            dtype=np.float32,
+        )
+        n_max = cfg.max_peds
+        peds = np.zeros((n_max, ped_features(cfg)), np.float32)
+        mask = np.zeros(n_max, np.float32)
+        now = {int(i): (p, v, float(pc)) for i, p, v, pc in zip(obs.ids, obs.pos, obs.vel, p_coop)}
+        if len(obs):
+            order = np.argsort(np.hypot(*(obs.pos - robot.position).T), kind="stable")[:n_max]
+            rv = robot.velocity
+            for slot, j in enumerate(order):
+                pid = int(obs.ids[j])
+                frames = [now, *self._past[::-1]]
+                for f in range(cfg.frames):
+                    rec = frames[f].get(pid) if f < len(frames) else None
+                    if rec is None:
+                        continue
+                    p, v, pc = rec
+                    base = PED_FRAME_FEATURES * f
+                    peds[slot, base : base + 2] = ((p - robot.position) @ rot.T) / cfg.pos_scale
+                    peds[slot, base + 2 : base + 4] = (v - rv) @ rot.T
+                    peds[slot, base + 4] = pc
+                    if f > 0:
+                        peds[slot, PED_FRAME_FEATURES * cfg.frames + f - 1] = 1.0
+                mask[slot] = 1.0
+        self._past.append(now)
+        if len(self._past) > cfg.frames - 1:
+            self._past.pop(0)
+        return {"robot": robot_node, "peds": peds, "mask": mask}
+
+    def record_horizon(self, h: int) -> None:
+        self.prev_h = int(h)

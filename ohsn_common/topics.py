@@ -1,0 +1,69 @@
+"""Every Zenoh key of OHSN, once: `ohsn/<robot_id>/<topic>`."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from ohsn_common import messages as m
+
+ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+@dataclass(frozen=True)
+class Topic:
+    topic: str
+    schema: m.Schema
+    publisher: str
+    doc: str
+
+
+TRACKS = Topic(
+    "perception/tracks", m.TRACKS, "perception", "tracked people, once per perception cycle"
+)
+ODOM = Topic("state/odom", m.ODOMETRY, "perception", "robot odometry, with every Tracks message")
+GOAL = Topic("goal", m.GOAL, "perception / operator", "navigation goal (re-sent every cycle)")
+COOP = Topic("coop/probs", m.COOP_PROBS, "coop_inference", "Stage I output for a Tracks message")
+HORIZON = Topic("horizon/h", m.HORIZON, "horizon_policy", "Stage II output for a Tracks message")
+CMD_VEL = Topic("control/cmd_vel", m.VELOCITY_CMD, "mpc", "the command the base must execute")
+PLAN = Topic("mpc/plan", m.MPC_PLAN, "mpc", "the MPC's plan, solver report and mode")
+TRUTH = Topic("sim/truth", m.SIM_TRUTH, "perception (sim)", "hidden simulator state")
+EPISODE = Topic("sim/episode", m.EPISODE, "perception (sim)", "episode start / end / done")
+HEALTH = Topic("health/*", m.HEARTBEAT, "every service", "heartbeat of service `*`, 2 Hz")
+
+TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, HEALTH)
+BY_TOPIC = {t.topic: t for t in TOPICS}
+
+
+def check_robot_id(robot_id: str) -> str:
+    if not ROBOT_ID.match(robot_id):
+        raise ValueError(f"robot id {robot_id!r} must match [A-Za-z0-9_-]{{1,32}}")
+    return robot_id
+
+
+def key(robot_id: str, topic: Topic | str) -> str:
+    name = topic.topic if isinstance(topic, Topic) else topic
+    return f"ohsn/{check_robot_id(robot_id)}/{name}"
+
+
+def health_key(robot_id: str, service: str) -> str:
+    return key(robot_id, f"health/{service}")
+
+
+def alive_key(robot_id: str, service: str) -> str:
+    return key(robot_id, f"alive/{service}")
+
+
+def all_keys(robot_id: str) -> str:
+    return f"ohsn/{check_robot_id(robot_id)}/**"
+
+
+def topic_of(robot_id: str, key_expr: str) -> Topic | None:
+    """The Topic a concrete key belongs to (health/<service> maps to HEALTH)."""
+    prefix = f"ohsn/{robot_id}/"
+    if not key_expr.startswith(prefix):
+        return None
+    rest = key_expr[len(prefix) :]
+    if rest.startswith("health/"):
+        return HEALTH
+    return BY_TOPIC.get(rest)

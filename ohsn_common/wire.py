@@ -1,0 +1,51 @@
+"""Conversions between the plain state values and message bodies (one place for each)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ohsn_common.messages import Message
+from ohsn_common.state import Command, Observation, RobotState
+
+
+def tracks_body(obs: Observation) -> dict:
+    return {"t": obs.t, "ids": obs.ids.astype(np.int64), "pos": obs.pos, "vel": obs.vel}
+
+
+def observation_of(msg: Message) -> Observation:
+    return Observation(msg["t"], msg["ids"], msg["pos"], msg["vel"])
+
+
+def odom_body(robot: RobotState, t: float) -> dict:
+    return {
+        "t": t,
+        "x": robot.x,
+        "y": robot.y,
+        "theta": robot.theta,
+        "v": robot.v,
+        "omega": robot.omega,
+    }
+
+
+def robot_of(msg: Message) -> RobotState:
+    return RobotState(msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"])
+
+
+def goal_body(goal: np.ndarray) -> dict:
+    return {"x": float(goal[0]), "y": float(goal[1])}
+
+
+def goal_of(msg: Message) -> np.ndarray:
+    return np.array([msg["x"], msg["y"]])
+
+
+def coop_for(obs: Observation, coop: Message | None) -> np.ndarray:
+    """P(cooperative) per track of `obs` from a CoopProbs message; unknown ids get 0 (conservative)."""
+    if coop is None or len(obs) == 0:
+        return np.zeros(len(obs))
+    table = dict(zip(coop["ids"].tolist(), coop["p"].tolist()))
+    return np.array([table.get(int(i), 0.0) for i in obs.ids], dtype=float)
+
+
+def cmd_of(msg: Message) -> Command:
+    return Command(msg["v"], msg["omega"])

@@ -1,0 +1,117 @@
+"""The onboard MPC service: tracks + odometry + goal + coop + horizon -> cmd_vel + plan."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from ohsn_common import messages as m
+from ohsn_common import topics as tp
+from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.controller import MpcController
+from ohsn_common.sim.config import RobotConfig
+from services.common import Runtime, add_common_args, run_main
+from services.mpc.core import FallbackConfig, MpcNode, Stamped
+
+NAME = "mpc"
+
+
+def main(args: argparse.Namespace) -> int:
+    rt = Runtime(NAME, args)
+    rid = args.robot_id
+    mpc_cfg = MpcConfig()
+    node = MpcNode(
+        MpcController(RobotConfig(), args.human_radius, mpc_cfg),
+        mpc_cfg.h_default,
+        FallbackConfig(),
+    )
+    keys = {tp.key(rid, t): t for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON)}
+    rt.bus.subscribe(keys, rt.inbox)
+
+    def on_alive(service: str, alive: bool) -> None:
+        node.alive[service] = alive  # a dict store: safe from Zenoh's thread
+
+    rt.bus.watch_alive(node.alive.keys(), on_alive)
+    latest: dict[str, Stamped] = {}
+    pending: list[Stamped] = []  # tracks not yet answered, oldest first
+    coop_by_seq: dict[int, Stamped] = {}
+    horizon_by_seq: dict[int, Stamped] = {}
+    last_stop = 0.0
+    last_mode = ""
+    rt.state = "running"
+    rt.log.info("ready (%s)", "lockstep" if args.lockstep else "realtime")
+    while not rt.stop.is_set():
+        rt.inbox.wait(0.02)
+        now = time.monotonic()
+        for r in rt.inbox.pop_all():
+            topic = keys.get(r.key)
+            if topic is None:
+                continue
+            msg = rt.decode(r, topic.schema)
+            if msg is None:
+                continue
+            s = Stamped(msg, r.t_recv)
+            latest[topic.topic] = s
+            if topic is tp.TRACKS:
+                pending.append(s)
+            elif topic is tp.COOP:
+                coop_by_seq[msg["tracks_seq"]] = s
+            elif topic is tp.HORIZON:
+                horizon_by_seq[msg["tracks_seq"]] = s
+        if not args.lockstep and len(pending) > 1:
+            rt.counters["tracks_skipped"] += len(pending) - 1
+            pending = pending[-1:]  # realtime: only the freshest tracks matter
+        while pending:
+            tr = pending[0]
+            seq = tr.msg.header.seq
+            odom = latest.get(tp.ODOM.topic)
+            if args.lockstep:
+                ready = seq in coop_by_seq and seq in horizon_by_seq and odom is not None
+                if not ready and now - tr.t_recv < node.cfg.lockstep_wait_s:
+                    break  # wait for the stage outputs answering this very Tracks message
+                coop, hor = coop_by_seq.get(seq), horizon_by_seq.get(seq)
+            else:
+                coop, hor = latest.get(tp.COOP.topic), latest.get(tp.HORIZON.topic)
+            pending.pop(0)
+            if odom is None:
+                continue
+            goal = latest.get(tp.GOAL.topic)
+            d = node.decide(
+                tr.msg, odom.msg, goal.msg if goal else None, coop, hor, now, args.lockstep
+            )
+            rt.bus.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd)
+            rt.bus.publish(tp.PLAN, m.MPC_PLAN, d.plan)
+            rt.counters["commands"] += 1
+            if d.cmd["mode"] != last_mode:
+                rt.log.info("mode %s -> %s", last_mode or "-", d.cmd["mode"])
+                last_mode = d.cmd["mode"]
+            for table in (coop_by_seq, horizon_by_seq):
+                for k in [k for k in table if k <= seq]:
+                    del table[k]
+        if (
+            node.inputs_stale(latest.get(tp.TRACKS.topic), latest.get(tp.ODOM.topic), now)
+            and latest
+        ) and now - last_stop >= node.cfg.period_s:  # keep commanding zero while blind
+            last_stop = now
+            tr = latest.get(tp.TRACKS.topic)
+            d = node.stop(tr.msg["t"] if tr else 0.0, tr.msg.header.seq if tr else -1)
+            rt.bus.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd)
+            rt.bus.publish(tp.PLAN, m.MPC_PLAN, d.plan)
+            if last_mode != "stopped":
+                rt.log.warning("tracks or odometry stale: stopping the robot")
+                last_mode = "stopped"
+        rt.state = "running" if last_mode in ("", "nominal") else "degraded"
+        rt.beat(now)
+    rt.close()
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = add_common_args(argparse.ArgumentParser(prog="python -m services.mpc", description=__doc__))
+    p.add_argument("--lockstep", action="store_true", help="pair inputs by Tracks seq (simulation)")
+    p.add_argument("--human-radius", type=float, default=0.3)
+    return p
+
+
+if __name__ == "__main__":
+    run_main(NAME, parser(), main)
