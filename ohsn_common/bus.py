@@ -30,6 +30,7 @@ class Received:
     key: str
     payload: bytes
     t_recv: float  # time.monotonic() at arrival
+    wall_ns: int  # time.time_ns() at arrival
 
 
 def zenoh_config(
@@ -66,7 +67,7 @@ class Inbox:
                 q = self._queues[key] = deque(maxlen=self.depth)
             if len(q) == q.maxlen:
                 self.dropped += 1  # oldest goes: fresh data beats complete data
-            q.append(Received(key, payload, time.monotonic()))
+            q.append(Received(key, payload, time.monotonic(), time.time_ns()))
             self._cv.notify_all()
 
     def wait(self, timeout: float) -> None:
@@ -95,7 +96,14 @@ class Bus:
         self._pubs: dict[str, Any] = {}
         self._seq: dict[str, int] = {}
         self._subs: list[Any] = []
-        self._token = self.session.liveliness().declare_token(topics.alive_key(robot_id, name))
+        self._token: Any = None
+
+    def announce(self) -> None:
+        """Declare this service alive; call it once its subscriptions are in place."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                topics.alive_key(self.robot_id, self.name)
+            )
 
     # -- publishing -----------------------------------------------------------
     def publish(
@@ -155,7 +163,8 @@ class Bus:
 
     def close(self) -> None:
         try:
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
             for s in self._subs:
                 s.undeclare()
             self.session.close()

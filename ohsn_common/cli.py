@@ -172,6 +172,41 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_up(args: argparse.Namespace) -> int:
+    from services.launcher import up
+
+    opts = {
+        "robot_id": args.robot_id, "port": args.port, "connect": args.connect, "clock": args.clock,
+        "episodes": args.episodes, "forever": args.forever, "scenario": args.scenario, "seed": args.seed,
+        "first": args.first, "fixed_horizon": args.fixed_horizon,
+    }  # fmt: skip
+    return up(args.profile, opts)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import threading
+
+    from ohsn_common.bus import Bus, zenoh_config
+    from ohsn_common.recording import read_raw, replay
+
+    topics = args.topics.split(",") if args.topics else None
+    n_rows = len(read_raw(args.file, topics))  # a bad file fails here, with its reason
+    conf = zenoh_config(args.zenoh, [args.connect] if args.connect else None)
+    bus = Bus("replay", args.robot_id, conf)
+    stop = threading.Event()
+    try:
+        print(
+            f"replaying {n_rows} messages from {args.file} at {args.speed}x onto ohsn/{args.robot_id}/..."
+        )
+        n = replay(args.file, bus, args.robot_id, topics, args.speed, stop)
+    except KeyboardInterrupt:
+        n = -1
+    finally:
+        bus.close()
+    print(f"replayed {n if n >= 0 else 'part of the'} messages")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ohsn", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -247,6 +282,31 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--figure", type=Path, default=Path("out/coop_reliability.png"))
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_eval)
+
+    u = sub.add_parser(
+        "up", help="start a deploy profile's services (local: the whole stack + simulator)"
+    )
+    u.add_argument("profile", help="local | robot | workstation | path/to/profile.toml")
+    u.add_argument("--robot-id", default="robot1")
+    u.add_argument("--port", type=int, default=7447, help="the local router's port")
+    u.add_argument("--connect", help="Zenoh endpoint of a remote router (workstation -> robot)")
+    u.add_argument("--clock", choices=["lockstep", "realtime"], help="override the profile's clock")
+    u.add_argument("--episodes", type=_positive_int, default=3)
+    u.add_argument("--forever", action="store_true", help="keep serving episodes until Ctrl-C")
+    u.add_argument("--scenario")
+    u.add_argument("--seed", type=int)
+    u.add_argument("--first", type=int, help="index of the first episode")
+    u.add_argument("--fixed-horizon", type=int, help="run the horizon service with a fixed horizon")
+    u.set_defaults(func=cmd_up)
+
+    rp = sub.add_parser("replay", help="republish a recording's payloads onto Zenoh")
+    rp.add_argument("file", type=Path)
+    rp.add_argument("--speed", type=float, default=1.0)
+    rp.add_argument("--topics", help="comma list, e.g. perception/tracks,state/odom (default: all)")
+    rp.add_argument("--robot-id", default="robot1")
+    rp.add_argument("--zenoh", default="local")
+    rp.add_argument("--connect", help="Zenoh endpoint (default: the local router)")
+    rp.set_defaults(func=cmd_replay)
     return p
 
 

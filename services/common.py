@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
 import time
+import traceback
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -90,8 +92,15 @@ def run_main(
     try:
         code = main(args)
     except OhsnError as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+        os._exit(2)
     except KeyboardInterrupt:
         code = 0
-    sys.exit(int(code or 0))
+    except Exception:
+        # A bug, not a user mistake: say where, then really exit (Zenoh's threads would keep a
+        # dead service's process alive) so that the supervisor restarts it.
+        traceback.print_exc()
+        sys.stderr.flush()
+        os._exit(1)
+    sys.stdout.flush()
+    os._exit(int(code or 0))

@@ -47,7 +47,7 @@ class HorizonEnvConfig:
 class HorizonTrainConfig:
     """`ohsn train horizon`: PPO (stable-baselines3) over vectorised environments."""
 
-    total_steps: int = 600_000
+    total_steps: int = 1_200_000
     n_envs: int = 4  # subprocess environments (each with its own Stage I + MPC)
     n_steps: int = 256  # rollout length per environment
     batch_size: int = 256

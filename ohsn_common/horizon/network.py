@@ -79,13 +79,14 @@ class HorizonPolicyNet(nn.Module):
             last = width
         self.pi = nn.Sequential(*layers)
         self.action = nn.Linear(last, h_max)
+        # Plain ints: torch's weights_only loader refuses numpy scalars (gym's Discrete.n is one).
         self.meta = {
-            "robot_dim": robot_dim,
-            "ped_dim": ped_dim,
-            "h_max": h_max,
-            "d": d,
-            "heads": heads,
-            "pi": pi,
+            "robot_dim": int(robot_dim),
+            "ped_dim": int(ped_dim),
+            "h_max": int(h_max),
+            "d": int(d),
+            "heads": int(heads),
+            "pi": [int(w) for w in pi],
         }
 
     def forward(self, robot, peds, mask) -> torch.Tensor:

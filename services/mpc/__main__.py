@@ -37,8 +37,10 @@ def main(args: argparse.Namespace) -> int:
     coop_by_seq: dict[int, Stamped] = {}
     horizon_by_seq: dict[int, Stamped] = {}
     last_stop = 0.0
+    last_t = -1.0
     last_mode = ""
     rt.state = "running"
+    rt.bus.announce()
     rt.log.info("ready (%s)", "lockstep" if args.lockstep else "realtime")
     while not rt.stop.is_set():
         rt.inbox.wait(0.02)
@@ -75,6 +77,11 @@ def main(args: argparse.Namespace) -> int:
             pending.pop(0)
             if odom is None:
                 continue
+            if (
+                tr.msg["t"] < last_t
+            ):  # time ran backwards: a new episode, no plan to warm-start from
+                node.mpc.reset()
+            last_t = tr.msg["t"]
             goal = latest.get(tp.GOAL.topic)
             d = node.decide(
                 tr.msg, odom.msg, goal.msg if goal else None, coop, hor, now, args.lockstep

@@ -1,0 +1,248 @@
+"""`ohsn up PROFILE`: start a deploy profile's services, supervise them, stop them together.
+
+A profile (deploy/profiles/<name>.toml) lists the services a host runs.
+Each service is a process; one that dies is restarted with back-off (a clear
+log line per event); one that exits with a user error (code 2) stops the
+profile with its message. When the profile's `main` service finishes by
+itself (the simulator's episodes are done), everything is stopped and the
+episode metrics and the recording's path are printed. Ctrl-C stops it all.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ohsn_common.bus import DEPLOY_DIR
+from ohsn_common.dataconf import load_toml
+from ohsn_common.errors import ConfigError, OhsnError
+
+SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
+LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
+STOP_GRACE_S = 3.0
+BACKOFF_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
+
+
+@dataclass
+class ServiceSpec:
+    name: str
+    args: list[str]
+    main: bool = False
+
+
+@dataclass
+class Profile:
+    name: str
+    zenoh: str
+    clock: str
+    services: list[ServiceSpec]
+
+
+def load_profile(spec: str) -> Profile:
+    path = Path(spec)
+    if path.suffix != ".toml":
+        path = DEPLOY_DIR / "profiles" / f"{spec}.toml"
+    if not path.exists():
+        known = sorted(p.stem for p in (DEPLOY_DIR / "profiles").glob("*.toml"))
+        raise ConfigError(
+            f"no deploy profile {spec!r} (known: {', '.join(known)}; or a path to a .toml)"
+        )
+    data = load_toml(path)
+    unknown = set(data) - {"zenoh", "clock", "service"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown field {sorted(unknown)[0]!r}")
+    services = []
+    for i, s in enumerate(data.get("service", [])):
+        if not isinstance(s, dict) or s.get("name") not in SERVICES:
+            raise ConfigError(f"{path}: service[{i}].name must be one of {', '.join(SERVICES)}")
+        args = s.get("args", [])
+        if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+            raise ConfigError(f"{path}: service[{i}].args must be a list of strings")
+        services.append(ServiceSpec(s["name"], list(args), bool(s.get("main", False))))
+    clock = data.get("clock", "realtime")
+    if clock not in ("lockstep", "realtime"):
+        raise ConfigError(f"{path}: clock must be lockstep or realtime")
+    return Profile(path.stem, str(data.get("zenoh", "local")), clock, services)
+
+
+@dataclass
+class Proc:
+    spec: ServiceSpec
+    cmd: list[str]
+    log_path: Path
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    started: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def start(self) -> None:
+        with open(self.log_path, "ab") as fh:  # the child keeps its own copy of the descriptor
+            self.popen = subprocess.Popen(
+                self.cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        self.started = time.monotonic()
+
+    def alive(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+
+def wait_port(host: str, port: int, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def say(text: str) -> None:
+    print(f"[ohsn up] {text}", flush=True)
+
+
+def build_commands(profile: Profile, opts: dict[str, Any], run_dir: Path) -> list[Proc]:
+    port = opts["port"]
+    procs = []
+    for spec in profile.services:
+        cmd = [sys.executable, "-m", f"services.{spec.name}", "--robot-id", opts["robot_id"]]
+        if spec.name == "router":
+            cmd += ["--zenoh", "router", *spec.args]
+            if "--listen" not in spec.args:
+                cmd += ["--listen", f"tcp/127.0.0.1:{port}"]
+        else:
+            cmd += ["--zenoh", profile.zenoh]
+            cmd += ["--connect", opts["connect"] or f"tcp/127.0.0.1:{port}"]
+            cmd += spec.args
+        if spec.name in LOCKSTEP_AWARE and opts["clock"] == "lockstep":
+            cmd.append("--lockstep")
+        if spec.name == "horizon_policy" and opts.get("fixed_horizon"):
+            cmd += ["--fixed", str(opts["fixed_horizon"])]
+        if spec.name == "perception":
+            cmd += ["--clock", opts["clock"], "--results", str(run_dir / "results.json")]
+            stages = [x.name for x in profile.services if x.name in LOCKSTEP_AWARE]
+            if stages:
+                cmd += ["--wait-for", ",".join(stages)]
+            for flag in ("scenario", "seed", "episodes", "first"):
+                if opts.get(flag) is not None:
+                    cmd += [f"--{flag}", str(opts[flag])]
+            if opts.get("forever"):
+                cmd.append("--forever")
+        if spec.name == "recorder":
+            cmd += ["--out", str(opts["recording"])]
+        procs.append(Proc(spec, cmd, run_dir / f"{spec.name}.log"))
+    return procs
+
+
+def stop_all(procs: list[Proc]) -> None:
+    for p in procs:
+        if p.alive():
+            p.popen.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for p in procs:
+        if p.popen is None:
+            continue
+        try:
+            p.popen.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            say(f"{p.spec.name} did not stop within {STOP_GRACE_S:.0f} s: killed")
+            p.popen.kill()
+            p.popen.wait()
+
+
+def up(profile_spec: str, opts: dict[str, Any]) -> int:
+    profile = load_profile(profile_spec)
+    opts.setdefault("clock", profile.clock)
+    opts["clock"] = opts["clock"] or profile.clock
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run = f"{stamp}-{profile.name}-{opts['robot_id']}"
+    run_dir = Path("runs") / "up" / run
+    run_dir.mkdir(parents=True, exist_ok=True)
+    opts["recording"] = Path("recordings") / f"{run}.rrd"
+    procs = build_commands(profile, opts, run_dir)
+    main = next((p for p in procs if p.spec.main), None)
+    interrupted = False
+
+    def on_sigint(*_):
+        nonlocal interrupted
+        interrupted = True
+
+    old = signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGTERM, on_sigint)
+    say(
+        f"profile {profile.name} ({opts['clock']} clock), robot {opts['robot_id']}; logs in {run_dir}/"
+    )
+    try:
+        for p in procs:
+            p.start()
+            say(f"started {p.spec.name} (pid {p.popen.pid})")
+            if p.spec.name == "router" and not wait_port("127.0.0.1", opts["port"], 10.0):
+                raise OhsnError(f"router did not open port {opts['port']} (see {p.log_path})")
+        code = supervise(procs, main, lambda: interrupted)
+    finally:
+        stop_all(procs)
+        signal.signal(signal.SIGINT, old)
+    say("all services stopped")
+    report(run_dir, opts)
+    return code
+
+
+def supervise(procs: list[Proc], main: Proc | None, interrupted) -> int:
+    while not interrupted():
+        time.sleep(0.1)
+        now = time.monotonic()
+        for p in procs:
+            if p.alive():
+                if now - p.started > 60:
+                    p.restarts = 0  # a minute up: forgive earlier crashes
+                continue
+            if p.popen is not None and p.next_start == 0.0:
+                code = p.popen.returncode
+                if p is main and code == 0:
+                    say(f"{p.spec.name} finished")
+                    return 0
+                if code == 2:
+                    tail = (
+                        p.log_path.read_text(errors="replace").strip().splitlines()[-1:]
+                        if p.log_path.exists()
+                        else []
+                    )
+                    say(f"{p.spec.name} refused to start: {tail[0] if tail else 'see its log'}")
+                    return 2
+                delay = BACKOFF_S[min(p.restarts, len(BACKOFF_S) - 1)]
+                say(
+                    f"{p.spec.name} exited with code {code}; restarting in {delay:.0f} s (see {p.log_path})"
+                )
+                p.next_start = now + delay
+            elif p.next_start and now >= p.next_start:
+                p.restarts += 1
+                p.next_start = 0.0
+                p.start()
+                say(f"restarted {p.spec.name} (pid {p.popen.pid}, restart #{p.restarts})")
+    say("interrupted")
+    return 130
+
+
+def report(run_dir: Path, opts: dict[str, Any]) -> None:
+    results = run_dir / "results.json"
+    if results.exists():
+        from ohsn_common.sim.metrics import markdown_table
+
+        res = json.loads(results.read_text())
+        print(markdown_table([res["summary"]]))
+        lat = res.get("latency", {})
+        if lat.get("answered"):
+            say(f"tracks -> cmd_vel: p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, "
+                f"max {lat['max_ms']:.2f} ms, loss {100 * lat['loss']:.2f} % ({opts['clock']} clock)")  # fmt: skip
+        say(f"metrics: {results}")
+    rec = opts.get("recording")
+    if rec and Path(rec).exists():
+        say(f"recording: {rec}  (open with `rerun {rec}`, republish with `ohsn replay {rec}`)")

@@ -1,0 +1,107 @@
+"""The simulator as a perception source: episodes in, messages out, commands consumed.
+
+Pure core: `begin()` and `step(cmd)` return the messages to publish, in the
+order they must go out (odometry before tracks, so a Tracks message always
+finds its Odometry). Metrics accumulate in the same `EpisodeMeter` as
+`ohsn bench`, so a distributed episode is scored exactly like an in-process one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ohsn_common import messages as m
+from ohsn_common import topics as tp
+from ohsn_common import wire
+from ohsn_common.bench.runner import EpisodeMeter
+from ohsn_common.sim.config import Scenario
+from ohsn_common.sim.metrics import EpisodeRecord
+from ohsn_common.sim.scenarios import Episode, make_episode
+from ohsn_common.sim.world import World
+from ohsn_common.state import Command
+
+
+@dataclass(frozen=True)
+class Out:
+    topic: tp.Topic
+    schema: m.Schema
+    body: dict[str, Any]
+
+
+class SimSource:
+    def __init__(
+        self, scenario: Scenario, seed: int, first: int, episodes: int | None, method: str = "stack"
+    ) -> None:
+        self.scenario = scenario
+        self.seed = seed
+        self.next_index = first
+        self.last_index = None if episodes is None else first + episodes  # None: forever
+        self.method = method
+        self.records: list[EpisodeRecord] = []
+        self.world: World | None = None
+        self.episode: Episode | None = None
+        self.meter: EpisodeMeter | None = None
+
+    @property
+    def finished(self) -> bool:
+        return (
+            self.world is None
+            and self.last_index is not None
+            and self.next_index >= self.last_index
+        )
+
+    def begin(self) -> list[Out]:
+        """Start the next episode; its first perception messages."""
+        self.episode = make_episode(self.scenario, self.seed, self.next_index)
+        self.next_index += 1
+        self.world = World(self.episode)
+        self.meter = EpisodeMeter(self.world)
+        start = self._event("start", "", {})
+        return [start, *self.perceive()]
+
+    def perceive(self) -> list[Out]:
+        w = self.world
+        assert w is not None
+        c = w.crowd
+        truth = {"t": w.t, "ids": c.ids, "pos": c.pos, "vel": c.vel, "cooperative": c.cooperative,
+                 "present": c.present}  # fmt: skip
+        return [
+            Out(tp.GOAL, m.GOAL, wire.goal_body(w.goal)),
+            Out(tp.TRUTH, m.SIM_TRUTH, truth),
+            Out(tp.ODOM, m.ODOMETRY, wire.odom_body(w.robot, w.t)),
+            Out(tp.TRACKS, m.TRACKS, wire.tracks_body(w.observe())),
+        ]
+
+    def step(self, cmd: Command, stats: dict[str, Any] | None = None) -> list[Out]:
+        """Apply one command; the next step's messages (and the episode's end, if it ended)."""
+        w, meter = self.world, self.meter
+        assert w is not None and meter is not None and self.episode is not None
+        meter.before_step()
+        info = w.step(cmd)
+        meter.after_step(info, stats or {}, 0.0)
+        if not info.done:
+            return self.perceive()
+        rec = meter.record(self.method, self.episode)
+        self.records.append(rec)
+        metrics = {"time_s": rec.time_s, "path_length_m": rec.path_length_m, "steps": rec.steps,
+                   "min_separation_m": rec.min_separation_m, "intrusion_steps": rec.intrusion_steps}  # fmt: skip
+        if rec.horizons:
+            metrics["horizon_mean"] = float(np.mean(rec.horizons))
+        out = [self._event("end", rec.outcome, metrics)]
+        self.world = None
+        if not self.finished:
+            out += self.begin()
+        else:
+            out.append(self._event("done", "", {"episodes": len(self.records)}))
+        return out
+
+    def _event(self, event: str, outcome: str, metrics: dict[str, Any]) -> Out:
+        ep = self.episode
+        assert ep is not None
+        t = self.world.t if self.world is not None else 0.0
+        body = {"t": t, "event": event, "scenario": self.scenario.name, "seed": self.seed, "index": ep.index,
+                "outcome": outcome, "metrics": metrics}  # fmt: skip
+        return Out(tp.EPISODE, m.EPISODE, body)
