@@ -174,6 +174,7 @@ def run_replay(rt: Runtime, args: argparse.Namespace) -> int:
         raise OhsnError("--source replay needs --recording FILE.rrd")
     topics = args.topics.split(",") if args.topics else list(PERCEPTION_TOPICS)
     rt.state = "running"
+    rt.bus.announce()
     n = replay(args.recording, rt.bus, args.robot_id, topics, args.speed, rt.stop)
     rt.log.info("replayed %d messages from %s", n, args.recording)
     return 0

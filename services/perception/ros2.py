@@ -135,6 +135,7 @@ def run(rt, args: argparse.Namespace) -> int:
     rt.bus.subscribe([people_key, args.ros2_odom, cmd_key], rt.inbox)
     odom: tuple[RobotState, float] | None = None  # (state, arrival time)
     rt.state = "running"
+    rt.bus.announce()
     rt.log.info(
         "bridging %s + %s -> tracks/odom, cmd_vel -> %s", people_key, args.ros2_odom, args.ros2_cmd
     )

@@ -1,0 +1,123 @@
+"""Recording every topic with rerun, repairing a crashed recording, replaying it onto the bus."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+from ohsn_common import messages as m
+from ohsn_common import topics as tp
+from ohsn_common.recording import read_raw, rerun_cli
+from tests.integration.stack import Stack, wait_alive
+
+STAGES = ["coop_inference", "horizon_policy", "mpc"]
+
+
+def run_lockstep_episode(stack: Stack, rec, episodes: int = 1):
+    stack.start("router")
+    stack.start("recorder", "--out", str(rec))
+    for name in STAGES:
+        stack.start(name, "--lockstep", *(["--fixed", "4"] if name == "horizon_policy" else []))
+    probe, _ = stack.bus()
+    assert wait_alive(probe, [*STAGES, "recorder"], 60) >= {*STAGES, "recorder"}
+    probe.close()
+    sim = stack.start("perception", "--clock", "lockstep", "--scenario", "high", "--episodes", str(episodes),
+                      "--wait-for", ",".join(STAGES))  # fmt: skip
+    assert sim.wait(300) == 0, stack.log("perception")
+
+
+def test_recording_has_every_topic_verifies_and_replays(tmp_path):
+    rec = tmp_path / "run.rrd"
+    stack = Stack(tmp_path)
+    try:
+        run_lockstep_episode(stack, rec)
+        time.sleep(0.5)
+        stack.kill("recorder", signal.SIGTERM)
+        assert stack.procs["recorder"].wait(5) == 0
+    finally:
+        stack.close()
+    verify = subprocess.run(
+        [rerun_cli(), "rrd", "verify", str(rec)], capture_output=True, text=True
+    )
+    assert verify.returncode == 0, verify.stderr
+    printed = subprocess.run(
+        [rerun_cli(), "rrd", "print", str(rec)], capture_output=True, text=True
+    ).stdout
+    for topic in ("perception/tracks", "state/odom", "goal", "coop/probs", "horizon/h", "control/cmd_vel",
+                  "mpc/plan", "sim/truth", "sim/episode", "health/mpc"):  # fmt: skip
+        assert f"/raw/{topic}" in printed, f"{topic} missing from the recording"
+    for view in ("/world/people", "/world/robot", "/world/goal", "/world/mpc/plan", "/plots/horizon",
+                 "/plots/solve_ms", "/log/episodes"):  # fmt: skip
+        assert view in printed, f"{view} missing"
+    rows = read_raw(rec)
+    assert not rec.with_name(rec.name + ".open").exists()
+    tracks = [r for r in rows if r[1].endswith("/perception/tracks")]
+    assert tracks and all(m.decode(p, m.TRACKS) for _, _, p in tracks[:5])
+    assert [w for w, _, _ in rows] == sorted(w for w, _, _ in rows)
+
+    # Replay the perception topics into fresh stages at the recorded pace: they drive the MPC
+    # again. The stages run in lockstep, so they answer every replayed Tracks message however
+    # fast the recording was made (realtime stages would skip to the freshest).
+    (tmp_path / "replay").mkdir()
+    stack = Stack(tmp_path / "replay")
+    try:
+        stack.start("router")
+        stack.start("coop_inference", "--lockstep")
+        stack.start("horizon_policy", "--fixed", "4", "--lockstep")
+        stack.start("mpc", "--lockstep")
+        probe, inbox = stack.bus()
+        probe.subscribe([stack.key(tp.CMD_VEL)], inbox)
+        assert wait_alive(probe, STAGES, 60) >= set(STAGES)
+        out = subprocess.run(
+            [*_ohsn(), "replay", str(rec), "--speed", "1", "--robot-id", stack.robot_id,
+             "--connect", stack.endpoint, "--topics", "perception/tracks,state/odom,goal"],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        time.sleep(0.5)
+        answered = []
+        for r in inbox.pop_all():
+            c = m.decode(r.payload, m.VELOCITY_CMD)
+            if c["mode"] != "stopped":
+                answered.append(c["tracks_seq"])
+        assert len(set(answered)) >= 0.9 * len(tracks), (len(set(answered)), len(tracks))
+        probe.close()
+    finally:
+        stack.close()
+
+
+def _ohsn():
+    import sys
+
+    return [sys.executable, "-m", "ohsn_common.cli"]
+
+
+def test_crashed_recording_is_repaired_on_next_start(tmp_path):
+    rec = tmp_path / "crash.rrd"
+    stack = Stack(tmp_path)
+    try:
+        run_lockstep_episode(stack, rec, episodes=1)
+        stack.kill("recorder", signal.SIGKILL)  # no footer, marker left behind
+        stack.procs["recorder"].wait(5)
+    finally:
+        stack.close()
+    assert rec.with_name(rec.name + ".open").exists()
+    broken = subprocess.run(
+        [rerun_cli(), "rrd", "verify", str(rec)], capture_output=True, text=True
+    )
+    # The next recorder start repairs it (keeps every complete chunk) before recording anew.
+    stack = Stack(tmp_path)
+    try:
+        stack.start("router")
+        stack.start("recorder", "--out", str(tmp_path / "next.rrd"))
+        deadline = time.monotonic() + 60
+        while rec.with_name(rec.name + ".open").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        stack.close()
+    assert not rec.with_name(rec.name + ".open").exists()
+    fixed = subprocess.run([rerun_cli(), "rrd", "verify", str(rec)], capture_output=True, text=True)
+    assert fixed.returncode == 0, (broken.stderr, fixed.stderr)
+    rows = read_raw(rec)
+    assert any(k.endswith("/perception/tracks") for _, k, _ in rows)

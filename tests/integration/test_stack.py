@@ -1,0 +1,252 @@
+"""The distributed stack with real processes on loopback: equivalence, fallbacks, hostile input."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import torch
+
+from ohsn_common import messages as m
+from ohsn_common import topics as tp
+from ohsn_common.bench import methods
+from ohsn_common.bench.runner import Trace, run_episode
+from ohsn_common.sim.scenarios import BUILTIN, make_episode
+from tests.integration.stack import Stack, decode_all, wait_alive
+
+STAGES = ["coop_inference", "horizon_policy", "mpc"]
+
+
+@pytest.fixture
+def stack(tmp_path):
+    s = Stack(tmp_path)
+    yield s
+    s.close()
+
+
+def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
+    stack.start("router")
+    for name in STAGES:
+        extra = ["--fixed", "6"] if name == "horizon_policy" else []
+        stack.start(name, "--lockstep", *extra)
+    probe, inbox = stack.bus()
+    probe.subscribe([stack.key(tp.ODOM)], inbox)
+    results = tmp_path / "results.json"
+    sim = stack.start("perception", "--source", "sim", "--clock", "lockstep", "--scenario", "mid",
+                      "--seed", "0", "--episodes", "2", "--results", str(results),
+                      "--wait-for", ",".join(STAGES))  # fmt: skip
+    assert sim.wait(300) == 0, stack.log("perception")
+    time.sleep(0.3)
+    odom = [msg for _, msg in decode_all(inbox, stack.key(tp.ODOM), m.ODOMETRY)]
+    probe.close()
+    distributed = json.loads(results.read_text())["episodes"]
+
+    torch.set_num_threads(1)
+    sc = BUILTIN["mid"]
+    policy = methods.build("mpc-h6", sc)
+    poses = []
+    for i in range(2):
+        trace = Trace()
+        rec = run_episode(policy, make_episode(sc, 0, i), trace=trace)
+        d = distributed[i]
+        assert (d["outcome"], d["steps"]) == (rec.outcome, rec.steps)
+        assert abs(d["path_length_m"] - rec.path_length_m) < 1e-6
+        poses += [p[:2] for p in trace.robot]
+    # The whole trajectory, step by step: every odometry message against the in-process poses.
+    got = np.array([[o["x"], o["y"]] for o in odom])
+    assert got.shape[0] == len(poses) - 2  # the final pose of each episode is not published
+    expected = np.array([p for ep_poses in _split(poses, distributed) for p in ep_poses[:-1]])
+    np.testing.assert_allclose(got, expected, atol=1e-6, rtol=0)
+
+
+def _split(poses, episodes):
+    out, k = [], 0
+    for e in episodes:
+        out.append(poses[k : k + e["steps"] + 1])
+        k += e["steps"] + 1
+    return out
+
+
+def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
+    good = msgpack.unpackb(
+        m.encode(
+            m.TRACKS,
+            {"t": 1.0, "ids": np.arange(2), "pos": np.zeros((2, 2)), "vel": np.zeros((2, 2))},
+            0,
+            0,
+            "x",
+        ),
+        raw=False,
+    )
+    variants = [b"", b"\xff" * 50, msgpack.packb("hello"), msgpack.packb({"header": 1, "body": 2})]
+    for patch in (
+        {"schema": "ohsn.Tracks/99"}, {"schema": "ohsn.Odometry/1"}, {"seq": -5}, {"stamp_ns": "now"},
+    ):  # fmt: skip
+        w = json.loads(json.dumps(good, default=lambda b: b.hex()))
+        w["header"].update(patch)
+        variants.append(msgpack.packb(w))
+    big = dict(good)
+    big["body"] = dict(good["body"], ids={"dtype": "<i8", "shape": [10**9], "bytes": b""})
+    variants.append(msgpack.packb(big, use_bin_type=True))
+    nan = np.frombuffer(good["body"]["pos"]["bytes"], "<f8").copy()
+    nan[1] = np.inf
+    inf_msg = {
+        "header": good["header"],
+        "body": dict(good["body"], pos=dict(good["body"]["pos"], bytes=nan.tobytes())),
+    }
+    variants.append(msgpack.packb(inf_msg, use_bin_type=True))
+    variants += [
+        rng.integers(0, 256, rng.integers(1, 300), dtype=np.uint8).tobytes() for _ in range(20)
+    ]
+    return variants
+
+
+def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
+    stack.start("router")
+    stack.start("coop_inference")
+    stack.start("horizon_policy", "--fixed", "6")
+    stack.start("mpc")
+    probe, inbox = stack.bus()
+    probe.subscribe([stack.key(tp.CMD_VEL), stack.key("health/*")], inbox)
+    assert wait_alive(probe, STAGES, 60) >= set(STAGES), "stages did not come up"
+    stack.start("perception", "--source", "sim", "--clock", "realtime", "--scenario", "high", "--forever",
+                "--wait-for", ",".join(STAGES))  # fmt: skip
+    cmd_key = stack.key(tp.CMD_VEL)
+
+    def cmds(timeout: float, until) -> list[tuple[float, m.Message]]:
+        got, deadline = [], time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            inbox.wait(0.05)
+            for r in inbox.pop_all():
+                if r.key != cmd_key:
+                    continue
+                try:
+                    got.append((r.t_recv, m.decode(r.payload, m.VELOCITY_CMD)))
+                except m.DecodeError:
+                    continue  # our own hostile flood on this key
+                if until(got[-1][1]):
+                    return got
+        return got
+
+    assert cmds(60, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal", stack.log("mpc")
+
+    # 10 000 hostile messages on every key a service subscribes to.
+    rng = np.random.default_rng(0)
+    bad = hostile_payloads(rng)
+    keys = [
+        stack.key(t)
+        for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON, tp.CMD_VEL, tp.PLAN)
+    ]
+    for k in keys:
+        for i in range(10_000):
+            probe.put_raw(k, bad[i % len(bad)])
+            if i % 500 == 0:
+                time.sleep(0.005)  # let the receivers drain: we test validation, not congestion
+    time.sleep(1.5)
+    for name, p in stack.procs.items():
+        assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
+    beats: dict[str, dict] = {}
+    for _ in range(2):
+        for r in inbox.pop_all():
+            if "/health/" in r.key:
+                msg = m.decode(r.payload, m.HEARTBEAT)
+                beats[msg["service"]] = msg["counters"]
+        time.sleep(1.0)
+
+    # Every subscriber accounted for the flood: rejected after decoding, or dropped unread by
+    # its bounded inbox (drop-oldest) when they came faster than it reads.
+    def seen_bad(svc: str) -> int:
+        return beats[svc]["rejected"] + beats[svc]["inbox_dropped"]
+
+    assert seen_bad("mpc") >= 0.8 * 5 * 10_000, beats["mpc"]
+    assert seen_bad("coop_inference") >= 0.8 * 2 * 10_000, beats["coop_inference"]
+    assert seen_bad("perception") >= 0.8 * 2 * 10_000, beats["perception"]
+    assert beats["mpc"]["rejected"] > 1000  # and decoding really ran on many of them
+    assert cmds(5, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal"
+
+    # A dead inference service: fallback within 0.5 s, and the robot keeps moving.
+    t_kill = stack.kill("coop_inference")
+    seen = cmds(5, lambda c: c["mode"] in ("coop_stale", "coop_and_horizon_stale"))
+    t_fallback = seen[-1][0] - t_kill
+    assert seen[-1][1]["mode"] in ("coop_stale", "coop_and_horizon_stale")
+    assert t_fallback <= 0.5, f"fallback after {t_fallback:.2f} s"
+    moving = cmds(10, lambda c: abs(c["v"]) > 0.05)
+    assert abs(moving[-1][1]["v"]) > 0.05 and moving[-1][1]["mode"] != "stopped"
+
+    # A dead perception source: the robot stops within 3 control periods.
+    t_kill = stack.kill("perception")
+    seen = cmds(5, lambda c: c["mode"] == "stopped")
+    t_stop = seen[-1][0] - t_kill
+    assert seen[-1][1]["mode"] == "stopped" and seen[-1][1]["v"] == 0.0
+    assert t_stop <= 3 * 0.25 + 0.25, f"stopped after {t_stop:.2f} s"
+
+    # SIGTERM: every remaining service exits cleanly within 2 s.
+    probe.close()
+    for name in ("mpc", "horizon_policy", "router"):
+        t0 = stack.kill(name, signal.SIGTERM)
+        code = stack.procs[name].wait(5)
+        assert code == 0 and time.monotonic() - t0 <= 2.0, (
+            f"{name}: exit {code} after {time.monotonic() - t0:.2f} s"
+        )
+
+
+def test_ros2_source_bridges_cdr_both_ways(stack):
+    from services.perception.ros2 import Ros2Adapter
+    from tests.test_ros2 import people_cdr
+
+    stack.start("router")
+    probe, inbox = stack.bus()
+    probe.subscribe([stack.key(tp.TRACKS), stack.key(tp.ODOM), "robotA/cmd_vel"], inbox)
+    stack.start("perception", "--source", "ros2", "--ros2-people", "robotA/people", "--ros2-odom", "robotA/odom",
+                "--ros2-cmd", "robotA/cmd_vel", "--goal", "5", "0")  # fmt: skip
+    assert wait_alive(probe, ["perception"], 60) >= {"perception"}
+    ad = Ros2Adapter()
+    from tests.test_ros2 import header, point
+
+    T = ad.ts.types
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    pose = T["geometry_msgs/msg/PoseWithCovariance"](
+        pose=T["geometry_msgs/msg/Pose"](position=point(ad.ts, 0, 0), orientation=q),
+        covariance=np.zeros(36),
+    )
+    vec = T["geometry_msgs/msg/Vector3"]
+    tw = T["geometry_msgs/msg/TwistWithCovariance"](
+        twist=T["geometry_msgs/msg/Twist"](linear=vec(x=0.2, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=0.0)),
+        covariance=np.zeros(36))  # fmt: skip
+    odom = T["nav_msgs/msg/Odometry"](
+        header=header(ad.ts, 1.0), child_frame_id="base", pose=pose, twist=tw
+    )
+    probe.put_raw("robotA/odom", bytes(ad.ts.serialize_cdr(odom, "nav_msgs/msg/Odometry")))
+    time.sleep(0.2)
+    probe.put_raw("robotA/people", people_cdr(ad, 1.25, [("p1", (2, 1), (0, -0.5))]))
+    probe.put_raw("robotA/people", b"not cdr at all")  # counted, not fatal
+    deadline = time.monotonic() + 10
+    got = {}
+    while time.monotonic() < deadline and len(got) < 2:
+        inbox.wait(0.1)
+        for r in inbox.pop_all():
+            if r.key == stack.key(tp.TRACKS):
+                got["tracks"] = m.decode(r.payload, m.TRACKS)
+            elif r.key == stack.key(tp.ODOM):
+                got["odom"] = m.decode(r.payload, m.ODOMETRY)
+    assert (
+        got["tracks"]["t"] == got["odom"]["t"] == pytest.approx(1.25)
+    )  # odometry paired at the tracks' time
+    np.testing.assert_allclose(got["tracks"]["pos"], [[2, 1]])
+    assert got["odom"]["v"] == pytest.approx(0.2)
+    cmd = {"t": 1.25, "tracks_seq": 0, "v": 0.3, "omega": -0.1, "mode": "nominal"}
+    probe.publish(tp.CMD_VEL, m.VELOCITY_CMD, cmd)
+    deadline = time.monotonic() + 10
+    twist = None
+    while time.monotonic() < deadline and twist is None:
+        inbox.wait(0.1)
+        for r in inbox.pop_all():
+            if r.key == "robotA/cmd_vel":
+                twist = ad.ts.deserialize_cdr(r.payload, "geometry_msgs/msg/Twist")
+    assert twist is not None and (twist.linear.x, twist.angular.z) == pytest.approx((0.3, -0.1))
+    assert stack.procs["perception"].poll() is None
+    probe.close()
