@@ -32,7 +32,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     names = methods.expand(args.methods)
     scenarios = _scenarios(args.scenarios)
-    result = harness.bench(names, scenarios, args.episodes, args.seed, args.workers, args.out)
+    # `--methods all` is Table I: it also regenerates docs/results.md and its figures.
+    docs = args.docs or (Path("docs") if "all" in args.methods.split(",") else None)
+    result = harness.bench(names, scenarios, args.episodes, args.seed, args.workers, args.out, docs)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -42,6 +44,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             f"{sum(r['episodes'] for r in result['results'])} episodes in {meta['wall_s']:.1f} s "
             f"({meta['episodes_per_s']:.2f} episodes/s, {args.workers} workers); "
             f"wrote {args.out}/results.json, table.md, success_rates.png"
+            + (f"; {result['docs']}" if "docs" in result else "")
         )
     return 0
 
@@ -156,6 +159,26 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"mean SR {b['sr_mean']:.3f} at step {b['steps']}"
         )
         return 0
+    if args.what in ("dsrnn", "gstrl"):
+        from ohsn_common.baselines.learned.config import NavTrainConfig, env_config
+        from ohsn_common.baselines.learned.network import weights_path
+        from ohsn_common.baselines.learned.train import train as train_nav
+
+        ncfg = NavTrainConfig(seed=args.seed)
+        if args.steps:
+            ncfg = dataclasses.replace(
+                ncfg, total_steps=args.steps, eval_every=min(ncfg.eval_every, args.steps)
+            )
+        if args.budget_min:
+            ncfg = dataclasses.replace(ncfg, time_budget_s=60 * args.budget_min)
+        out = args.out or weights_path(args.what)
+        info = train_nav(args.what, env_config(args.what), ncfg, out, command)
+        b = info["best"]
+        print(
+            f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min "
+            f"({info['steps_done']} steps); best validation mean SR {b['sr_mean']:.3f} at step {b['steps']}"
+        )
+        return 0
     raise OhsnError(f"unknown training target {args.what!r}")
 
 
@@ -181,6 +204,27 @@ def cmd_up(args: argparse.Namespace) -> int:
         "first": args.first, "fixed_horizon": args.fixed_horizon,
     }  # fmt: skip
     return up(args.profile, opts)
+
+
+def cmd_bench_stack(args: argparse.Namespace) -> int:
+    from services.launcher import bench_stack
+
+    opts = {
+        "robot_id": "bench", "port": args.port, "connect": None, "episodes": args.episodes, "forever": False,
+        "scenario": args.scenario, "seed": args.seed, "first": None, "fixed_horizon": args.fixed_horizon,
+    }  # fmt: skip
+    res = bench_stack(opts)
+    lat = res["latency"]
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(
+            f"tracks -> cmd_vel over Zenoh, 4 processes, realtime: p50 {lat['p50_ms']:.2f} ms, "
+            f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; {lat['answered']} of "
+            f"{lat['tracks_sent']} tracks answered (loss {100 * lat['loss']:.2f} %); "
+            "targets p50 <= 5 ms, p99 <= 15 ms"
+        )
+    return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -219,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=_positive_int, default=2)
     b.add_argument("--out", type=Path, default=Path("out/bench"))
     b.add_argument("--json", action="store_true", help="print results.json instead of the table")
+    b.add_argument(
+        "--docs", type=Path, help="also write results.md + figures here (default with 'all': docs/)"
+    )
     b.set_defaults(func=cmd_bench)
 
     r = sub.add_parser("render", help="trajectory figure of one episode (PNG)")
@@ -265,7 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=cmd_sweep_horizon)
 
     t = sub.add_parser("train", help="train a model and write its weights + model card")
-    t.add_argument("what", choices=["coop", "horizon"])
+    t.add_argument("what", choices=["coop", "horizon", "dsrnn", "gstrl"])
+    t.add_argument("--budget-min", type=float, help="wall-clock budget in minutes (dsrnn, gstrl)")
     t.add_argument("--steps", type=_positive_int, help="environment steps (horizon)")
     t.add_argument("--episodes", type=_positive_int, help="episodes per scenario (data)")
     t.add_argument("--epochs", type=_positive_int)
@@ -298,6 +346,17 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--first", type=int, help="index of the first episode")
     u.add_argument("--fixed-horizon", type=int, help="run the horizon service with a fixed horizon")
     u.set_defaults(func=cmd_up)
+
+    bs = sub.add_parser(
+        "bench-stack", help="tracks -> cmd_vel latency across the service processes"
+    )
+    bs.add_argument("--episodes", type=_positive_int, default=4)
+    bs.add_argument("--scenario", default="high")
+    bs.add_argument("--seed", type=int, default=0)
+    bs.add_argument("--port", type=int, default=7457)
+    bs.add_argument("--fixed-horizon", type=int, help="fixed horizon instead of the learned policy")
+    bs.add_argument("--json", action="store_true")
+    bs.set_defaults(func=cmd_bench_stack)
 
     rp = sub.add_parser("replay", help="republish a recording's payloads onto Zenoh")
     rp.add_argument("file", type=Path)

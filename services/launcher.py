@@ -159,7 +159,32 @@ def stop_all(procs: list[Proc]) -> None:
 
 
 def up(profile_spec: str, opts: dict[str, Any]) -> int:
-    profile = load_profile(profile_spec)
+    return run_profile(load_profile(profile_spec), opts)[0]
+
+
+def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
+    """`ohsn bench-stack`: the four processes of DESIGN.md §6 (+ router) in realtime; latency."""
+    profile = Profile("bench-stack", "local", "realtime", [
+        ServiceSpec("router", []), ServiceSpec("coop_inference", []), ServiceSpec("horizon_policy", []),
+        ServiceSpec("mpc", []), ServiceSpec("perception", ["--source", "sim"], main=True),
+    ])  # fmt: skip
+    opts["clock"] = "realtime"
+    code, run_dir = run_profile(profile, opts, record=False)
+    results = run_dir / "results.json"
+    if code != 0 or not results.exists():
+        raise OhsnError(f"bench-stack failed (exit {code}); see the logs in {run_dir}")
+    res = json.loads(results.read_text())
+    return {"latency": res["latency"], "summary": res["summary"], "run_dir": str(run_dir)}
+
+
+def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> tuple[int, Path]:
+    if not record:
+        profile = Profile(
+            profile.name,
+            profile.zenoh,
+            profile.clock,
+            [s for s in profile.services if s.name != "recorder"],
+        )
     opts.setdefault("clock", profile.clock)
     opts["clock"] = opts["clock"] or profile.clock
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -192,7 +217,7 @@ def up(profile_spec: str, opts: dict[str, Any]) -> int:
         signal.signal(signal.SIGINT, old)
     say("all services stopped")
     report(run_dir, opts)
-    return code
+    return code, run_dir
 
 
 def supervise(procs: list[Proc], main: Proc | None, interrupted) -> int:

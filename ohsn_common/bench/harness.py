@@ -143,6 +143,7 @@ def bench(
     seed: int,
     workers: int,
     out: Path,
+    docs: Path | None = None,
 ) -> dict[str, Any]:
     tasks = make_tasks(method_names, scenarios, episodes, seed)
     t0 = time.perf_counter()
@@ -175,6 +176,10 @@ def bench(
     from ohsn_common.bench.figures import plot_success_rates
 
     plot_success_rates(rows, out / "success_rates.png")
+    if docs is not None:
+        from ohsn_common.bench.report import write_results_md
+
+        result["docs"] = str(write_results_md(result, records, docs))
     return result
 
 

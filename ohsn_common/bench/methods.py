@@ -95,10 +95,28 @@ def _ours(horizon: str, coop: str) -> Factory:
     return build
 
 
+def _learned(algo: str) -> Factory:
+    def build(sc: Scenario) -> RobotPolicy:
+        from ohsn_common.baselines.learned.policy import LearnedNavPolicy
+
+        return LearnedNavPolicy(algo, sc)
+
+    build.info = {  # type: ignore[attr-defined]
+        "dsrnn": {"network": "attention over spatial edges + node LSTM (RecurrentPPO)"},
+        "gstrl": {
+            "network": "human-human + robot-human attention",
+            "predictor": "constant velocity, 5 steps",
+        },
+    }[algo]
+    return build
+
+
+FIXED["dsrnn"] = _learned("dsrnn")
+FIXED["gstrl"] = _learned("gstrl")
 FIXED["ours"] = _ours("learned", "stage1")
 FIXED["ours-fixed-h"] = _ours("best_fixed", "stage1")
 FIXED["ours-no-coop"] = _ours("learned", "none")
-TABLE_I.extend(["ours", "ours-fixed-h", "ours-no-coop"])
+TABLE_I.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
 
 
 _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] = [

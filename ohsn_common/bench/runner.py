@@ -58,11 +58,19 @@ class EpisodeMeter:
         self.min_sep = math.inf
         self.horizons: list[int] = []
         self.solve_ms: list[float] = []
+        self.noncoop_share: list[float] = []
+        self._visible_before = world.visible()
         self.last: StepInfo | None = None
         self._p0 = world.robot.position
 
     def before_step(self) -> None:
         self._p0 = self.world.robot.position
+        self._visible_before = self.world.visible()
+
+    def _visible_noncoop_share(self) -> float:
+        """Truth: share of non-cooperative people among those the robot saw when it chose h."""
+        vis = self._visible_before
+        return float(np.mean(~self.world.crowd.cooperative[vis])) if vis.any() else float("nan")
 
     def after_step(self, info: StepInfo, stats: dict[str, Any], elapsed_ms: float) -> None:
         w = self.world
@@ -79,6 +87,7 @@ class EpisodeMeter:
             self.frozen += 1
         if "horizon" in stats:
             self.horizons.append(int(stats["horizon"]))
+            self.noncoop_share.append(self._visible_noncoop_share())
         self.solve_ms.append(float(stats.get("solve_ms", elapsed_ms)))
         self.fallbacks += int(bool(stats.get("fallback", False)))
 
@@ -101,6 +110,7 @@ class EpisodeMeter:
             horizons=self.horizons,
             solve_ms=self.solve_ms,
             fallbacks=self.fallbacks,
+            noncoop_share=self.noncoop_share,
         )
 
 

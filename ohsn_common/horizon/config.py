@@ -6,7 +6,7 @@ sensitivity runs in the model card / closing note before changing them).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 
@@ -39,8 +39,8 @@ class RewardConfig:
 class HorizonEnvConfig:
     scenarios: tuple[str, ...] = ("low", "mid", "high")
     coop: str = "stage1"  # where c comes from: stage1 | oracle | none
-    graph: GraphConfig = GraphConfig()
-    reward: RewardConfig = RewardConfig()
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,10 @@ class EpisodeRecord:
     horizons: list[int] = field(default_factory=list)  # MPC horizon per step, if any
     solve_ms: list[float] = field(default_factory=list)  # controller time per step
     fallbacks: int = 0  # controller steps that fell back (solver failure)
+    noncoop_share: list[float] = field(
+        default_factory=list
+    )  # per step: true share of non-cooperative
+    # people among those visible (NaN when nobody is), kept for methods that choose a horizon
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

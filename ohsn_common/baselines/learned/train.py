@@ -1,0 +1,182 @@
+"""`ohsn train dsrnn|gstrl`: PPO on unicycle commands in our simulator.
+
+DS-RNN uses sb3-contrib's RecurrentPPO (the node LSTM); GST-RL plain PPO.
+Read top to bottom: envs -> algorithm -> learn with periodic validation ->
+export the best validation policy (plain torch) -> model card.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
+from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
+from ohsn_common.rl import make_callback, summarize_outcomes
+
+D_MODEL, HEADS, PI, LSTM = 64, 4, [64], 64
+
+
+def make_env_fn(cfg: NavEnvConfig, episode_seed: int, rank: int):
+    def _init():
+        import torch as _torch
+
+        _torch.set_num_threads(1)
+        from ohsn_common.baselines.learned.env import NavEnv
+
+        env = NavEnv(cfg, episode_seed=episode_seed + 100_000 * rank)
+        env.reset(seed=episode_seed + rank)
+        return env
+
+    return _init
+
+
+def evaluate(net: NavPolicyNet, cfg: NavEnvConfig, seed: int, episodes: int) -> dict[str, Any]:
+    from ohsn_common.baselines.learned.env import NavEnv
+
+    env = NavEnv(cfg, episode_seed=seed)
+    outcomes: dict[str, Counter[str]] = {}
+    for si, name in enumerate(cfg.scenarios):
+        outcomes[name] = Counter()
+        for i in range(episodes):
+            obs, _ = env.reset(options={"scenario": si, "episode": i})
+            state = net.initial_state()
+            done = False
+            while not done:
+                with torch.inference_mode():
+                    a, state = net({k: torch.from_numpy(v[None]) for k, v in obs.items()}, state)
+                obs, _, done, _, info = env.step(a[0].numpy())
+            outcomes[name][info["outcome"]] += 1
+    return summarize_outcomes(outcomes, episodes)
+
+
+def train(
+    algo: str, cfg: NavEnvConfig, tcfg: NavTrainConfig, out: Path, command: str
+) -> dict[str, Any]:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    torch.manual_seed(tcfg.seed)
+    torch.set_num_threads(1)
+    run_dir = Path("runs") / algo
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    venv = SubprocVecEnv(
+        [make_env_fn(cfg, tcfg.train_episode_seed, r) for r in range(tcfg.n_envs)],
+        start_method="fork",
+    )
+    kwargs: dict[str, Any] = {
+        "features_extractor_class": sb3_extractor_class(),
+        "features_extractor_kwargs": {"algo": algo, "d": D_MODEL, "heads": HEADS},
+        "net_arch": {"pi": PI, "vf": [64]},
+        "activation_fn": torch.nn.ReLU,
+    }
+    common = dict(learning_rate=tcfg.lr, n_steps=tcfg.n_steps, batch_size=tcfg.batch_size, n_epochs=tcfg.n_epochs,
+                  gamma=tcfg.gamma, gae_lambda=tcfg.gae_lambda, ent_coef=tcfg.ent_coef, clip_range=tcfg.clip_range,
+                  seed=tcfg.seed, verbose=0, device="cpu")  # fmt: skip
+    if algo == "dsrnn":
+        from sb3_contrib import RecurrentPPO
+
+        kwargs |= {
+            "lstm_hidden_size": LSTM,
+            "n_lstm_layers": 1,
+            "shared_lstm": False,
+            "enable_critic_lstm": True,
+        }
+        model = RecurrentPPO("MultiInputLstmPolicy", venv, policy_kwargs=kwargs, **common)
+    else:
+        kwargs |= {"share_features_extractor": True}
+        model = PPO("MultiInputPolicy", venv, policy_kwargs=kwargs, **common)
+
+    history: list[dict[str, Any]] = []
+    best: dict[str, Any] = {}
+
+    def current() -> NavPolicyNet:
+        return NavPolicyNet.from_sb3(model, algo, D_MODEL, HEADS, PI).eval()
+
+    def export_best() -> None:
+        save(current(), run_dir / "best.pt", {})
+
+    cols = (
+        TextColumn(algo),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*cols) as progress:
+        bar = progress.add_task(algo, total=tcfg.total_steps, info="")
+        cb = make_callback(
+            eval_every=tcfg.eval_every, time_budget_s=tcfg.time_budget_s, t0=t0, run_dir=run_dir,
+            scenarios=cfg.scenarios, evaluate=lambda: evaluate(current(), cfg, tcfg.val_seed, tcfg.eval_episodes),
+            export_best=export_best, save_checkpoint=lambda n: model.save(run_dir / f"ppo_{n}.zip"),
+            progress=progress, bar=bar, history=history, best=best,
+        )  # fmt: skip
+        model.learn(total_timesteps=tcfg.total_steps, callback=cb)
+    venv.close()
+    if not best:
+        best.update(
+            evaluate(current(), cfg, tcfg.val_seed, tcfg.eval_episodes), steps=model.num_timesteps
+        )
+        export_best()
+    from ohsn_common.baselines.learned.network import load
+
+    net = load(algo, run_dir / "best.pt")
+    info = {
+        "command": command, "algo": algo, "env": {"scenarios": cfg.scenarios, "graph": asdict(cfg.graph),
+                                                  "reward": cfg.reward.to_dict(), "predictions": cfg.prediction_steps},
+        "train": asdict(tcfg), "steps_done": int(model.num_timesteps), "wall_s": time.perf_counter() - t0,
+        "best": best, "history": history,
+    }  # fmt: skip
+    save(net, out, {"card": {"command": command, "best_steps": best["steps"]}})
+    if (run_dir / "learning_curve.png").exists():
+        out.with_name(f"{algo}_learning_curve.png").write_bytes(
+            (run_dir / "learning_curve.png").read_bytes()
+        )
+    out.with_suffix(".json").write_text(json.dumps(info, indent=2, default=str))
+    write_model_card(out.with_suffix(".md"), info)
+    return info
+
+
+TITLES = {
+    "dsrnn": "DS-RNN (structural RNN, RecurrentPPO)",
+    "gstrl": "GST-RL (attention graph, PPO)",
+}
+
+
+def write_model_card(path: Path, info: dict[str, Any]) -> None:
+    b, sc, algo = info["best"], info["env"]["scenarios"], info["algo"]
+    lines = [
+        f"# {TITLES[algo]} — model card",
+        "",
+        f"- command: `{info['command']}`",
+        f"- seed: {info['train']['seed']}; training episodes from seed {info['train']['train_episode_seed']}, "
+        f"validation seed {info['train']['val_seed']} ({info['train']['eval_episodes']} episodes per scenario); "
+        "benchmarks use seed 0",
+        f"- budget: {info['steps_done']} environment steps ({info['train']['n_envs']} envs) in "
+        f"{info['wall_s'] / 60:.1f} min; the originals trained 10–20 M steps on many cores",
+        f"- exported policy: the best validation checkpoint (step {b['steps']}), deterministic mean action",
+        f"- observation: visible people only (no cooperation flags); predictions: "
+        f"{'constant velocity, ' + str(info['env']['predictions']) + ' steps' if info['env']['predictions'] else 'none'}",
+        f"- reward: {json.dumps(info['env']['reward'])}",
+        "",
+        "## Best validation result",
+        "",
+        "| scenario | SR | CR | OR |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {s} | {b[s]['sr']:.3f} | {b[s]['cr']:.3f} | {b[s]['or']:.3f} |" for s in sc]
+    lines += ["", "## Validation curve", "", f"![learning curve]({algo}_learning_curve.png)", "",
+              "| steps | wall s | train SR | val SR mean | " + " | ".join(f"val SR {s}" for s in sc) + " |",
+              "|" + "---|" * (4 + len(sc))]  # fmt: skip
+    for h in info["history"]:
+        lines.append(f"| {h['steps']} | {h['wall_s']} | {h['train_sr']:.2f} | {h['val_sr_mean']:.3f} | "
+                     + " | ".join(f"{h[f'val_sr_{s}']:.2f}" for s in sc) + " |")  # fmt: skip
+    path.write_text("\n".join(lines) + "\n")
