@@ -8,7 +8,6 @@ plain torch weights + model card.
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from collections import Counter
@@ -21,8 +20,9 @@ import torch
 
 from ohsn_common.horizon.config import HorizonEnvConfig, HorizonTrainConfig
 from ohsn_common.horizon.network import HorizonPolicyNet, save, sb3_extractor_class
+from ohsn_common.rl import make_callback, summarize_outcomes
 
-RUN_DIR = Path("runs") / "horizon"
+RUNS = Path("runs") / "horizon"  # one sub-folder per run: concurrent runs never share files
 D_MODEL, HEADS, PI = 64, 4, [64]
 
 
@@ -47,10 +47,11 @@ def evaluate_policy(
     from ohsn_common.horizon.env import HorizonEnv
 
     env = HorizonEnv(env_cfg, episode_seed=seed)
-    out: dict[str, Any] = {}
+    outcomes: dict[str, Counter[str]] = {}
+    horizons: dict[str, dict[str, float]] = {}
     for si, name in enumerate(env_cfg.scenarios):
-        outcomes: Counter[str] = Counter()
-        horizons: list[int] = []
+        outcomes[name] = Counter()
+        chosen: list[int] = []
         for i in range(episodes):
             obs, _ = env.reset(options={"scenario": si, "episode": i})
             done = False
@@ -60,12 +61,10 @@ def evaluate_policy(
                         *(torch.from_numpy(obs[k][None]) for k in ("robot", "peds", "mask"))
                     )
                 obs, _, done, _, info = env.step(int(torch.argmax(logits[0])))
-                horizons.append(info["horizon"])
-            outcomes[info["outcome"]] += 1
-        out[name] = {"sr": outcomes["success"] / episodes, "cr": outcomes["collision"] / episodes,
-                     "or": outcomes["timeout"] / episodes, "horizon_mean": float(np.mean(horizons))}  # fmt: skip
-    out["sr_mean"] = float(np.mean([out[n]["sr"] for n in env_cfg.scenarios]))
-    return out
+                chosen.append(info["horizon"])
+            outcomes[name][info["outcome"]] += 1
+        horizons[name] = {"horizon_mean": float(np.mean(chosen))}
+    return summarize_outcomes(outcomes, episodes, horizons)
 
 
 def train(
@@ -73,12 +72,12 @@ def train(
 ) -> dict[str, Any]:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
-    RUN_DIR.mkdir(parents=True, exist_ok=True)
+    run_dir = RUNS / time.strftime("%Y%m%d-%H%M%S")
+    run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     venv = SubprocVecEnv(
         [make_env_fn(env_cfg, tcfg.train_episode_seed, r) for r in range(tcfg.n_envs)],
@@ -106,62 +105,14 @@ def train(
         verbose=0,
         device="cpu",
     )
-    log_path = RUN_DIR / "log.csv"
     history: list[dict[str, Any]] = []
-    best = {"sr_mean": -1.0}
+    best: dict[str, Any] = {}
 
-    class Monitor(BaseCallback):
-        """Progress bar, episode statistics, periodic validation, checkpoints, time budget."""
+    def current() -> HorizonPolicyNet:
+        return HorizonPolicyNet.from_sb3(model, D_MODEL, HEADS, PI).eval()
 
-        def __init__(self, progress: Progress, bar) -> None:
-            super().__init__()
-            self.progress, self.bar = progress, bar
-            self.next_eval = tcfg.eval_every
-            self.outcomes: Counter[str] = Counter()
-            self.horizons: list[int] = []
-
-        def _on_step(self) -> bool:
-            for info, done in zip(self.locals["infos"], self.locals["dones"]):
-                self.horizons.append(info["horizon"])
-                if done:
-                    self.outcomes[info["outcome"]] += 1
-            n = self.num_timesteps
-            eps = sum(self.outcomes.values())
-            sr = self.outcomes["success"] / eps if eps else 0.0
-            self.progress.update(self.bar, completed=n, info=f"train SR {sr:.2f} over {eps} eps")
-            if n >= self.next_eval:
-                self.next_eval += tcfg.eval_every
-                self._evaluate(n, sr)
-            return time.perf_counter() - t0 < tcfg.time_budget_s
-
-        def _evaluate(self, n: int, train_sr: float) -> None:
-            net = HorizonPolicyNet.from_sb3(model, D_MODEL, HEADS, PI).eval()
-            res = evaluate_policy(net, env_cfg, tcfg.val_seed, tcfg.eval_episodes)
-            row = {"steps": n, "wall_s": round(time.perf_counter() - t0, 1), "train_sr": train_sr,
-                   "train_h_mean": float(np.mean(self.horizons)) if self.horizons else None,
-                   "val_sr_mean": res["sr_mean"],
-                   **{f"val_sr_{s}": res[s]["sr"] for s in env_cfg.scenarios},
-                   **{f"val_h_{s}": res[s]["horizon_mean"] for s in env_cfg.scenarios}}  # fmt: skip
-            history.append(row)
-            with open(log_path, "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(row))
-                w.writeheader()
-                w.writerows(history)
-            model.save(RUN_DIR / f"ppo_{n}.zip")
-            if res["sr_mean"] > best["sr_mean"]:
-                best.update(res, steps=n)
-                save(net, RUN_DIR / "best.pt", {"graph": asdict(env_cfg.graph)})
-            self.progress.console.print(
-                f"step {n}: val SR {res['sr_mean']:.3f} "
-                + " ".join(
-                    f"{s} {res[s]['sr']:.2f} (h {res[s]['horizon_mean']:.1f})"
-                    for s in env_cfg.scenarios
-                )
-                + f"; train SR {train_sr:.2f}"
-            )
-            self.outcomes.clear()
-            self.horizons.clear()
-            plot_curve(history, env_cfg.scenarios, RUN_DIR / "learning_curve.png")
+    def export_best() -> None:
+        save(current(), run_dir / "best.pt", {"graph": asdict(env_cfg.graph)})
 
     cols = (
         TextColumn("PPO"),
@@ -172,19 +123,25 @@ def train(
     )
     with Progress(*cols) as progress:
         bar = progress.add_task("ppo", total=tcfg.total_steps, info="")
-        model.learn(total_timesteps=tcfg.total_steps, callback=Monitor(progress, bar))
+        cb = make_callback(
+            eval_every=tcfg.eval_every, time_budget_s=tcfg.time_budget_s, t0=t0, run_dir=run_dir,
+            scenarios=env_cfg.scenarios,
+            evaluate=lambda: evaluate_policy(current(), env_cfg, tcfg.val_seed, tcfg.eval_episodes),
+            export_best=export_best, save_checkpoint=lambda n: model.save(run_dir / f"ppo_{n}.zip"),
+            progress=progress, bar=bar, history=history, best=best,
+        )  # fmt: skip
+        model.learn(total_timesteps=tcfg.total_steps, callback=cb)
     venv.close()
 
-    if best["sr_mean"] < 0:  # never evaluated (tiny run): evaluate the final policy
-        net = HorizonPolicyNet.from_sb3(model, D_MODEL, HEADS, PI).eval()
+    if not best:  # never evaluated (tiny run): evaluate the final policy
         best.update(
-            evaluate_policy(net, env_cfg, tcfg.val_seed, tcfg.eval_episodes),
+            evaluate_policy(current(), env_cfg, tcfg.val_seed, tcfg.eval_episodes),
             steps=model.num_timesteps,
         )
-        save(net, RUN_DIR / "best.pt", {"graph": asdict(env_cfg.graph)})
+        export_best()
     from ohsn_common.horizon.network import load
 
-    net, _ = load(RUN_DIR / "best.pt")
+    net, _ = load(run_dir / "best.pt")
     info = {
         "command": command,
         "env": {
@@ -204,36 +161,13 @@ def train(
         out,
         {"graph": asdict(env_cfg.graph), "card": {"command": command, "best_steps": best["steps"]}},
     )
-    if (RUN_DIR / "learning_curve.png").exists():
+    if (run_dir / "learning_curve.png").exists():
         out.with_name("horizon_learning_curve.png").write_bytes(
-            (RUN_DIR / "learning_curve.png").read_bytes()
+            (run_dir / "learning_curve.png").read_bytes()
         )
     out.with_suffix(".json").write_text(json.dumps(info, indent=2, default=str))
     write_model_card(out.with_suffix(".md"), info)
     return info
-
-
-def plot_curve(history: list[dict[str, Any]], scenarios, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [h["steps"] for h in history]
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
-    for s in scenarios:
-        ax[0].plot(steps, [100 * h[f"val_sr_{s}"] for h in history], "o-", label=s)
-        ax[1].plot(steps, [h[f"val_h_{s}"] for h in history], "o-", label=s)
-    ax[0].plot(steps, [100 * h["val_sr_mean"] for h in history], "k--", label="mean")
-    ax[0].set_ylabel("validation SR %")
-    ax[1].set_ylabel("mean chosen horizon")
-    for a in ax:
-        a.set_xlabel("environment steps")
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def write_model_card(path: Path, info: dict[str, Any]) -> None:

@@ -65,7 +65,7 @@ def train(
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
-    run_dir = Path("runs") / algo
+    run_dir = Path("runs") / algo / time.strftime("%Y%m%d-%H%M%S")  # one folder per run
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     venv = SubprocVecEnv(
