@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/ohsn bench --methods orca,sf --scenarios low,mid,high --episodes 20 --workers 2 --out out/demo
+	$(VENV)/bin/ohsn up local --episodes 3
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

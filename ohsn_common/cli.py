@@ -146,12 +146,19 @@ def cmd_train(args: argparse.Namespace) -> int:
         from ohsn_common.horizon.network import WEIGHTS
         from ohsn_common.horizon.train import train as train_horizon
 
+        out = args.out or WEIGHTS
+        if args.finish:
+            from ohsn_common.horizon.train import finish_run
+
+            info = finish_run(args.finish, out, command)
+            print(f"wrote {out} and {out.with_suffix('.md')}: checkpoint {info['best']['steps']}, "
+                  f"mean validation SR {info['best']['sr_mean']:.3f}")  # fmt: skip
+            return 0
         tcfg = HorizonTrainConfig(seed=args.seed)
         if args.steps:
             tcfg = dataclasses.replace(
                 tcfg, total_steps=args.steps, eval_every=min(tcfg.eval_every, args.steps)
             )
-        out = args.out or WEIGHTS
         info = train_horizon(HorizonEnvConfig(), tcfg, out, command)
         b = info["best"]
         print(
@@ -251,6 +258,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_inference(args: argparse.Namespace) -> int:
+    from ohsn_common.bench import inference
+
+    fn = inference.bench_coop if args.command == "bench-coop" else inference.bench_horizon
+    res = fn(args.people, args.steps, args.seed)
+    print(json.dumps(res, indent=2) if args.json else res["text"])
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ohsn", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -314,6 +330,12 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a model and write its weights + model card")
     t.add_argument("what", choices=["coop", "horizon", "dsrnn", "gstrl"])
     t.add_argument("--budget-min", type=float, help="wall-clock budget in minutes (dsrnn, gstrl)")
+    t.add_argument(
+        "--finish",
+        type=Path,
+        metavar="RUN_DIR",
+        help="horizon: redo the final checkpoint selection of a run",
+    )
     t.add_argument("--steps", type=_positive_int, help="environment steps (horizon)")
     t.add_argument("--episodes", type=_positive_int, help="episodes per scenario (data)")
     t.add_argument("--epochs", type=_positive_int)
@@ -346,6 +368,14 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--first", type=int, help="index of the first episode")
     u.add_argument("--fixed-horizon", type=int, help="run the horizon service with a fixed horizon")
     u.set_defaults(func=cmd_up)
+
+    for name, what in (("bench-coop", "Stage I"), ("bench-horizon", "Stage II")):
+        bi = sub.add_parser(name, help=f"{what} inference time per step (one thread)")
+        bi.add_argument("--people", type=_positive_int, default=20)
+        bi.add_argument("--steps", type=_positive_int, default=2000)
+        bi.add_argument("--seed", type=int, default=0)
+        bi.add_argument("--json", action="store_true")
+        bi.set_defaults(func=cmd_bench_inference)
 
     bs = sub.add_parser(
         "bench-stack", help="tracks -> cmd_vel latency across the service processes"

@@ -1,9 +1,10 @@
-"""Regenerate the golden outputs of the shipped weights: `python -m tests.make_golden`.
+"""Regenerate the golden outputs of the shipped weights: `python -m tests.make_golden [coop|nav]`.
 
 Run it only after retraining on purpose; review the diff of tests/golden/.
 """
 
 import json
+import sys
 
 import torch
 
@@ -24,5 +25,23 @@ def coop() -> None:
     print(f"wrote {GOLDEN}: {p}")
 
 
+def nav() -> None:
+    from ohsn_common.baselines.learned import network as nav_net
+    from tests.test_learned import GOLDEN as NAV_GOLDEN
+    from tests.test_learned import golden_obs
+
+    torch.set_num_threads(1)
+    out = {}
+    for algo in ("dsrnn", "gstrl"):
+        net = nav_net.load(algo)
+        o = {k: torch.from_numpy(v) for k, v in golden_obs().items() if k in net.meta["obs_keys"]}
+        a, _ = net(o, net.initial_state())
+        out[algo] = [float(x) for x in a[0]]
+    NAV_GOLDEN.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {NAV_GOLDEN}: {out}")
+
+
 if __name__ == "__main__":
-    coop()
+    which = sys.argv[1:] or ["coop", "nav"]
+    for name in which:
+        {"coop": coop, "nav": nav}[name]()

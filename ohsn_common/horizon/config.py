@@ -62,4 +62,9 @@ class HorizonTrainConfig:
     val_seed: int = 200  # validation episodes for periodic evaluation
     eval_every: int = 50_000  # environment steps
     eval_episodes: int = 30  # per scenario
+    # 30 episodes a scenario is a noisy yardstick (±9 points): at the end the best few
+    # checkpoints (and the last) are evaluated again on more, fresh validation episodes.
+    final_candidates: int = 4
+    final_eval_episodes: int = 100  # per scenario
+    final_val_seed: int = 250
     time_budget_s: float = 85 * 60

@@ -139,9 +139,7 @@ def train(
             steps=model.num_timesteps,
         )
         export_best()
-    from ohsn_common.horizon.network import load
-
-    net, _ = load(run_dir / "best.pt")
+    model.save(run_dir / f"ppo_{model.num_timesteps}.zip")
     info = {
         "command": command,
         "env": {
@@ -156,15 +154,72 @@ def train(
         "best": best,
         "history": history,
     }
+    return finish(run_dir, env_cfg, tcfg, out, info)
+
+
+def load_checkpoint(path: Path) -> HorizonPolicyNet:
+    from stable_baselines3 import PPO
+
+    kwargs = {"features_extractor_class": sb3_extractor_class(),
+              "features_extractor_kwargs": {"d": D_MODEL, "heads": HEADS},
+              "net_arch": {"pi": PI, "vf": [64]}, "activation_fn": torch.nn.ReLU, "share_features_extractor": True}  # fmt: skip
+    model = PPO.load(path, custom_objects={"policy_kwargs": kwargs}, device="cpu")
+    return HorizonPolicyNet.from_sb3(model, D_MODEL, HEADS, PI).eval()
+
+
+def final_selection(
+    run_dir: Path, env_cfg: HorizonEnvConfig, tcfg: HorizonTrainConfig, history, steps_done: int
+):
+    """Re-evaluate the best in-run checkpoints and the last one on fresh validation episodes."""
+    ranked = [h["steps"] for h in sorted(history, key=lambda h: -h["val_sr_mean"])][
+        : tcfg.final_candidates
+    ]
+    candidates = list(dict.fromkeys([*ranked, steps_done]))
+    table = []
+    for step in candidates:
+        path = run_dir / f"ppo_{step}.zip"
+        if not path.exists():
+            continue
+        res = evaluate_policy(
+            load_checkpoint(path), env_cfg, tcfg.final_val_seed, tcfg.final_eval_episodes
+        )
+        table.append({"steps": step, **res})
+        print(f"final selection: step {step}: mean SR {res['sr_mean']:.3f}", flush=True)
+    chosen = max(table, key=lambda r: r["sr_mean"])
+    return load_checkpoint(run_dir / f"ppo_{chosen['steps']}.zip"), chosen, table
+
+
+def finish(
+    run_dir: Path,
+    env_cfg: HorizonEnvConfig,
+    tcfg: HorizonTrainConfig,
+    out: Path,
+    info: dict[str, Any],
+):
+    """Choose the checkpoint to ship, export it, write the model card (also `--finish RUN_DIR`)."""
+    net, chosen, table = final_selection(
+        run_dir, env_cfg, tcfg, info["history"], info["steps_done"]
+    )
+    info["selection"] = {
+        "seed": tcfg.final_val_seed,
+        "episodes": tcfg.final_eval_episodes,
+        "table": table,
+    }
+    info["best"] = chosen
+    command = info["command"]
     save(
         net,
         out,
-        {"graph": asdict(env_cfg.graph), "card": {"command": command, "best_steps": best["steps"]}},
+        {
+            "graph": asdict(env_cfg.graph),
+            "card": {"command": command, "best_steps": chosen["steps"]},
+        },
     )
     if (run_dir / "learning_curve.png").exists():
         out.with_name("horizon_learning_curve.png").write_bytes(
             (run_dir / "learning_curve.png").read_bytes()
         )
+    (run_dir / "info.json").write_text(json.dumps(info, indent=2, default=str))
     out.with_suffix(".json").write_text(json.dumps(info, indent=2, default=str))
     write_model_card(out.with_suffix(".md"), info)
     return info
@@ -181,11 +236,17 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         f"validation seed {info['train']['val_seed']} ({info['train']['eval_episodes']} episodes per scenario); "
         "benchmarks use seed 0",
         f"- steps: {info['steps_done']} of {info['train']['total_steps']} planned, {info['train']['n_envs']} envs, "
-        f"wall {info['wall_s'] / 60:.1f} min; exported policy: the best validation checkpoint (step {b['steps']})",
+        f"wall {info['wall_s'] / 60:.1f} min; exported policy: checkpoint of step {b['steps']}, the best of the "
+        f"final selection below",
         f"- cooperation input: {info['env']['coop']}; scenarios {', '.join(sc)}",
+        *(
+            [f"- final selection re-run on the finished run with `{info['finish_command']}`"]
+            if info.get("finish_command")
+            else []
+        ),
         f"- reward weights: {json.dumps(info['env']['reward'])}",
         "",
-        "## Best validation result",
+        "## Chosen checkpoint (final validation)",
         "",
         "| scenario | SR | CR | OR | mean h |",
         "|---|---|---|---|---|",
@@ -194,6 +255,13 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         f"| {s} | {b[s]['sr']:.3f} | {b[s]['cr']:.3f} | {b[s]['or']:.3f} | {b[s]['horizon_mean']:.2f} |"
         for s in sc
     ]
+    sel = info.get("selection")
+    if sel:
+        lines += ["", f"## Final selection ({sel['episodes']} fresh validation episodes per scenario, seed {sel['seed']})",
+                  "", "| checkpoint step | mean SR | " + " | ".join(f"SR {s}" for s in sc) + " |",
+                  "|" + "---|" * (2 + len(sc))]  # fmt: skip
+        lines += [f"| {r['steps']} | {r['sr_mean']:.3f} | " + " | ".join(f"{r[s]['sr']:.2f}" for s in sc) + " |"
+                  for r in sel["table"]]  # fmt: skip
     lines += ["", "## Validation curve", "", "![learning curve](horizon_learning_curve.png)", "",
               "| steps | wall s | train SR | val SR mean | " + " | ".join(f"val SR {s}" for s in sc)
               + " | " + " | ".join(f"mean h {s}" for s in sc) + " |",
@@ -207,3 +275,22 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
             + " |"
         )
     path.write_text("\n".join(lines) + "\n")
+
+
+def finish_run(run_dir: Path, out: Path, command: str) -> dict[str, Any]:
+    """`ohsn train horizon --finish RUN_DIR`: redo the final selection of a finished run."""
+    from ohsn_common.errors import OhsnError
+
+    record = run_dir / "info.json" if (run_dir / "info.json").exists() else out.with_suffix(".json")
+    try:
+        info = json.loads(record.read_text())
+    except (OSError, ValueError) as exc:
+        raise OhsnError(f"{record}: no training record to finish from ({exc})") from None
+    if not list(run_dir.glob("ppo_*.zip")):
+        raise OhsnError(f"{run_dir}: no PPO checkpoints (ppo_<step>.zip)")
+    cfg = info["train"]
+    tcfg = HorizonTrainConfig(
+        **{k: v for k, v in cfg.items() if k in HorizonTrainConfig.__dataclass_fields__}
+    )
+    info["finish_command"] = command
+    return finish(run_dir, HorizonEnvConfig(), tcfg, out, info)
