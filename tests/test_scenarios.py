@@ -1,5 +1,6 @@
 """Scenario files: built-ins, TOML overrides, errors that name the field, recorded scenes."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,20 @@ from ohsn_common.sim.scenarios import load_scenario, make_episode
 from ohsn_common.sim.world import World
 from ohsn_common.state import Command
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "ethucy"
+
+def _find_data() -> Path:
+    """OHSN_ETHUCY_DIR, else shared/data/ethucy beside the checkout (skipped when neither exists)."""
+    env = os.environ.get("OHSN_ETHUCY_DIR")
+    if env:
+        return Path(env)
+    for base in Path(__file__).resolve().parents:
+        cand = base / "shared" / "data" / "ethucy"
+        if cand.exists():
+            return cand
+    return Path("/nonexistent")
+
+
+DATA = _find_data()
 
 
 def write(tmp_path, text, name="s.toml"):

@@ -26,7 +26,8 @@ def main(args: argparse.Namespace) -> int:
         FallbackConfig(),
     )
     keys = {tp.key(rid, t): t for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON)}
-    rt.bus.subscribe(keys, rt.inbox)
+    beats = {tp.health_key(rid, peer): peer for peer in node.alive}
+    rt.bus.subscribe([*keys, *beats], rt.inbox)
 
     def on_alive(service: str, alive: bool) -> None:
         node.alive[service] = alive  # a dict store: safe from Zenoh's thread
@@ -46,6 +47,10 @@ def main(args: argparse.Namespace) -> int:
         rt.inbox.wait(0.02)
         now = time.monotonic()
         for r in rt.inbox.pop_all():
+            if r.key in beats:
+                if rt.decode(r, m.HEARTBEAT) is not None:
+                    node.last_beat[beats[r.key]] = r.t_recv
+                continue
             topic = keys.get(r.key)
             if topic is None:
                 continue

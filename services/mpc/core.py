@@ -26,6 +26,7 @@ class FallbackConfig:
     periods_to_stop: int = 3  # tracks / odometry older than this many control periods: stop
     period_s: float = 0.25
     lockstep_wait_s: float = 2.0  # lockstep: longest wait for the matching coop / horizon
+    heartbeat_timeout_s: float = 1.5  # a peer whose heartbeats (2 Hz) stop this long is frozen
 
     @property
     def tracks_max_age_s(self) -> float:
@@ -51,7 +52,17 @@ class MpcNode:
         self.mpc = controller
         self.h_default = h_default
         self.cfg = cfg or FallbackConfig()
-        self.alive = {"coop_inference": True, "horizon_policy": True}
+        self.alive = {
+            "coop_inference": True,
+            "horizon_policy": True,
+        }  # Zenoh liveliness (dead peers)
+        self.last_beat: dict[str, float] = {}  # monotonic time of each peer's last heartbeat
+
+    def peer_ok(self, peer: str, now: float) -> bool:
+        """Alive (liveliness token present) and not frozen (heartbeats still coming)."""
+        beat = self.last_beat.get(peer)
+        frozen = beat is not None and now - beat > self.cfg.heartbeat_timeout_s
+        return self.alive.get(peer, True) and not frozen
 
     def _mode(self, coop_ok: bool, horizon_ok: bool) -> str:
         if coop_ok and horizon_ok:
@@ -64,7 +75,7 @@ class MpcNode:
         self, s: Stamped | None, now: float, max_age: float, peer: str, tracks_seq: int | None
     ) -> bool:
         """Fresh enough, from a live peer; in lockstep it must answer exactly this Tracks message."""
-        if s is None or not self.alive.get(peer, True):
+        if s is None or not self.peer_ok(peer, now):
             return False
         if tracks_seq is not None:
             return s.msg["tracks_seq"] == tracks_seq

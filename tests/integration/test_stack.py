@@ -177,6 +177,19 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
     moving = cmds(10, lambda c: abs(c["v"]) > 0.05)
     assert abs(moving[-1][1]["v"]) > 0.05 and moving[-1][1]["mode"] != "stopped"
 
+    # A frozen horizon service (alive for Zenoh, silent): the default horizon once its last
+    # output is 0.5 s old, i.e. within 0.5 s plus one control period of freezing.
+    t_freeze = stack.kill("horizon_policy", signal.SIGSTOP)
+    seen = cmds(5, lambda c: c["mode"] == "coop_and_horizon_stale")
+    t_frozen = seen[-1][0] - t_freeze
+    assert seen[-1][1]["mode"] == "coop_and_horizon_stale" and t_frozen <= 0.5 + 0.25 + 0.1, (
+        t_frozen
+    )
+    stack.kill("horizon_policy", signal.SIGCONT)
+    assert (
+        cmds(5, lambda c: c["mode"] == "coop_stale")[-1][1]["mode"] == "coop_stale"
+    )  # it recovers
+
     # A dead perception source: the robot stops within 3 control periods.
     t_kill = stack.kill("perception")
     seen = cmds(5, lambda c: c["mode"] == "stopped")
