@@ -8,6 +8,7 @@ serves the MPC methods in-process and the coop_inference service.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -18,17 +19,44 @@ from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.features import TrackHistory
 from ohsn_common.state import Observation, RobotState
 
+# Windows are padded to one of these agent counts (robot included) so that a traced graph
+# per size serves every crowd; padding is inert (masked), so the answer does not change.
+AGENT_BUCKETS = (4, 8, 12, 16, 21, 32, 48, 64, 96, 128, 192, 256, 384, 513)
+
 
 class CoopEstimator:
     def __init__(
-        self, net: coop_model.CoopTransformer | None = None, weights: Path | None = None
+        self,
+        net: coop_model.CoopTransformer | None = None,
+        weights: Path | None = None,
+        trace: bool = True,
     ) -> None:
         self.net = net if net is not None else coop_model.load(weights)
         self.net.eval()
         self.history = TrackHistory(self.net.cfg)
+        self.trace = trace
+        self._traced: dict[int, torch.jit.ScriptModule] = {}
 
     def reset(self) -> None:
         self.history.reset()
+
+    def _forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """P(cooperative) per agent; a traced graph per padded size (half the eager time here)."""
+        if not self.trace:
+            return self.net.probs(feats, mask)
+        n = feats.shape[2]
+        size = next((b for b in AGENT_BUCKETS if b >= n), n)
+        if size > n:
+            feats = torch.nn.functional.pad(feats, (0, 0, 0, size - n))
+            mask = torch.nn.functional.pad(mask, (0, size - n), value=False)
+        fn = self._traced.get(size)
+        if fn is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # tracer notes about fixed-size unpacking: intended
+                traced = torch.jit.trace(ProbsOf(self.net).eval(), (feats, mask), check_trace=False)
+                fn = torch.jit.freeze(traced.eval())
+            self._traced[size] = fn
+        return fn(feats, mask)[:, :n]
 
     def step(self, robot: RobotState, obs: Observation) -> np.ndarray:
         """Update the histories with this observation; P(cooperative) in `obs.ids` order."""
@@ -37,10 +65,19 @@ class CoopEstimator:
             return np.zeros(0)
         win = self.history.window(obs.ids, robot)
         with torch.inference_mode():
-            feats = torch.from_numpy(win.feats[None])
-            mask = torch.from_numpy(win.mask[None])
-            p = self.net.probs(feats, mask)[0, 1:].numpy()
-        return p.astype(float)
+            p = self._forward(torch.from_numpy(win.feats[None]), torch.from_numpy(win.mask[None]))
+        return p[0, 1:].numpy().astype(float)
+
+
+class ProbsOf(torch.nn.Module):
+    """The probability head as a module, so it can be traced."""
+
+    def __init__(self, net: coop_model.CoopTransformer) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, feats: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.net.probs(feats, mask)
 
 
 class StageICoop:
