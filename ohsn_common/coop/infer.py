@@ -36,6 +36,14 @@ class CoopEstimator:
         self.history = TrackHistory(self.net.cfg)
         self.trace = trace
         self._traced: dict[int, torch.jit.ScriptModule] = {}
+        if trace:  # trace the usual crowd sizes now, not in the middle of an episode
+            cfg = self.net.cfg
+            for size in AGENT_BUCKETS[: AGENT_BUCKETS.index(21) + 1]:
+                with torch.inference_mode():
+                    self._forward(
+                        torch.zeros(1, cfg.window, size, cfg.n_features),
+                        torch.ones(1, cfg.window, size, dtype=torch.bool),
+                    )
 
     def reset(self) -> None:
         self.history.reset()

@@ -54,7 +54,12 @@ def main(args: argparse.Namespace) -> int:
             seq = tracks.header.seq
             answer = pairs.answers[tp.COOP.topic].get(seq)
             if args.lockstep:
-                if answer is None and now - pairs.latest_recv.get(tp.TRACKS.topic, now) < 2.0:
+                waited = now - pairs.latest_recv.get(tp.TRACKS.topic, now)
+                if (
+                    answer is None
+                    and coop_alive["coop_inference"]
+                    and waited < FallbackConfig().lockstep_wait_s
+                ):
                     break  # the coop estimate for exactly this step is on its way
                 coop = answer[0] if answer else None
             else:

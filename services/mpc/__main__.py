@@ -74,7 +74,8 @@ def main(args: argparse.Namespace) -> int:
             odom = latest.get(tp.ODOM.topic)
             if args.lockstep:
                 ready = seq in coop_by_seq and seq in horizon_by_seq and odom is not None
-                if not ready and now - tr.t_recv < node.cfg.lockstep_wait_s:
+                peers_up = all(node.alive.values())
+                if not ready and peers_up and now - tr.t_recv < node.cfg.lockstep_wait_s:
                     break  # wait for the stage outputs answering this very Tracks message
                 coop, hor = coop_by_seq.get(seq), horizon_by_seq.get(seq)
             else:
@@ -100,10 +101,11 @@ def main(args: argparse.Namespace) -> int:
             for table in (coop_by_seq, horizon_by_seq):
                 for k in [k for k in table if k <= seq]:
                     del table[k]
-        if (
-            node.inputs_stale(latest.get(tp.TRACKS.topic), latest.get(tp.ODOM.topic), now)
-            and latest
-        ) and now - last_stop >= node.cfg.period_s:  # keep commanding zero while blind
+        # Blind (no fresh tracks or odometry) and not merely waiting for a stage: stop, and keep
+        # commanding zero every period. Not in lockstep: there the simulator waits for us.
+        stale = node.inputs_stale(latest.get(tp.TRACKS.topic), latest.get(tp.ODOM.topic), now)
+        blind = stale and bool(latest) and not pending and not args.lockstep
+        if blind and now - last_stop >= node.cfg.period_s:
             last_stop = now
             tr = latest.get(tp.TRACKS.topic)
             d = node.stop(tr.msg["t"] if tr else 0.0, tr.msg.header.seq if tr else -1)

@@ -25,7 +25,9 @@ class FallbackConfig:
     horizon_max_age_s: float = 0.5
     periods_to_stop: int = 3  # tracks / odometry older than this many control periods: stop
     period_s: float = 0.25
-    lockstep_wait_s: float = 2.0  # lockstep: longest wait for the matching coop / horizon
+    lockstep_wait_s: float = (
+        10.0  # lockstep: longest wait for the matching coop / horizon (live peers)
+    )
     heartbeat_timeout_s: float = 1.5  # a peer whose heartbeats (2 Hz) stop this long is frozen
 
     @property
@@ -74,12 +76,13 @@ class MpcNode:
     def usable(
         self, s: Stamped | None, now: float, max_age: float, peer: str, tracks_seq: int | None
     ) -> bool:
-        """Fresh enough, from a live peer; in lockstep it must answer exactly this Tracks message."""
-        if s is None or not self.peer_ok(peer, now):
+        """Realtime: fresh enough, from a live, unfrozen peer. Lockstep: it answers exactly this
+        Tracks message (an answer that arrived is used however slow its sender was)."""
+        if s is None:
             return False
         if tracks_seq is not None:
             return s.msg["tracks_seq"] == tracks_seq
-        return now - s.t_recv <= max_age
+        return self.peer_ok(peer, now) and now - s.t_recv <= max_age
 
     def decide(
         self,
