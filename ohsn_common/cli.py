@@ -122,6 +122,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         if sys.argv[0].endswith("ohsn")
         else f"ohsn train {args.what}"
     )
+    if args.resume and args.what not in ("dsrnn", "gstrl"):
+        raise OhsnError("--resume is for dsrnn and gstrl (the horizon policy has --finish)")
     if args.what == "coop":
         from ohsn_common.coop import model as coop_model
         from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
@@ -179,7 +181,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.budget_min:
             ncfg = dataclasses.replace(ncfg, time_budget_s=60 * args.budget_min)
         out = args.out or weights_path(args.what)
-        info = train_nav(args.what, env_config(args.what), ncfg, out, command)
+        info = train_nav(args.what, env_config(args.what), ncfg, out, command, resume=args.resume)
         b = info["best"]
         print(
             f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min "
@@ -335,6 +337,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="RUN_DIR",
         help="horizon: redo the final checkpoint selection of a run",
+    )
+    t.add_argument(
+        "--resume",
+        type=Path,
+        metavar="RUN_DIR",
+        help="dsrnn, gstrl: continue an interrupted run from its last checkpoint",
     )
     t.add_argument("--steps", type=_positive_int, help="environment steps (horizon)")
     t.add_argument("--episodes", type=_positive_int, help="episodes per scenario (data)")

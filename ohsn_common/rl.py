@@ -31,13 +31,14 @@ def make_callback(
     bar,
     history: list[dict[str, Any]],
     best: dict[str, Any],
+    first_eval: int | None = None,
 ):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class PeriodicEvaluation(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.next_eval = eval_every
+            self.next_eval = first_eval or eval_every
             self.outcomes: Counter[str] = Counter()
             self.horizons: list[int] = []
 

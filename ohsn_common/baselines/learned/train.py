@@ -7,6 +7,7 @@ export the best validation policy (plain torch) -> model card.
 
 from __future__ import annotations
 
+import csv
 import json
 import time
 from collections import Counter
@@ -18,6 +19,7 @@ import torch
 
 from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
 from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
+from ohsn_common.errors import OhsnError
 from ohsn_common.rl import make_callback, summarize_outcomes
 
 D_MODEL, HEADS, PI, LSTM = 64, 4, [64], 64
@@ -56,18 +58,56 @@ def evaluate(net: NavPolicyNet, cfg: NavEnvConfig, seed: int, episodes: int) -> 
     return summarize_outcomes(outcomes, episodes)
 
 
+def read_history(run_dir: Path) -> list[dict[str, Any]]:
+    """The validation log of an earlier (interrupted) run, numbers parsed back."""
+    with open(run_dir / "log.csv", newline="") as fh:
+        return [
+            {k: float(v) if "." in v else int(v) for k, v in row.items()}
+            for row in csv.DictReader(fh)
+        ]
+
+
+def best_of(history: list[dict[str, Any]], scenarios: tuple[str, ...]) -> dict[str, Any]:
+    h = max(history, key=lambda r: r["val_sr_mean"])
+    best: dict[str, Any] = {"sr_mean": h["val_sr_mean"], "steps": int(h["steps"])}
+    for s in scenarios:
+        sr, cr = h[f"val_sr_{s}"], h[f"val_cr_{s}"]
+        best[s] = {"sr": sr, "cr": cr, "or": max(0.0, 1.0 - sr - cr)}
+    return best
+
+
+def latest_checkpoint(run_dir: Path) -> Path:
+    zips = sorted(run_dir.glob("ppo_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    if not zips or not (run_dir / "log.csv").exists():
+        raise OhsnError(f"{run_dir} has no checkpoint (ppo_<steps>.zip) and log.csv to resume from")
+    return zips[-1]
+
+
 def train(
-    algo: str, cfg: NavEnvConfig, tcfg: NavTrainConfig, out: Path, command: str
+    algo: str,
+    cfg: NavEnvConfig,
+    tcfg: NavTrainConfig,
+    out: Path,
+    command: str,
+    resume: Path | None = None,
 ) -> dict[str, Any]:
+    """Train with PPO; `resume` continues an interrupted run from its last checkpoint.
+
+    A resumed run keeps its folder, validation history and best policy, and its
+    wall-clock budget counts the time the earlier part took.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
-    run_dir = Path("runs") / algo / time.strftime("%Y%m%d-%H%M%S")  # one folder per run
+    checkpoint = latest_checkpoint(resume) if resume else None
+    run_dir = resume or Path("runs") / algo / time.strftime("%Y%m%d-%H%M%S")  # one folder per run
     run_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    history: list[dict[str, Any]] = read_history(run_dir) if resume else []
+    best: dict[str, Any] = best_of(history, cfg.scenarios) if history else {}
+    t0 = time.perf_counter() - (history[-1]["wall_s"] if history else 0.0)
     venv = SubprocVecEnv(
         [make_env_fn(cfg, tcfg.train_episode_seed, r) for r in range(tcfg.n_envs)],
         start_method="fork",
@@ -81,7 +121,9 @@ def train(
     common = dict(learning_rate=tcfg.lr, n_steps=tcfg.n_steps, batch_size=tcfg.batch_size, n_epochs=tcfg.n_epochs,
                   gamma=tcfg.gamma, gae_lambda=tcfg.gae_lambda, ent_coef=tcfg.ent_coef, clip_range=tcfg.clip_range,
                   seed=tcfg.seed, verbose=0, device="cpu")  # fmt: skip
-    if algo == "dsrnn":
+    if checkpoint is not None:
+        model = load_checkpoint(algo, checkpoint, venv)
+    elif algo == "dsrnn":
         from sb3_contrib import RecurrentPPO
 
         kwargs |= {
@@ -94,9 +136,6 @@ def train(
     else:
         kwargs |= {"share_features_extractor": True}
         model = PPO("MultiInputPolicy", venv, policy_kwargs=kwargs, **common)
-
-    history: list[dict[str, Any]] = []
-    best: dict[str, Any] = {}
 
     def current() -> NavPolicyNet:
         return NavPolicyNet.from_sb3(model, algo, D_MODEL, HEADS, PI).eval()
@@ -112,14 +151,17 @@ def train(
         TimeElapsedColumn(),
     )
     with Progress(*cols) as progress:
-        bar = progress.add_task(algo, total=tcfg.total_steps, info="")
+        bar = progress.add_task(
+            algo, total=tcfg.total_steps, completed=model.num_timesteps, info=""
+        )
         cb = make_callback(
             eval_every=tcfg.eval_every, time_budget_s=tcfg.time_budget_s, t0=t0, run_dir=run_dir,
             scenarios=cfg.scenarios, evaluate=lambda: evaluate(current(), cfg, tcfg.val_seed, tcfg.eval_episodes),
             export_best=export_best, save_checkpoint=lambda n: model.save(run_dir / f"ppo_{n}.zip"),
-            progress=progress, bar=bar, history=history, best=best,
+            progress=progress, bar=bar, history=history, best=best, first_eval=model.num_timesteps + tcfg.eval_every,
         )  # fmt: skip
-        model.learn(total_timesteps=tcfg.total_steps, callback=cb)
+        model.learn(total_timesteps=max(0, tcfg.total_steps - model.num_timesteps), callback=cb,
+                    reset_num_timesteps=checkpoint is None)  # fmt: skip
     venv.close()
     if not best:
         best.update(
@@ -133,7 +175,7 @@ def train(
         "command": command, "algo": algo, "env": {"scenarios": cfg.scenarios, "graph": asdict(cfg.graph),
                                                   "reward": cfg.reward.to_dict(), "predictions": cfg.prediction_steps},
         "train": asdict(tcfg), "steps_done": int(model.num_timesteps), "wall_s": time.perf_counter() - t0,
-        "best": best, "history": history,
+        "best": best, "history": history, "resumed_from": str(checkpoint) if checkpoint else None,
     }  # fmt: skip
     save(net, out, {"card": {"command": command, "best_steps": best["steps"]}})
     if (run_dir / "learning_curve.png").exists():
@@ -143,6 +185,16 @@ def train(
     out.with_suffix(".json").write_text(json.dumps(info, indent=2, default=str))
     write_model_card(out.with_suffix(".md"), info)
     return info
+
+
+def load_checkpoint(algo: str, path: Path, venv):
+    if algo == "dsrnn":
+        from sb3_contrib import RecurrentPPO as Algo
+    else:
+        from stable_baselines3 import PPO as Algo
+    model = Algo.load(path, env=venv, device="cpu")
+    print(f"resuming from {path} at step {model.num_timesteps}")
+    return model
 
 
 TITLES = {
@@ -162,6 +214,13 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         "benchmarks use seed 0",
         f"- budget: {info['steps_done']} environment steps ({info['train']['n_envs']} envs) in "
         f"{info['wall_s'] / 60:.1f} min; the originals trained 10–20 M steps on many cores",
+        *(
+            [
+                f"- resumed from `{info['resumed_from']}` after an interruption (history and budget carried over)"
+            ]
+            if info.get("resumed_from")
+            else []
+        ),
         f"- exported policy: the best validation checkpoint (step {b['steps']}), deterministic mean action",
         f"- observation: visible people only (no cooperation flags); predictions: "
         f"{'constant velocity, ' + str(info['env']['predictions']) + ' steps' if info['env']['predictions'] else 'none'}",
