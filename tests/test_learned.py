@@ -127,3 +127,25 @@ def test_golden_action_of_shipped_weights(algo):
     a, _ = net(o, net.initial_state())
     expected = json.loads(GOLDEN.read_text())[algo]
     np.testing.assert_allclose(a[0].numpy(), expected, atol=1e-5)
+
+
+def test_resume_reads_the_interrupted_runs_history_and_best(tmp_path):
+    from ohsn_common.baselines.learned.train import best_of, latest_checkpoint, read_history
+    from ohsn_common.errors import OhsnError
+
+    with pytest.raises(OhsnError, match="no checkpoint"):
+        latest_checkpoint(tmp_path)
+    head = "steps,wall_s,train_sr,val_sr_mean,val_sr_low,val_sr_high,val_cr_low,val_cr_high"
+    rows = ["200000,600.5,0.1,0.25,0.2,0.3,0.7,0.6", "400000,1200.0,0.2,0.5,0.4,0.6,0.5,0.3",
+            "600000,1800.2,0.3,0.45,0.5,0.4,0.4,0.5"]  # fmt: skip
+    (tmp_path / "log.csv").write_text("\n".join([head, *rows]) + "\n")
+    for n in (200000, 400000, 1000000):
+        (tmp_path / f"ppo_{n}.zip").touch()
+    assert latest_checkpoint(tmp_path).name == "ppo_1000000.zip"  # numeric, not lexical order
+    history = read_history(tmp_path)
+    assert [h["steps"] for h in history] == [200000, 400000, 600000] and history[-1][
+        "wall_s"
+    ] == 1800.2
+    best = best_of(history, ("low", "high"))
+    assert best["steps"] == 400000 and best["sr_mean"] == 0.5
+    assert best["high"] == {"sr": 0.6, "cr": 0.3, "or": pytest.approx(0.1)}
