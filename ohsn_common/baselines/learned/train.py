@@ -61,10 +61,14 @@ def evaluate(net: NavPolicyNet, cfg: NavEnvConfig, seed: int, episodes: int) -> 
 def read_history(run_dir: Path) -> list[dict[str, Any]]:
     """The validation log of an earlier (interrupted) run, numbers parsed back."""
     with open(run_dir / "log.csv", newline="") as fh:
-        return [
-            {k: float(v) if "." in v else int(v) for k, v in row.items()}
-            for row in csv.DictReader(fh)
-        ]
+        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _number(text: str) -> int | float:
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
 
 
 def best_of(history: list[dict[str, Any]], scenarios: tuple[str, ...]) -> dict[str, Any]:
