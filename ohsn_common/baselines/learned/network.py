@@ -167,5 +167,5 @@ def load(algo: str, path: Path | None = None) -> NavPolicyNet:
     except Exception as exc:
         raise WeightsError(f"{algo} weights at {path} are corrupt or incompatible ({short_reason(exc)}). "
                            f"Regenerate them with `{fix}`.") from None  # fmt: skip
-    net.eval()
+    net.eval().requires_grad_(False)  # an inference model: no autograd graph
     return net
