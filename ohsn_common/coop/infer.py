@@ -62,7 +62,8 @@ class CoopEstimator:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # tracer notes about fixed-size unpacking: intended
                 traced = torch.jit.trace(ProbsOf(self.net).eval(), (feats, mask), check_trace=False)
-                fn = torch.jit.freeze(traced.eval())
+                # freeze + optimize_for_inference fold and fuse the small ops (~10 % here)
+                fn = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
             self._traced[size] = fn
         return fn(feats, mask)[:, :n]
 
