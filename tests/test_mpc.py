@@ -239,3 +239,19 @@ def test_rollout_matches_world_integrator():
         x, y, th = unicycle_step(x, y, th, v, w, 0.25)
         np.testing.assert_allclose(xs[k + 1, :2], [x, y], atol=1e-12)
         assert math.isclose(math.remainder(xs[k + 1, 2] - th, 2 * math.pi), 0.0, abs_tol=1e-12)
+
+
+def test_warm_up_builds_every_pattern_and_leaves_no_state_behind():
+    def scene(c: MpcController):
+        robot = RobotState(0.0, 0.0, 0.3, 0.4, 0.0)
+        peds = np.array([[1.2, 0.4], [2.0, -0.5], [0.5, 1.5]])
+        return c.solve(robot, np.array([6.0, 1.0]), peds, np.array([[-0.5, 0.0]] * 3),
+                       np.array([0.2, 0.9, 0.5]), 7)  # fmt: skip
+
+    warm = MpcController(RC, 0.3, CFG)
+    warm.warm_up(max_peds=8)
+    assert {(h, b) for h in range(1, CFG.h_max + 1) for b in (1, 2, 4, 8)} <= set(warm._qps)
+    assert warm.failures == 0 and warm._prev_u is None
+    a, b = scene(warm), scene(MpcController(RC, 0.3, CFG))
+    assert a.ok and b.ok
+    np.testing.assert_array_equal(a.inputs, b.inputs)  # same answer as a cold controller

@@ -49,6 +49,10 @@ class MpcConfig:
         1e-3  # duality gap (abs and rel); PIQP's 1e-8 default costs ~50 % more iterations
     )
     max_iter: int = 60
+    # PIQP's Ruiz scaling is recomputed on update() from the previously scaled data, which
+    # made a solve depend (in the last ~1e-10) on the problems solved before it: a benchmark
+    # episode then depended on which worker ran it. Off: every solve depends on its own data.
+    preconditioner_iter: int = 0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gamma <= 1.0:

@@ -81,6 +81,24 @@ class MpcController:
     def reset(self) -> None:
         self._prev_u: np.ndarray | None = None
 
+    def warm_up(self, max_peds: int = 16) -> float:
+        """Solve one synthetic problem per (horizon, slot count) up to `max_peds`; seconds taken.
+
+        A service calls this before it serves: otherwise the first commands pay
+        for JIT loading and solver set-up (0.1-0.2 s each) in the middle of an episode.
+        """
+        t0 = time.perf_counter()
+        robot = RobotState(0.0, 0.0, 0.0, 0.5, 0.0)
+        for n in (b for b in SLOT_BUCKETS if b <= max_peds):
+            ang = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+            ring = 1.5 * np.column_stack([np.cos(ang), np.sin(ang)])  # close enough to keep
+            for h in range(1, self.cfg.h_max + 1):
+                self.reset()
+                self.solve(robot, np.array([5.0, 0.0]), ring, np.zeros((n, 2)), np.full(n, 0.5), h)
+        self.reset()
+        self.failures = 0
+        return time.perf_counter() - t0
+
     def _qp(self, h: int, n_slots: int) -> PiqpQp:
         key = (h, n_slots)
         qp = self._qps.get(key)

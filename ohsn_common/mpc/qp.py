@@ -402,6 +402,7 @@ class PiqpQp:
             s.settings.max_iter = self.cfg.max_iter
             s.settings.eps_duality_gap_abs = self.cfg.eps_gap
             s.settings.eps_duality_gap_rel = self.cfg.eps_gap
+            s.settings.preconditioner_iter = self.cfg.preconditioner_iter
             s.settings.verbose = False
             s.setup(
                 self._P.m, self.c, self._A.m, self.b, self._G.m,

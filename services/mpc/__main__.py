@@ -40,6 +40,7 @@ def main(args: argparse.Namespace) -> int:
     last_stop = 0.0
     last_t = -1.0
     last_mode = ""
+    rt.log.info("solver patterns ready in %.2f s", node.mpc.warm_up())
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("ready (%s)", "lockstep" if args.lockstep else "realtime")
