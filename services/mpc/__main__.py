@@ -37,6 +37,7 @@ def main(args: argparse.Namespace) -> int:
     pending: list[Stamped] = []  # tracks not yet answered, oldest first
     coop_by_seq: dict[int, Stamped] = {}
     horizon_by_seq: dict[int, Stamped] = {}
+    odom_by_t: dict[float, Stamped] = {}  # lockstep: the odometry of each step, by its stamp
     last_stop = 0.0
     last_t = -1.0
     last_mode = ""
@@ -66,6 +67,8 @@ def main(args: argparse.Namespace) -> int:
                 coop_by_seq[msg["tracks_seq"]] = s
             elif topic is tp.HORIZON:
                 horizon_by_seq[msg["tracks_seq"]] = s
+            elif topic is tp.ODOM and args.lockstep:
+                odom_by_t[msg["t"]] = s
         if not args.lockstep and len(pending) > 1:
             rt.counters["tracks_skipped"] += len(pending) - 1
             pending = pending[-1:]  # realtime: only the freshest tracks matter
@@ -74,6 +77,9 @@ def main(args: argparse.Namespace) -> int:
             seq = tr.msg.header.seq
             odom = latest.get(tp.ODOM.topic)
             if args.lockstep:
+                # Messages on different keys may overtake each other: take the odometry of
+                # this very step, not merely the latest one.
+                odom = odom_by_t.get(tr.msg["t"])
                 ready = seq in coop_by_seq and seq in horizon_by_seq and odom is not None
                 peers_up = all(node.alive.values())
                 if not ready and peers_up and now - tr.t_recv < node.cfg.lockstep_wait_s:
@@ -102,6 +108,7 @@ def main(args: argparse.Namespace) -> int:
             for table in (coop_by_seq, horizon_by_seq):
                 for k in [k for k in table if k <= seq]:
                     del table[k]
+            odom_by_t.clear()  # the next step's odometry has not been sent yet in lockstep
         # Blind (no fresh tracks or odometry) and not merely waiting for a stage: stop, and keep
         # commanding zero every period. Not in lockstep: there the simulator waits for us.
         stale = node.inputs_stale(latest.get(tp.TRACKS.topic), latest.get(tp.ODOM.topic), now)
