@@ -68,6 +68,7 @@ def main(args: argparse.Namespace) -> int:
             elif topic is tp.HORIZON:
                 horizon_by_seq[msg["tracks_seq"]] = s
             elif topic is tp.ODOM and args.lockstep:
+                odom_by_t.pop(msg["t"], None)  # re-insert: the newest stamp goes last
                 odom_by_t[msg["t"]] = s
         if not args.lockstep and len(pending) > 1:
             rt.counters["tracks_skipped"] += len(pending) - 1
@@ -108,7 +109,9 @@ def main(args: argparse.Namespace) -> int:
             for table in (coop_by_seq, horizon_by_seq):
                 for k in [k for k in table if k <= seq]:
                     del table[k]
-            odom_by_t.clear()  # the next step's odometry has not been sent yet in lockstep
+            odom_by_t.pop(tr.msg["t"], None)
+            while len(odom_by_t) > 64:  # unanswered steps (a replay faster than the stages)
+                del odom_by_t[next(iter(odom_by_t))]
         # Blind (no fresh tracks or odometry) and not merely waiting for a stage: stop, and keep
         # commanding zero every period. Not in lockstep: there the simulator waits for us.
         stale = node.inputs_stale(latest.get(tp.TRACKS.topic), latest.get(tp.ODOM.topic), now)
