@@ -75,3 +75,20 @@ def test_wilson_interval():
     lo, hi = wilson_interval(125, 250)
     assert lo == pytest.approx(0.4383, abs=1e-3) and hi == pytest.approx(0.5617, abs=1e-3)
     assert math.isclose(sum(wilson_interval(250, 250)), 1.0 + wilson_interval(250, 250)[0])
+
+
+def test_paired_differences_compare_the_same_episodes():
+    from ohsn_common.bench.report import paired_differences
+
+    def rec(method, i, outcome):
+        return EpisodeRecord(method, "low", 0, i, outcome, 10.0, 9.0, 40, 0, 0, 0.2, 0)
+
+    a = ["success"] * 8 + ["collision"] * 2  # 80 %
+    b = ["success"] * 6 + ["collision"] * 4  # 60 %, failing on a superset of A's episodes
+    records = [rec("ours", i, o) for i, o in enumerate(a)] + [
+        rec("orca", i, o) for i, o in enumerate(b)
+    ]
+    records.append(rec("orca", 99, "success"))  # no partner episode: left out
+    row = next(line for line in paired_differences(records).splitlines() if "ours − orca" in line)
+    # d = (0,0,0,0,0,0,1,1,0,0): mean 0.2, sd 0.4216, half-width 1.96 * 0.4216 / sqrt(10) = 0.261
+    assert "+20.0 (-6.1 to +46.1)" in row and row.count("—") == 2  # mid, high: no episodes

@@ -54,6 +54,39 @@ def pivot_paper() -> str:
     return head + "\n".join(lines) + "\n"
 
 
+# The comparisons the issues ask about: ours against its ablations and the strongest baselines.
+PAIRS = (("ours", "ours-fixed-h"), ("ours", "ours-no-coop"), ("ours", "gstrl"), ("ours", "orca"),
+         ("ours-fixed-h", "mpc-h5-nocoop"), ("ours-fixed-h", "mpc-h6-nocoop"))  # fmt: skip
+
+
+def paired_differences(records: list[EpisodeRecord]) -> str:
+    """SR(A) - SR(B) on the same episodes, with a 95 % CI of the mean paired difference.
+
+    Every method meets the same crowds, so pairing removes the crowd-to-crowd
+    variance that the separate Wilson intervals carry: a narrower, honest interval.
+    """
+    ok = {(r.method, r.scenario, r.index): r.outcome == "success" for r in records}
+    methods = {r.method for r in records}
+    lines = ["| A − B | " + " | ".join(f"{s}: ΔSR (95 % CI)" for s in SCENARIOS) + " |",
+             "|---|" + "---|" * len(SCENARIOS)]  # fmt: skip
+    for a, b in PAIRS:
+        if a not in methods or b not in methods:
+            continue
+        cells = []
+        for s in SCENARIOS:
+            idx = sorted(i for (m, sc, i) in ok if m == a and sc == s and (b, s, i) in ok)
+            if not idx:
+                cells.append("—")
+                continue
+            d = np.array([float(ok[(a, s, i)]) - float(ok[(b, s, i)]) for i in idx])
+            half = 1.96 * d.std(ddof=1) / math.sqrt(d.size) if d.size > 1 else float("nan")
+            cells.append(
+                f"{100 * d.mean():+.1f} ({100 * (d.mean() - half):+.1f} to {100 * (d.mean() + half):+.1f})"
+            )
+        lines.append(f"| {a} − {b} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def horizon_vs_noncoop(records: list[EpisodeRecord], path: Path) -> dict[str, Any]:
     """Mean chosen horizon against the true local share of non-cooperative people in view."""
     edges = np.linspace(0, 1, 6)
@@ -122,6 +155,12 @@ def write_results_md(result: dict[str, Any], records: list[EpisodeRecord], docs:
         "Different simulator and implementation: compare orderings, not absolute numbers.",
         "",
         pivot_paper(),
+        "## Paired differences in success rate",
+        "",
+        "Same episodes for both methods; percentage points. An interval that contains 0 is no evidence "
+        "of a difference.",
+        "",
+        paired_differences(records),
         "## Full table",
         "",
         markdown_table(rows),
