@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +55,9 @@ def pivot_paper() -> str:
     return head + "\n".join(lines) + "\n"
 
 
-# The comparisons the issues ask about: ours against its ablations and the strongest baselines.
-PAIRS = (("ours", "ours-fixed-h"), ("ours", "ours-no-coop"), ("ours", "gstrl"), ("ours", "orca"),
-         ("ours-fixed-h", "mpc-h5-nocoop"), ("ours-fixed-h", "mpc-h6-nocoop"))  # fmt: skip
+# The comparisons the issues ask about: ours against its ablations and the strongest baselines
+# (plus Stage I against no cooperation at the same fixed horizon, when an mpc-h<k>-nocoop ran).
+PAIRS = (("ours", "ours-fixed-h"), ("ours", "ours-no-coop"), ("ours", "gstrl"), ("ours", "orca"))
 
 
 def paired_differences(records: list[EpisodeRecord]) -> str:
@@ -69,7 +70,8 @@ def paired_differences(records: list[EpisodeRecord]) -> str:
     methods = {r.method for r in records}
     lines = ["| A − B | " + " | ".join(f"{s}: ΔSR (95 % CI)" for s in SCENARIOS) + " |",
              "|---|" + "---|" * len(SCENARIOS)]  # fmt: skip
-    for a, b in PAIRS:
+    nocoop = sorted(m for m in methods if re.fullmatch(r"mpc-h\d+-nocoop", m))
+    for a, b in (*PAIRS, *(("ours-fixed-h", m) for m in nocoop)):
         if a not in methods or b not in methods:
             continue
         cells = []
