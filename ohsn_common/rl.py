@@ -17,6 +17,20 @@ from typing import Any
 import numpy as np
 
 
+def seeded_env_fn(make_env: Callable[[int], Any], episode_seed: int, rank: int):
+    """A SubprocVecEnv entry: worker `rank` gets its own episode stream and torch on one thread."""
+
+    def _init():
+        import torch
+
+        torch.set_num_threads(1)
+        env = make_env(episode_seed + 100_000 * rank)
+        env.reset(seed=episode_seed + rank)
+        return env
+
+    return _init
+
+
 def make_callback(
     *,
     eval_every: int,

@@ -165,3 +165,10 @@ def test_golden_output_of_shipped_weights():
     )
     np.testing.assert_allclose(p, expected["probs"], atol=1e-5)
     assert np.all((p > 0) & (p < 1))
+
+
+@pytest.mark.parametrize("row", [3, 8, 16, 17, 21])
+def test_own_softmax_matches_torch_on_short_and_long_rows(row):
+    x = torch.randn(5, 4, 7, row) * 4
+    x[..., 0] = coop_model.NEG  # masked keys, as InterAttention writes them
+    torch.testing.assert_close(coop_model.softmax_last(x), torch.softmax(x, dim=-1))

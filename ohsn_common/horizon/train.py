@@ -20,24 +20,10 @@ import torch
 
 from ohsn_common.horizon.config import HorizonEnvConfig, HorizonTrainConfig
 from ohsn_common.horizon.network import HorizonPolicyNet, save, sb3_extractor_class
-from ohsn_common.rl import make_callback, summarize_outcomes
+from ohsn_common.rl import make_callback, seeded_env_fn, summarize_outcomes
 
 RUNS = Path("runs") / "horizon"  # one sub-folder per run: concurrent runs never share files
 D_MODEL, HEADS, PI = 64, 4, [64]
-
-
-def make_env_fn(env_cfg: HorizonEnvConfig, episode_seed: int, rank: int):
-    def _init():
-        import torch as _torch
-
-        _torch.set_num_threads(1)
-        from ohsn_common.horizon.env import HorizonEnv
-
-        env = HorizonEnv(env_cfg, episode_seed=episode_seed + 100_000 * rank)
-        env.reset(seed=episode_seed + rank)
-        return env
-
-    return _init
 
 
 def evaluate_policy(
@@ -74,13 +60,20 @@ def train(
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
+    from ohsn_common.horizon.env import HorizonEnv
+
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
     run_dir = RUNS / time.strftime("%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     venv = SubprocVecEnv(
-        [make_env_fn(env_cfg, tcfg.train_episode_seed, r) for r in range(tcfg.n_envs)],
+        [
+            seeded_env_fn(
+                lambda seed: HorizonEnv(env_cfg, episode_seed=seed), tcfg.train_episode_seed, r
+            )
+            for r in range(tcfg.n_envs)
+        ],
         start_method="fork",
     )
     model = PPO(

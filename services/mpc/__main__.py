@@ -76,7 +76,6 @@ def main(args: argparse.Namespace) -> int:
         while pending:
             tr = pending[0]
             seq = tr.msg.header.seq
-            odom = latest.get(tp.ODOM.topic)
             if args.lockstep:
                 # Messages on different keys may overtake each other: take the odometry of
                 # this very step, not merely the latest one.
@@ -87,6 +86,7 @@ def main(args: argparse.Namespace) -> int:
                     break  # wait for the stage outputs answering this very Tracks message
                 coop, hor = coop_by_seq.get(seq), horizon_by_seq.get(seq)
             else:
+                odom = latest.get(tp.ODOM.topic)
                 coop, hor = latest.get(tp.COOP.topic), latest.get(tp.HORIZON.topic)
             pending.pop(0)
             if odom is None:

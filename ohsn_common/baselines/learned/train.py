@@ -20,23 +20,9 @@ import torch
 from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
 from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
 from ohsn_common.errors import OhsnError
-from ohsn_common.rl import make_callback, summarize_outcomes
+from ohsn_common.rl import make_callback, seeded_env_fn, summarize_outcomes
 
 D_MODEL, HEADS, PI, LSTM = 64, 4, [64], 64
-
-
-def make_env_fn(cfg: NavEnvConfig, episode_seed: int, rank: int):
-    def _init():
-        import torch as _torch
-
-        _torch.set_num_threads(1)
-        from ohsn_common.baselines.learned.env import NavEnv
-
-        env = NavEnv(cfg, episode_seed=episode_seed + 100_000 * rank)
-        env.reset(seed=episode_seed + rank)
-        return env
-
-    return _init
 
 
 def evaluate(net: NavPolicyNet, cfg: NavEnvConfig, seed: int, episodes: int) -> dict[str, Any]:
@@ -104,6 +90,8 @@ def train(
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
+    from ohsn_common.baselines.learned.env import NavEnv
+
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
     checkpoint = latest_checkpoint(resume) if resume else None
@@ -113,7 +101,10 @@ def train(
     best: dict[str, Any] = best_of(history, cfg.scenarios) if history else {}
     t0 = time.perf_counter() - (history[-1]["wall_s"] if history else 0.0)
     venv = SubprocVecEnv(
-        [make_env_fn(cfg, tcfg.train_episode_seed, r) for r in range(tcfg.n_envs)],
+        [
+            seeded_env_fn(lambda seed: NavEnv(cfg, episode_seed=seed), tcfg.train_episode_seed, r)
+            for r in range(tcfg.n_envs)
+        ],
         start_method="fork",
     )
     kwargs: dict[str, Any] = {
