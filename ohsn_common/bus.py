@@ -52,22 +52,44 @@ def zenoh_config(
 
 
 class Inbox:
-    """Bounded per-key queues fed by Zenoh callbacks; one condition wakes the owner."""
+    """Bounded per-key queues fed by Zenoh callbacks; one condition wakes the owner.
 
-    def __init__(self, depth: int = 64) -> None:
+    Bounded three ways, so that no peer can grow a service's memory: at most `depth`
+    messages per key (the oldest goes: fresh data beats complete data), at most `max_keys`
+    distinct keys (a wildcard subscription meets any key a peer invents: the rest share one
+    queue), and at most `max_bytes` queued in all (the oldest of the key goes first).
+    Payloads over the protocol's size limit are refused on arrival (`oversize`).
+    """
+
+    OVERFLOW = "\0other"  # the shared queue of keys beyond max_keys (no real key has a NUL)
+
+    def __init__(self, depth: int = 64, max_keys: int = 64, max_bytes: int = 16 << 20) -> None:
         self.depth = depth
+        self.max_keys = max_keys
+        self.max_bytes = max_bytes
         self._queues: dict[str, deque[Received]] = {}
+        self._bytes = 0
         self._cv = threading.Condition()
         self.dropped = 0
+        self.oversize = 0
 
     def put(self, key: str, payload: bytes) -> None:
         with self._cv:
+            if len(payload) > m.MAX_PAYLOAD_BYTES:
+                self.oversize += 1
+                return
             q = self._queues.get(key)
             if q is None:
-                q = self._queues[key] = deque(maxlen=self.depth)
-            if len(q) == q.maxlen:
-                self.dropped += 1  # oldest goes: fresh data beats complete data
+                slot = key if len(self._queues) < self.max_keys else self.OVERFLOW
+                q = self._queues.setdefault(slot, deque())
+            while q and (len(q) >= self.depth or self._bytes + len(payload) > self.max_bytes):
+                self._bytes -= len(q.popleft().payload)
+                self.dropped += 1
+            if self._bytes + len(payload) > self.max_bytes:
+                self.dropped += 1  # other keys hold the budget: this one waits for nobody
+                return
             q.append(Received(key, payload, time.monotonic(), time.time_ns()))
+            self._bytes += len(payload)
             self._cv.notify_all()
 
     def wait(self, timeout: float) -> None:
@@ -81,6 +103,7 @@ class Inbox:
             items = [r for q in self._queues.values() for r in q]
             for q in self._queues.values():
                 q.clear()
+            self._bytes = 0
         items.sort(key=lambda r: r.t_recv)
         return items
 
@@ -116,8 +139,9 @@ class Bus:
         """Encode, validate and put; returns the header.seq used."""
         k = key or topics.key(self.robot_id, topic)
         seq = self._seq.get(k, 0)
-        self._seq[k] = seq + 1
-        self.put_raw(k, m.encode(schema, body, seq, time.time_ns(), self.name))
+        payload = m.encode(schema, body, seq, time.time_ns(), self.name)  # raises if invalid
+        self._seq[k] = seq + 1  # only sent messages use up a seq: receivers see no gaps
+        self.put_raw(k, payload)
         return seq
 
     def put_raw(self, key: str, payload: bytes) -> None:
@@ -129,13 +153,6 @@ class Bus:
                 priority=zenoh.Priority.DATA_HIGH,
             )
         pub.put(payload)
-
-    def heartbeat(self, state: str, counters: dict[str, int]) -> None:
-        self.publish(
-            f"health/{self.name}",
-            m.HEARTBEAT,
-            {"service": self.name, "state": state, "counters": counters},
-        )
 
     # -- subscribing ------------------------------------------------------------
     def subscribe(self, key_exprs: Iterable[str], inbox: Inbox) -> None:
@@ -160,6 +177,13 @@ class Bus:
                 topics.alive_key(self.robot_id, "*"), on_token, history=True
             )
         )
+
+    def is_alive(self, service: str, timeout: float = 1.0) -> bool:
+        """Whether a liveliness token of `service` exists on this robot id right now."""
+        replies = self.session.liveliness().get(
+            topics.alive_key(self.robot_id, service), timeout=timeout
+        )
+        return any(r.ok is not None for r in replies)
 
     def close(self) -> None:
         try:

@@ -20,6 +20,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {v}")
+    return v
+
+
 def _scenarios(spec: str):
     from ohsn_common.sim.scenarios import load_scenario
 
@@ -249,15 +259,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
     stop = threading.Event()
     try:
         print(
-            f"replaying {n_rows} messages from {args.file} at {args.speed}x onto ohsn/{args.robot_id}/..."
+            f"replaying up to {n_rows} messages from {args.file} at {args.speed}x onto "
+            f"ohsn/{args.robot_id}/..." + ("" if args.control else " (control topics left out)")
         )
-        n = replay(args.file, bus, args.robot_id, topics, args.speed, stop)
+        n = replay(args.file, bus, args.robot_id, topics, args.speed, stop, args.control)
     except KeyboardInterrupt:
         n = -1
     finally:
         bus.close()
     print(f"replayed {n if n >= 0 else 'part of the'} messages")
     return 0
+
+
+def cmd_fuzz(args: argparse.Namespace) -> int:
+    from ohsn_common import fuzz
+
+    if args.connect and not args.robot_id:
+        raise OhsnError("--connect needs --robot-id (the stack to attach to)")
+    opts = {"count": args.count, "rate": args.rate, "seed": args.seed, "settle_s": args.settle,
+            "connect": args.connect, "robot_id": args.robot_id,
+            "services": args.services.split(",") if args.services else None}  # fmt: skip
+    res = fuzz.run(opts)
+    print(json.dumps(res, indent=2) if args.json else fuzz.format_report(res), flush=True)
+    return 0 if res["ok"] else 1
 
 
 def cmd_bench_inference(args: argparse.Namespace) -> int:
@@ -396,6 +420,24 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=cmd_bench_stack)
 
+    fz = sub.add_parser(
+        "fuzz", help="hostile traffic on every subscribed key; crashes, counts, RSS, command rate"
+    )
+    fz.add_argument("--count", type=_positive_int, default=1000, help="hostile messages per key")
+    fz.add_argument(
+        "--rate", type=_positive_float, default=6000.0, help="messages per second, all keys"
+    )
+    fz.add_argument("--seed", type=int, default=0)
+    fz.add_argument(
+        "--settle", type=float, default=10.0, help="s of normal running before the flood"
+    )
+    fz.add_argument("--robot-id", help="attach to this robot id (with --connect) instead of "
+                    "starting `ohsn up local --clock realtime`")  # fmt: skip
+    fz.add_argument("--connect", help="Zenoh endpoint of the stack to attach to")
+    fz.add_argument("--services", help="attach: the services expected (default: all six)")
+    fz.add_argument("--json", action="store_true", help="the report as JSON on stdout")
+    fz.set_defaults(func=cmd_fuzz)
+
     rp = sub.add_parser("replay", help="republish a recording's payloads onto Zenoh")
     rp.add_argument("file", type=Path)
     rp.add_argument("--speed", type=float, default=1.0)
@@ -403,6 +445,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--robot-id", default="robot1")
     rp.add_argument("--zenoh", default="local")
     rp.add_argument("--connect", help="Zenoh endpoint (default: the local router)")
+    rp.add_argument(
+        "--control",
+        action="store_true",
+        help="also republish control/cmd_vel, goal and mpc/plan (refused while an MPC is alive "
+        "on the robot id; recorded goals have expired and move nothing)",
+    )
     rp.set_defaults(func=cmd_replay)
     return p
 

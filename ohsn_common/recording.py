@@ -10,11 +10,20 @@ Layout of a recording (`recordings/<run>.rrd`):
   log/mpc_mode, log/episodes, log/health           mode changes, episode outcomes, service states
 Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s).
 
+Segments: a recorder never truncates a file. Given `<run>.rrd` that already
+exists (a restarted recorder of the same run), it writes the next free segment
+`<run>.1.rrd`, `<run>.2.rrd`, ... (`next_segment`); `segments()` lists a run's files in order.
+
 Crash safety: data reaches the file every 0.25 s, and a marker file
-`<run>.rrd.open` exists while a recording is being written. A recording
-whose marker survives (the recorder was killed) is repaired on the next start
-by keeping every complete chunk (`rerun rrd filter`), so a crash loses at
-most the last fraction of a second.
+`<segment>.rrd.open` exists while a segment is being written. A segment
+whose marker survives (its recorder was killed) is repaired when the next
+recorder starts, after that one already records, by keeping every complete
+chunk (`rerun rrd filter`): a crash loses at most the last second.
+
+What is kept raw: every payload that decodes, and undecodable ones up to
+UNDECODABLE_KEEP bytes (evidence of what was sent); larger garbage is only
+counted. A peer that invents keys gets at most MAX_ENTITIES raw entities; the
+rest share `raw/_other` (the key of each row is still recorded).
 """
 
 from __future__ import annotations
@@ -35,15 +44,36 @@ from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
 
-PERCEPTION_TOPICS = (
-    tp.ODOM.topic,
-    tp.TRACKS.topic,
-    tp.GOAL.topic,
-    tp.TRUTH.topic,
-    tp.EPISODE.topic,
-)
+# What `perception --source replay` republishes: no goal (a recorded goal has expired anyway).
+PERCEPTION_TOPICS = (tp.ODOM.topic, tp.TRACKS.topic, tp.TRUTH.topic, tp.EPISODE.topic)
 FLUSH_S = 0.25
+UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
+MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
+MAX_SERVICES = 64  # services whose health states are drawn
+CONTROL_NAMES = {t.topic for t in tp.CONTROL}
 log = logging.getLogger("recording")
+
+
+def next_segment(path: Path) -> Path:
+    """`path` if it is free, else the first free `<stem>.<i>.rrd`: never an existing file."""
+    if not path.exists() and not path.with_name(path.name + ".open").exists():
+        return path
+    i = 1
+    while (p := path.with_name(f"{path.stem}.{i}{path.suffix}")).exists() or p.with_name(
+        p.name + ".open"
+    ).exists():
+        i += 1
+    return p
+
+
+def segments(path: Path) -> list[Path]:
+    """The files of a run recorded at `path`, in the order they were written."""
+    found = [(0, path)] if path.exists() else []
+    for p in path.parent.glob(f"{path.stem}.*{path.suffix}"):
+        idx = p.name[len(path.stem) + 1 : -len(path.suffix)]
+        if idx.isdigit():
+            found.append((int(idx), p))
+    return [p for _, p in sorted(found)]
 
 
 def rerun_cli() -> str:
@@ -86,31 +116,44 @@ class Recorder:
         self._coop: dict[int, float] = {}
         self._mode = ""
         self._health: dict[str, str] = {}
+        self._entities: set[str] = set()
         self.count = 0
         self.rejected = 0
 
-    def log(self, key: str, payload: bytes, wall_ns: int) -> None:
+    def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[bool, bool]:
+        """Record one bus message; (recorded raw, decoded)."""
+        topic = tp.topic_of(self.robot_id, key)
+        msg = None
+        if topic is not None:
+            try:
+                msg = m.decode(payload, topic.schema)
+            except m.DecodeError:
+                self.rejected += 1
+        if msg is None and len(payload) > UNDECODABLE_KEEP:
+            return False, False
         rr, pa = _rr(), self._pa
         rec = self.rec
         rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
-        topic = tp.topic_of(self.robot_id, key)
-        name = key.split("/", 2)[2] if key.count("/") >= 2 else key
         rec.log(
-            f"raw/{name}",
+            self._entity(key),
             [rr.AnyBatchValue(self._key_desc, pa.array([key], type=pa.utf8())),
              rr.AnyBatchValue(self._data_desc, pa.array([payload], type=pa.binary()))],
         )  # fmt: skip
         self.count += 1
-        if topic is None:
-            return
-        try:
-            msg = m.decode(payload, topic.schema)
-        except m.DecodeError:
-            self.rejected += 1  # kept raw, not drawn
-            return
+        if msg is None or topic is None:
+            return True, False
         if "t" in msg.body:
-            rec.set_time("sim_time", duration=float(msg["t"]))
+            rec.set_time("sim_time", duration=float(msg["t"]))  # t <= T_MAX_S: fits in ns
         self._typed(topic, msg)
+        return True, True
+
+    def _entity(self, key: str) -> str:
+        name = key.split("/", 2)[2] if key.count("/") >= 2 else key
+        if name not in self._entities:
+            if len(self._entities) >= MAX_ENTITIES:
+                return "raw/_other"
+            self._entities.add(name)
+        return f"raw/{name}"
 
     def _typed(self, topic: tp.Topic, msg: m.Message) -> None:
         rr, rec = _rr(), self.rec
@@ -154,6 +197,8 @@ class Recorder:
             text = f"{msg['event']} {msg['scenario']} #{msg['index']} {msg['outcome']} {msg['metrics']}"
             rec.log("log/episodes", rr.TextLog(text))
         elif topic is tp.HEALTH and self._health.get(msg["service"]) != msg["state"]:
+            if msg["service"] not in self._health and len(self._health) >= MAX_SERVICES:
+                return
             self._health[msg["service"]] = msg["state"]
             rec.log("log/health", rr.TextLog(f"{msg['service']}: {msg['state']}"))
 
@@ -163,10 +208,13 @@ class Recorder:
         self.marker.unlink(missing_ok=True)
 
 
-def repair_unfinished(directory: Path) -> list[Path]:
-    """Repair recordings whose writer died (their `.open` marker remains); returns them."""
+def repair_unfinished(directory: Path, skip: Path | None = None) -> list[Path]:
+    """Repair recordings whose writer died (their `.open` marker remains; `skip`: the segment
+    being written now); returns them."""
     repaired = []
     for marker in sorted(directory.glob("*.rrd.open")):
+        if skip is not None and marker == skip.with_name(skip.name + ".open"):
+            continue
         rrd = marker.with_name(marker.name[: -len(".open")])
         if rrd.exists():
             fixed = rrd.with_name(rrd.stem + ".repairing.rrd")
@@ -213,11 +261,32 @@ def read_raw(path: Path, topics: Iterable[str] | None = None) -> list[tuple[int,
     return [(w, k, d) for _, w, k, d in rows]
 
 
-def replay(path: Path, bus, robot_id: str, topics: list[str] | None, speed: float, stop) -> int:
-    """Republish recorded payloads in recorded order and timing (scaled by `speed`)."""
+def replay(
+    path: Path,
+    bus,
+    robot_id: str,
+    topics: list[str] | None,
+    speed: float,
+    stop,
+    control: bool = False,
+) -> int:
+    """Republish recorded payloads in recorded order and timing (scaled by `speed`).
+
+    Control topics (cmd_vel, goal, mpc/plan: what moves a robot) are left out unless `control`,
+    and even then refused while an MPC is alive on `robot_id` (checked before and during).
+    """
     if speed <= 0:
         raise OhsnError("--speed must be positive")
     rows = read_raw(path, topics)
+    if not control:
+        rows = [r for r in rows if _topic_name(r[1]) not in CONTROL_NAMES]
+    has_control = any(_topic_name(k) in CONTROL_NAMES for _, k, _ in rows)
+    mpc_alive = {"mpc": bool(has_control and bus.is_alive("mpc"))}
+    if mpc_alive["mpc"]:
+        raise OhsnError(f"an MPC is alive on robot id {robot_id!r}: refusing to replay control "
+                        "topics onto it (stop it, or replay without --control)")  # fmt: skip
+    if has_control:
+        bus.watch_alive(["mpc"], lambda svc, up: mpc_alive.__setitem__(svc, up))
     if not rows:
         return 0
     t0_rec = rows[0][0]
@@ -227,7 +296,15 @@ def replay(path: Path, bus, robot_id: str, topics: list[str] | None, speed: floa
         while (delay := due - time.monotonic()) > 0:
             if stop.wait(min(delay, 0.1)):
                 return n
+        rest = _topic_name(key)
+        if rest in CONTROL_NAMES and mpc_alive["mpc"]:
+            raise OhsnError(f"an MPC came up on robot id {robot_id!r}: stopped replaying control "
+                            f"topics after {n} messages")  # fmt: skip
         # Re-key onto this robot id: the topic part of the key is kept as recorded.
-        rest = key.split("/", 2)[2] if key.startswith("ohsn/") else key
         bus.put_raw(tp.key(robot_id, rest), payload)
     return len(rows)
+
+
+def _topic_name(key: str) -> str:
+    """ohsn/<id>/<topic> -> <topic> (a foreign key is kept whole)."""
+    return key.split("/", 2)[2] if key.startswith("ohsn/") and key.count("/") >= 2 else key

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ohsn_common.messages import Message
+from ohsn_common.messages import GOAL_MAX_SKEW_S, Message
 from ohsn_common.state import Command, Observation, RobotState
 
 
@@ -31,8 +33,18 @@ def robot_of(msg: Message) -> RobotState:
     return RobotState(msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"])
 
 
-def goal_body(goal: np.ndarray) -> dict:
-    return {"x": float(goal[0]), "y": float(goal[1])}
+def goal_body(goal: np.ndarray, ttl_s: float) -> dict:
+    return {"x": float(goal[0]), "y": float(goal[1]), "ttl_s": float(ttl_s)}
+
+
+def goal_deadline(msg: Message, t_recv: float, wall_ns: int) -> float:
+    """When a goal that arrived at monotonic `t_recv` (wall clock `wall_ns`) expires, in the
+    receiver's monotonic clock: ttl_s after its header stamp. A goal stamped more than
+    GOAL_MAX_SKEW_S in the future is refused (-inf): clocks must agree that well."""
+    age_s = (wall_ns - msg.header.stamp_ns) / 1e9
+    if age_s < -GOAL_MAX_SKEW_S:
+        return -math.inf
+    return t_recv + msg["ttl_s"] - max(age_s, 0.0)
 
 
 def goal_of(msg: Message) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
@@ -34,10 +35,30 @@ def add_common_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
-class Runtime:
-    """A service's plumbing; the service's main owns the loop and the core."""
+def rss_kb() -> int:
+    """Resident memory of this process (Linux; 0 elsewhere)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+    except (OSError, ValueError, IndexError):
+        return 0
 
-    def __init__(self, name: str, args: argparse.Namespace, inbox_depth: int = 64) -> None:
+
+class Runtime:
+    """A service's plumbing; the service's main owns the loop and the core.
+
+    Nothing a peer sends may stop a service: decoding rejects and counts, a step that raises
+    is logged (rate-limited), counted and answered by the caller's safe output, and an output
+    that fails its own validation is counted instead of sent (`publish`).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        args: argparse.Namespace,
+        inbox_depth: int = 64,
+        inbox_bytes: int = 16 << 20,
+    ) -> None:
         logging.basicConfig(
             level=getattr(logging, str(args.log_level).upper(), logging.INFO),
             format=f"%(asctime)s {name} %(levelname)s %(message)s",
@@ -49,32 +70,74 @@ class Runtime:
         signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
         signal.signal(signal.SIGINT, lambda *_: self.stop.set())
         self.counters: Counter[str] = Counter()
-        self.inbox = Inbox(inbox_depth)
+        self.inbox = Inbox(inbox_depth, max_bytes=inbox_bytes)
         conf = zenoh_config(args.zenoh, args.connect, args.listen)
         self.bus = Bus(name, args.robot_id, conf)
         self.robot_id = args.robot_id
         self._next_beat = 0.0
+        self._started = time.monotonic()
+        self._warned: dict[str, tuple[float, int]] = {}  # kind -> (last logged, suppressed since)
         self.state = "starting"
+
+    def count(self, name: str, n: int = 1) -> None:
+        """Add to a heartbeat counter; every name is documented in messages.COUNTERS."""
+        self.counters[name] += n
+
+    def warn(self, kind: str, text: str, *args: Any, exc_info: bool = False) -> None:
+        """A warning at most once a second per kind: a flood of bad input must not flood the log."""
+        now = time.monotonic()
+        last, suppressed = self._warned.get(kind, (-math.inf, 0))
+        if now - last < 1.0:
+            self._warned[kind] = (last, suppressed + 1)
+            return
+        self._warned[kind] = (now, 0)
+        more = f" (and {suppressed} more like it in the last second)" if suppressed else ""
+        self.log.warning(text + more, *args, exc_info=exc_info)
 
     def decode(self, r: Received, schema: m.Schema) -> m.Message | None:
         try:
             msg = m.decode(r.payload, schema)
         except m.DecodeError as exc:
-            self.counters["rejected"] += 1
-            if self.counters["rejected"] <= 5 or self.counters["rejected"] % 1000 == 0:
-                self.log.warning(
-                    "rejected message #%d on %s: %s", self.counters["rejected"], r.key, exc
-                )
+            self.count("rejected")
+            self.warn("rejected", "rejected a message on %s: %s", r.key, exc)
             return None
-        self.counters["received"] += 1
+        self.count("received")
         return msg
+
+    def step_failed(self, what: str, exc: BaseException) -> None:
+        """An input made a step raise: count it, say where (rate-limited); the caller answers safely."""
+        self.count("step_errors")
+        self.warn(f"step:{what}", "%s failed (%s: %s); answered safely", what,
+                  type(exc).__name__, str(exc)[:200], exc_info=True)  # fmt: skip
+
+    def publish(
+        self, topic, schema: m.Schema, body: dict[str, Any], safe: dict[str, Any] | None = None
+    ) -> int | None:
+        """Publish `body`; if it fails validation, count it and publish `safe` instead (if any).
+        Returns the seq used, or None when nothing went out."""
+        for attempt in (body, safe):
+            if attempt is None:
+                break
+            try:
+                return self.bus.publish(topic, schema, attempt)
+            except (ValueError, TypeError, OverflowError) as exc:  # DecodeError is a ValueError
+                self.count("publish_errors")
+                self.warn(f"publish:{schema.name}", "refused to publish an invalid %s: %s",
+                          schema.id, str(exc)[:200])  # fmt: skip
+        return None
 
     def beat(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         if now >= self._next_beat:
             self._next_beat = now + HEARTBEAT_PERIOD_S
-            counters = dict(self.counters) | {"inbox_dropped": self.inbox.dropped}
-            self.bus.heartbeat(self.state, counters)
+            counters = dict(self.counters) | {
+                "rejected": self.counters["rejected"] + self.inbox.oversize,
+                "inbox_dropped": self.inbox.dropped,
+                "rss_kb": rss_kb(),
+                "uptime_s": int(min(now, time.monotonic()) - self._started),
+            }
+            body = {"service": self.name, "state": self.state, "counters": counters}
+            self.publish(f"health/{self.name}", m.HEARTBEAT, body)
 
     def close(self) -> None:
         self.state = "stopping"

@@ -1,8 +1,11 @@
 """`ohsn up PROFILE`: start a deploy profile's services, supervise them, stop them together.
 
 A profile (deploy/profiles/<name>.toml) lists the services a host runs.
-Each service is a process; one that dies is restarted with back-off (a clear
-log line per event); one that exits with a user error (code 2) stops the
+Each service is a process; one that dies is restarted after a short back-off
+(0.25 s, doubling to at most 2 s, forgiven after 5 s up: a message every few
+seconds must not keep a service down), with a clear log line per event. A
+restarted recorder writes a new segment, a restarted simulator continues after
+the episodes already in results.json. One that exits with a user error (code 2) stops the
 profile with its message. When the profile's `main` service finishes by
 itself (the simulator's episodes are done), everything is stopped and the
 episode metrics and the recording's path are printed. Ctrl-C stops it all.
@@ -27,7 +30,8 @@ from ohsn_common.errors import ConfigError, OhsnError
 SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
 STOP_GRACE_S = 3.0
-BACKOFF_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
+BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
+FORGIVE_S = 5.0  # up this long: earlier crashes are forgiven (the back-off starts again)
 
 
 @dataclass
@@ -189,6 +193,10 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
     opts["clock"] = opts["clock"] or profile.clock
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run = f"{stamp}-{profile.name}-{opts['robot_id']}"
+    for i in range(1, 1000):  # two runs in the same second must not share results or recordings
+        if not (Path("runs") / "up" / run).exists():
+            break
+        run = f"{stamp}-{profile.name}-{opts['robot_id']}-{i}"
     run_dir = Path("runs") / "up" / run
     run_dir.mkdir(parents=True, exist_ok=True)
     opts["recording"] = Path("recordings") / f"{run}.rrd"
@@ -226,8 +234,8 @@ def supervise(procs: list[Proc], main: Proc | None, interrupted) -> int:
         now = time.monotonic()
         for p in procs:
             if p.alive():
-                if now - p.started > 60:
-                    p.restarts = 0  # a minute up: forgive earlier crashes
+                if now - p.started > FORGIVE_S:
+                    p.restarts = 0
                 continue
             if p.popen is not None and p.next_start == 0.0:
                 code = p.popen.returncode
@@ -244,7 +252,7 @@ def supervise(procs: list[Proc], main: Proc | None, interrupted) -> int:
                     return 2
                 delay = BACKOFF_S[min(p.restarts, len(BACKOFF_S) - 1)]
                 say(
-                    f"{p.spec.name} exited with code {code}; restarting in {delay:.0f} s (see {p.log_path})"
+                    f"{p.spec.name} exited with code {code}; restarting in {delay:.2f} s (see {p.log_path})"
                 )
                 p.next_start = now + delay
             elif p.next_start and now >= p.next_start:
@@ -270,4 +278,14 @@ def report(run_dir: Path, opts: dict[str, Any]) -> None:
         say(f"metrics: {results}")
     rec = opts.get("recording")
     if rec and Path(rec).exists():
-        say(f"recording: {rec}  (open with `rerun {rec}`, republish with `ohsn replay {rec}`)")
+        from ohsn_common.recording import segments
+
+        files = segments(Path(rec))
+        more = (
+            f" (+ {len(files) - 1} later segments after restarts: {files[-1].name}, ...)"
+            if len(files) > 1
+            else ""
+        )
+        say(
+            f"recording: {rec}{more}  (open with `rerun {rec}`, republish with `ohsn replay {rec}`)"
+        )

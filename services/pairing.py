@@ -1,14 +1,169 @@
-"""Tracks and Odometry arrive on separate keys; the stages need them as pairs of the same step."""
+"""Pairing what arrives on separate keys, in bounded tables (docs/protocol.md, "Pairing").
+
+Tracks and Odometry pair by their time stamp `t`; stage outputs (CoopProbs,
+Horizon) pair with the Tracks they answer by `tracks_seq` (and `t`). Every
+table here is keyed by something a peer chose, so every table is windowed
+around the Tracks this service has seen and capped: no sequence of messages,
+valid or not, can grow a service's memory.
+
+Lockstep: a stage waits for the answer to *this* Tracks message, but only while
+that answer can still come (`must_wait`): its peer is alive, not frozen, was
+already up when the Tracks arrived, and has not answered a later Tracks. So a
+lost message or a restarted peer costs one step, never the run.
+"""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 
+from ohsn_common import messages as m
 from ohsn_common import topics as tp
+from ohsn_common import wire
 from ohsn_common.messages import Message
 
 PAIR_WAIT_S = 1.0  # a Tracks message without its Odometry after this long is dropped
+MAX_PENDING = 64  # Tracks waiting for their Odometry (lockstep: for their stage answers)
+ODOM_CAP = 64  # Odometry waiting for its Tracks
+BEHIND = 64  # an answer may be this many Tracks behind the newest one seen ...
+AHEAD = 4  # ... or this many ahead (an answer may overtake its Tracks on another key)
+HEARTBEAT_TIMEOUT_S = 1.5  # a peer whose heartbeats (2 Hz) stop this long is frozen
+LOCKSTEP_WAIT_S = 10.0  # lockstep: the longest wait for a live peer's answer
+
+
+@dataclass
+class Stamped:
+    msg: Message
+    t_recv: float  # monotonic seconds at arrival
+
+
+class AnswerTable:
+    """Stage outputs by the `tracks_seq` they answer.
+
+    An answer is accepted only within [c - BEHIND, c + AHEAD] of a centre c: the newest
+    Tracks this service paired, or the newest it received (after a perception restart the
+    sequence starts again at 0, and the new answers must be accepted before the first new
+    pair). Before any Tracks, anything is accepted, capped. `latest` is the newest answer
+    accepted (realtime uses it, fresh enough).
+    """
+
+    CAP = BEHIND + AHEAD + 1
+
+    def __init__(self) -> None:
+        self.rows: dict[int, Stamped] = {}
+        self.centres: dict[str, int] = {}  # "paired" / "received" -> tracks seq
+        self.latest: Stamped | None = None
+
+    def accepts(self, seq: int) -> bool:
+        if not self.centres:
+            return True
+        return any(c - BEHIND <= seq <= c + AHEAD for c in self.centres.values())
+
+    def add(self, s: Stamped) -> bool:
+        seq = s.msg["tracks_seq"]
+        if not self.accepts(seq):
+            return False
+        self.rows.pop(seq, None)  # re-insert: the newest arrival goes last
+        self.rows[seq] = s
+        while len(self.rows) > self.CAP:
+            del self.rows[next(iter(self.rows))]
+        self.latest = s
+        return True
+
+    def centre(self, kind: str, seq: int) -> None:
+        self.centres[kind] = seq
+        for k in [k for k in self.rows if not self.accepts(k)]:
+            del self.rows[k]
+        if self.latest is not None and not self.accepts(self.latest.msg["tracks_seq"]):
+            self.latest = None
+
+    def get(self, tracks: Message) -> Stamped | None:
+        """The answer to exactly this Tracks message (same seq and same t), if it came."""
+        s = self.rows.get(tracks.header.seq)
+        return s if s is not None and s.msg["t"] == tracks["t"] else None
+
+    def answered_after(self, seq: int) -> bool:
+        return any(k > seq for k in self.rows)
+
+    def drop_upto(self, seq: int) -> None:
+        for k in [k for k in self.rows if k <= seq]:
+            del self.rows[k]
+
+
+class Peers:
+    """What this service knows of the peers it waits for: liveliness, heartbeats, restarts.
+
+    A peer counts as alive only once its liveliness token was seen (with history, the
+    tokens that exist come right after subscribing); `up_since` is when it last appeared.
+    """
+
+    def __init__(self, names, heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S) -> None:
+        self.alive = {n: False for n in names}
+        self.up_since = {n: math.inf for n in names}
+        self.last_beat: dict[str, float] = {}
+        self.timeout = heartbeat_timeout_s
+
+    def on_alive(self, name: str, up: bool, now: float | None = None) -> None:
+        """From Zenoh's thread: plain stores only."""
+        if up:
+            self.up_since[name] = time.monotonic() if now is None else now
+            self.last_beat.pop(name, None)  # a new process: its old heartbeats say nothing
+        self.alive[name] = up
+
+    def beat(self, name: str, t_recv: float) -> None:
+        self.last_beat[name] = t_recv
+
+    def ok(self, name: str, now: float) -> bool:
+        """Alive (liveliness token present) and not frozen (heartbeats still coming)."""
+        beat = self.last_beat.get(name)
+        frozen = beat is not None and now - beat > self.timeout
+        return self.alive.get(name, False) and not frozen
+
+    def may_answer(self, name: str, arrived: float, now: float) -> bool:
+        """Can `name` still answer an input that arrived here at `arrived`? Not if it is dead or
+        frozen, nor if it came up after that input (a restarted peer never saw it)."""
+        return self.ok(name, now) and self.up_since.get(name, math.inf) <= arrived
+
+
+def must_wait(
+    table: AnswerTable, peer: str, peers: Peers, tracks: Message, arrived: float, now: float
+) -> bool:
+    """Lockstep: keep waiting for `peer`'s answer to `tracks`? (else: use the fallback)"""
+    if table.get(tracks) is not None:
+        return False
+    return (
+        peers.may_answer(peer, arrived, now)
+        and not table.answered_after(tracks.header.seq)  # peers answer in order: it skipped
+        and now - arrived < LOCKSTEP_WAIT_S
+    )
+
+
+class OdomTable:
+    """Odometry by stamp, waiting for the Tracks of the same `t`; the oldest arrival goes
+    first beyond ODOM_CAP (counted: it never paired)."""
+
+    def __init__(self) -> None:
+        self.rows: dict[float, Message] = {}
+        self.evicted = 0
+
+    def add(self, msg: Message) -> None:
+        self.rows.pop(msg["t"], None)
+        self.rows[msg["t"]] = msg
+        while len(self.rows) > ODOM_CAP:
+            del self.rows[next(iter(self.rows))]
+            self.evicted += 1
+
+    def take(self, t: float) -> Message:
+        """The odometry at `t`, for a pair; older rows can no longer pair (time only runs
+        forwards within an episode) and go too, counted."""
+        msg = self.rows[t]
+        old = [k for k in self.rows if k <= t]
+        for k in old:
+            del self.rows[k]
+        self.evicted += len(old) - 1
+        return msg
 
 
 class TracksWithOdom:
@@ -19,69 +174,114 @@ class TracksWithOdom:
     (a new simulated episode restarts at t = 0), just before the first pair of
     the new episode is handed out. The time stamps decide, not the episode
     events: messages on different keys may overtake each other.
+
+    `extra` topics are kept too: stage outputs in an AnswerTable each, the goal
+    while it is valid (`goal_at`), anything else as its latest message. Heartbeats of
+    `peers` update them.
     """
 
     def __init__(
-        self, rt, robot_id: str, lockstep: bool, extra: tuple[tp.Topic, ...] = (), on_reset=None
+        self,
+        rt,
+        robot_id: str,
+        lockstep: bool,
+        extra: tuple[tp.Topic, ...] = (),
+        on_reset=None,
+        peers: Peers | None = None,
     ) -> None:
         self.rt = rt
         self.lockstep = lockstep
         self.keys = {tp.key(robot_id, t): t for t in (tp.TRACKS, tp.ODOM, *extra)}
-        rt.bus.subscribe(self.keys, rt.inbox)
-        self.tracks: list[tuple[Message, float]] = []
-        self.odom: dict[float, Message] = {}
+        self.peers = peers
+        self.beats = {tp.health_key(robot_id, p): p for p in (peers.alive if peers else ())}
+        rt.bus.subscribe([*self.keys, *self.beats], rt.inbox)
+        if peers is not None:
+            rt.bus.watch_alive(peers.alive, peers.on_alive)
+        self.tracks: list[Stamped] = []
+        self.odom = OdomTable()
         self.latest: dict[str, Message] = {}
         self.latest_recv: dict[str, float] = {}
-        # Stage outputs (they carry tracks_seq) by the Tracks message they answer.
-        self.answers: dict[str, dict[int, tuple[Message, float]]] = {
-            t.topic: {} for t in extra if any(f.name == "tracks_seq" for f in t.schema.fields)
+        self.answers = {
+            t.topic: AnswerTable()
+            for t in extra
+            if any(f.name == "tracks_seq" for f in t.schema.fields)
         }
+        self.goal: Stamped | None = None
+        self.goal_deadline = -math.inf
         self.on_reset = on_reset or (lambda: None)
         self.last_t = -1.0
 
+    def goal_at(self, now: float) -> Message | None:
+        """The goal, while it has not expired (docs/protocol.md, "Goals")."""
+        return self.goal.msg if self.goal is not None and now < self.goal_deadline else None
+
     def _ingest(self) -> None:
         for r in self.rt.inbox.pop_all():
+            peer = self.beats.get(r.key)
+            if peer is not None:
+                hb = self.rt.decode(r, m.HEARTBEAT)
+                if hb is not None and hb["service"] != peer:
+                    self.rt.count("rejected")  # someone else's heartbeat on this peer's key
+                elif hb is not None and self.peers is not None:
+                    self.peers.beat(peer, r.t_recv)
+                continue
             topic = self.keys.get(r.key)
             if topic is None:
                 continue
             msg = self.rt.decode(r, topic.schema)
-            if msg is None:
-                continue
-            self.latest[topic.topic] = msg
-            self.latest_recv[topic.topic] = r.t_recv
-            if topic.topic in self.answers:
-                table = self.answers[topic.topic]
-                table[msg["tracks_seq"]] = (msg, r.t_recv)
-                for old in [k for k in table if k < msg["tracks_seq"] - 64]:
-                    del table[old]
-            if topic is tp.TRACKS:
-                self.tracks.append((msg, r.t_recv))
-            elif topic is tp.ODOM:
-                self.odom[msg["t"]] = msg
+            if msg is not None:
+                self._accept(topic, msg, r)
 
-    def ready(self) -> Iterator[tuple[Message, Message]]:
+    def _accept(self, topic: tp.Topic, msg: Message, r) -> None:
+        s = Stamped(msg, r.t_recv)
+        if topic.topic in self.answers:
+            if not self.answers[topic.topic].add(s):
+                self.rt.count("out_of_window")
+                return
+        elif topic is tp.GOAL:
+            deadline = wire.goal_deadline(msg, r.t_recv, r.wall_ns)
+            if deadline <= r.t_recv:
+                self.rt.count("out_of_window")  # expired, or stamped in the future
+                return
+            self.goal, self.goal_deadline = s, deadline
+        elif topic is tp.TRACKS:
+            self.tracks.append(s)
+            if len(self.tracks) > MAX_PENDING:
+                self.tracks.pop(0)
+                self.rt.count("unpaired_tracks")
+            for table in self.answers.values():
+                table.centre("received", msg.header.seq)
+        elif topic is tp.ODOM:
+            self.odom.add(msg)
+        self.latest[topic.topic] = msg
+        self.latest_recv[topic.topic] = r.t_recv
+
+    def ready(self) -> Iterator[tuple[Message, Message, float]]:
+        """(tracks, odometry, arrival time of the tracks) for each pair made."""
         self._ingest()
         now = time.monotonic()
-        out = []
+        out: list[tuple[Message, Message, float]] = []
         keep = []
-        for tr, t_recv in self.tracks:
-            od = self.odom.get(tr["t"])
-            if od is not None:
-                out.append((tr, od))
-            elif now - t_recv < PAIR_WAIT_S:
-                keep.append((tr, t_recv))
+        for s in self.tracks:
+            if s.msg["t"] in self.odom.rows:
+                out.append((s.msg, self.odom.take(s.msg["t"]), s.t_recv))
+            elif now - s.t_recv < PAIR_WAIT_S:
+                keep.append(s)
             else:
-                self.rt.counters["unpaired_tracks"] += 1
+                self.rt.count("unpaired_tracks")
         self.tracks = keep
+        evicted, self.odom.evicted = self.odom.evicted, 0
+        if evicted:
+            self.rt.count("out_of_window", evicted)  # odometry no Tracks ever paired with
         if out:
-            newest_t = out[-1][0]["t"]
-            self.odom = {t: o for t, o in self.odom.items() if t > newest_t}
+            for table in self.answers.values():
+                table.centre("paired", out[-1][0].header.seq)
         if not self.lockstep and len(out) > 1:
-            self.rt.counters["tracks_skipped"] += len(out) - 1
+            self.rt.count("tracks_skipped", len(out) - 1)
             out = out[-1:]
-        for tr, od in out:
+        for tr, od, arrived in out:
             if tr["t"] < self.last_t:
                 self.on_reset()
-                self.rt.counters["resets"] += 1
+                self.rt.count("resets")
             self.last_t = tr["t"]
-            yield tr, od
+            yield tr, od, arrived

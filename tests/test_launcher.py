@@ -39,7 +39,7 @@ def test_crashing_service_is_restarted_with_backoff(tmp_path, monkeypatch, capsy
         p.start()
     assert supervise([crash, main], main, lambda: False) == 0
     out = capsys.readouterr().out
-    assert "mpc exited with code 1; restarting in 0 s" in out
+    assert "mpc exited with code 1; restarting in 0.10 s" in out
     assert "restarted mpc" in out and crash.restarts >= 2
     assert "perception finished" in out
 

@@ -28,7 +28,7 @@ def test_round_trip_preserves_bits():
 def test_every_schema_round_trips_a_valid_example():
     examples = {
         "Odometry": {"t": 0.0, "x": 1.0, "y": 2.0, "theta": 0.1, "v": 0.5, "omega": 0.0},
-        "Goal": {"x": 3.0, "y": -1.0},
+        "Goal": {"x": 3.0, "y": -1.0, "ttl_s": 2.0},
         "CoopProbs": {"t": 0.0, "tracks_seq": 4, "ids": np.arange(2), "p": np.array([0.1, 0.9])},
         "Horizon": {"t": 0.0, "tracks_seq": 4, "h": 7},
         "VelocityCmd": {"t": 0.0, "tracks_seq": 4, "v": 0.4, "omega": -0.2, "mode": "nominal"},
@@ -98,7 +98,7 @@ def test_bad_payloads_are_rejected_with_a_reason(payload, needle):
 
 
 def test_schema_on_the_wrong_key_is_rejected():
-    raw = m.encode(m.GOAL, {"x": 0.0, "y": 0.0}, 0, 0, "x")
+    raw = m.encode(m.GOAL, {"x": 0.0, "y": 0.0, "ttl_s": 1.0}, 0, 0, "x")
     with pytest.raises(m.DecodeError, match=r"expected ohsn\.Tracks/1"):
         m.decode(raw, m.TRACKS)
 

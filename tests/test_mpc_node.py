@@ -6,7 +6,8 @@ from ohsn_common import messages as m
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController
 from ohsn_common.sim.config import RobotConfig
-from services.mpc.core import FallbackConfig, MpcNode, Stamped
+from services.mpc.core import Decision, FallbackConfig, MpcNode
+from services.pairing import Stamped
 
 
 def msg(schema, body, seq=0):
@@ -19,7 +20,7 @@ TRACKS = msg(
     5,
 )
 ODOM = msg(m.ODOMETRY, {"t": 1.0, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.5, "omega": 0.0})
-GOAL = msg(m.GOAL, {"x": 6.0, "y": 0.0})
+GOAL = msg(m.GOAL, {"x": 6.0, "y": 0.0, "ttl_s": 2.0})
 
 
 def coop(seq=5, p=0.9):
@@ -32,8 +33,11 @@ def horizon(seq=5, h=8):
     return msg(m.HORIZON, {"t": 1.0, "tracks_seq": seq, "h": h})
 
 
-def node():
-    return MpcNode(MpcController(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
+def node(peers_up: bool = True):
+    n = MpcNode(MpcController(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
+    for p in n.PEERS:
+        n.peers.on_alive(p, peers_up, now=0.0)
+    return n
 
 
 def test_fresh_inputs_are_nominal_and_used():
@@ -58,13 +62,13 @@ def test_stale_inputs_fall_back_to_conservative_defaults():
 
 def test_dead_or_frozen_peer_counts_as_stale():
     n = node()
-    n.alive["coop_inference"] = False
+    n.peers.on_alive("coop_inference", False)
     d = n.decide(
         TRACKS, ODOM, GOAL, Stamped(coop(), 10.0), Stamped(horizon(), 10.0), 10.1, lockstep=False
     )
     assert d.cmd["mode"] == "coop_stale"
     n = node()
-    n.last_beat["horizon_policy"] = 8.0  # last heartbeat 2 s ago: frozen
+    n.peers.beat("horizon_policy", 8.0)  # last heartbeat 2 s ago: frozen
     d = n.decide(
         TRACKS, ODOM, GOAL, Stamped(coop(), 10.0), Stamped(horizon(), 10.0), 10.1, lockstep=False
     )
@@ -99,7 +103,43 @@ def test_cooperation_widens_or_narrows_the_margin():
 def test_no_goal_or_stale_tracks_stop():
     n = node()
     assert n.decide(TRACKS, ODOM, None, None, None, 0.0, lockstep=False).cmd["mode"] == "stopped"
-    assert n.inputs_stale(Stamped(TRACKS, 0.0), Stamped(ODOM, 0.0), 0.8)
-    assert not n.inputs_stale(Stamped(TRACKS, 0.0), Stamped(ODOM, 0.0), 0.7)
+    assert n.inputs_stale(0.0, 0.8) and n.inputs_stale(None, 0.0)
+    assert not n.inputs_stale(0.0, 0.7)
     s = n.stop(1.0, 5)
     assert s.cmd["v"] == 0.0 and s.cmd["omega"] == 0.0 and s.plan["mode"] == "stopped"
+
+
+def test_unknown_peers_are_not_trusted():
+    """A peer whose liveliness token was never seen is not alive: its stale output is not used."""
+    n = node(peers_up=False)
+    d = n.decide(TRACKS, ODOM, GOAL, Stamped(coop(), 10.0), Stamped(horizon(), 10.0), 10.1, False)
+    assert d.cmd["mode"] == "coop_and_horizon_stale"
+
+
+def test_every_command_is_within_the_robots_limits():
+    """Whatever the solver or a fallback computes (odometry says 20 m/s: the brake fallback
+    starts from there), what leaves the node is within [v_min, v_max] x [-w_max, w_max]."""
+    rc = RobotConfig()
+    n = node()
+    fast = msg(m.ODOMETRY, {"t": 1.0, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 20.0, "omega": -20.0})
+    for od in (ODOM, fast):
+        d = n.decide(TRACKS, od, GOAL, None, None, 0.0, lockstep=False)
+        assert rc.v_min <= d.cmd["v"] <= rc.v_max and abs(d.cmd["omega"]) <= rc.omega_max
+        m.encode(m.VELOCITY_CMD, d.cmd, 0, 0, "test")  # and it is a valid message
+    wild = Decision({"t": 1.0, "tracks_seq": 5, "v": 7.0, "omega": -9.0, "mode": "nominal"},
+                    {"plan": np.zeros((2, 3))})  # fmt: skip
+    d = n.safe(wild)
+    assert (d.cmd["v"], d.cmd["omega"], d.note) == (rc.v_max, -rc.omega_max, "clamped")
+
+
+def test_a_non_finite_result_becomes_a_brake():
+    n = node()
+    bad = Decision({"t": 1.0, "tracks_seq": 5, "v": float("nan"), "omega": 0.0, "mode": "nominal"},
+                   {"plan": np.zeros((2, 3))})  # fmt: skip
+    d = n.safe(bad, ODOM)
+    assert d.note == "nonfinite_outputs" and d.cmd["v"] == 0.0 and d.cmd["mode"] == "fallback"
+    assert d.plan["fallback"] == "brake"
+    m.encode(m.MPC_PLAN, d.plan, 0, 0, "test")
+    far = {"t": 1.0, "ids": np.array([7]), "pos": np.array([[1e5, -1e5]]), "vel": np.zeros((1, 2))}
+    d = n.decide(msg(m.TRACKS, far, 5), ODOM, GOAL, None, None, 0.0, lockstep=False)
+    assert np.isfinite(d.cmd["v"]) and np.all(np.isfinite(d.plan["plan"]))

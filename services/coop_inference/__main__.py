@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ohsn_common import messages as m
@@ -17,24 +19,47 @@ from services.pairing import TracksWithOdom
 NAME = "coop_inference"
 
 
+def safe_probs(p, n: int) -> tuple[np.ndarray, bool]:
+    """P(cooperative) fit for the wire: n finite values in [0, 1]. Anything else (a person a
+    hundred km away makes the Transformer overflow) becomes 0 for everyone: non-cooperative is
+    the conservative answer. Returns (probabilities, whether they had to be replaced)."""
+    p = np.asarray(p, dtype=float)
+    if p.shape != (n,) or not np.all(np.isfinite(p)):
+        return np.zeros(n), True
+    return np.clip(p, 0.0, 1.0), False
+
+
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)  # deterministic, and the MPC shares this machine in `local`
     estimator = CoopEstimator(weights=args.weights)  # fails here, with the fix, if weights are bad
     rt = Runtime(NAME, args)
-    rid = args.robot_id
-    pairs = TracksWithOdom(rt, rid, lockstep=args.lockstep, on_reset=estimator.reset)
+    pairs = TracksWithOdom(rt, args.robot_id, lockstep=args.lockstep, on_reset=estimator.reset)
+
+    def serve() -> None:
+        for tracks, odom, _ in pairs.ready():
+            obs = wire.observation_of(tracks)
+            try:
+                p = estimator.step(wire.robot_of(odom), obs)
+            except Exception as exc:  # a bug met by some input: conservative answer, keep serving
+                rt.step_failed("Stage I step", exc)
+                p = np.zeros(len(obs))
+            p, replaced = safe_probs(p, len(obs))
+            if replaced:
+                rt.count("nonfinite_outputs")
+            body = {"t": obs.t, "tracks_seq": tracks.header.seq, "ids": obs.ids, "p": p}
+            rt.publish(tp.COOP, m.COOP_PROBS, body, body | {"p": np.zeros(len(obs))})
+            rt.count("published")
+
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("ready")
     while not rt.stop.is_set():
         rt.inbox.wait(0.05)
-        for tracks, odom in pairs.ready():
-            obs = wire.observation_of(tracks)
-            p = estimator.step(wire.robot_of(odom), obs)
-            body = {"t": obs.t, "tracks_seq": tracks.header.seq, "ids": obs.ids, "p": p}
-            rt.bus.publish(tp.COOP, m.COOP_PROBS, body)
-            rt.counters["published"] += 1
-        rt.beat()
+        try:
+            serve()
+        except Exception as exc:  # never die on input
+            rt.step_failed("Stage I loop", exc)
+        rt.beat(time.monotonic())
     rt.close()
     return 0
 

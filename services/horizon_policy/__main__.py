@@ -12,74 +12,97 @@ import torch
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common import wire
+from ohsn_common.errors import OhsnError
+from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.policy import FixedHorizon
 from ohsn_common.sim.config import RobotConfig
 from services.common import Runtime, add_common_args, run_main
 from services.mpc.core import FallbackConfig
-from services.pairing import TracksWithOdom
+from services.pairing import MAX_PENDING, Peers, TracksWithOdom, must_wait
 
 NAME = "horizon_policy"
+COOP_PEER = "coop_inference"
 
 
 def make_source(args: argparse.Namespace):
-    if args.fixed:
+    if args.fixed is not None:
+        if not 1 <= args.fixed <= MpcConfig().h_max:
+            raise OhsnError(f"--fixed must be a horizon in 1..{MpcConfig().h_max}")
         return FixedHorizon(args.fixed)
     from ohsn_common.horizon.infer import LearnedHorizon
 
     return LearnedHorizon(RobotConfig(), weights=args.weights)
 
 
+def horizon_for(source, tracks: m.Message, odom: m.Message, goal, coop, h_default: int) -> int:
+    """The horizon for one step; without a valid goal, the default (the MPC stops anyway, but in
+    lockstep it waits for an answer)."""
+    if goal is None:
+        return h_default
+    obs = wire.observation_of(tracks)
+    p = wire.coop_for(obs, coop)
+    return int(source.horizon(wire.robot_of(odom), wire.goal_of(goal), obs, np.asarray(p)))
+
+
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     source = make_source(args)
     rt = Runtime(NAME, args)
-    pairs = TracksWithOdom(
-        rt, args.robot_id, lockstep=args.lockstep, extra=(tp.GOAL, tp.COOP), on_reset=source.reset
-    )
-    coop_alive = {"coop_inference": True}
-    rt.bus.watch_alive(coop_alive, lambda svc, alive: coop_alive.__setitem__(svc, alive))
+    peers = Peers([COOP_PEER])
+    pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP),
+                           on_reset=source.reset, peers=peers)  # fmt: skip
+    coop_table = pairs.answers[tp.COOP.topic]
     max_age = FallbackConfig().coop_max_age_s
+    h_default = MpcConfig().h_default
     waiting: list = []
+
+    def serve(now: float) -> None:
+        nonlocal waiting
+        waiting += pairs.ready()
+        if not args.lockstep:
+            waiting = waiting[-1:]
+        while len(waiting) > MAX_PENDING:
+            waiting.pop(0)
+            rt.count("lockstep_gave_up")
+        while waiting:
+            tracks, odom, arrived = waiting[0]
+            seq = tracks.header.seq
+            if args.lockstep:
+                if must_wait(coop_table, COOP_PEER, peers, tracks, arrived, now):
+                    break  # the coop estimate for exactly this step is on its way
+                answer = coop_table.get(tracks)
+                if answer is None:
+                    rt.count("lockstep_gave_up")
+            else:
+                answer = coop_table.latest
+                if answer is not None and (
+                    now - answer.t_recv > max_age or not peers.ok(COOP_PEER, now)
+                ):
+                    answer = None
+                if answer is None:
+                    rt.count("coop_stale")
+            waiting.pop(0)
+            coop = answer.msg if answer else None
+            try:
+                h = horizon_for(source, tracks, odom, pairs.goal_at(now), coop, h_default)
+            except Exception as exc:  # a bug met by some input: the default horizon, keep serving
+                rt.step_failed("horizon step", exc)
+                h = h_default
+            body = {"t": tracks["t"], "tracks_seq": seq, "h": h}
+            rt.publish(tp.HORIZON, m.HORIZON, body, body | {"h": h_default})
+            rt.count("published")
+            coop_table.drop_upto(seq)
+
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("ready (%s)", f"fixed h = {args.fixed}" if args.fixed else "learned policy")
     while not rt.stop.is_set():
         rt.inbox.wait(0.02)
-        waiting.extend(pairs.ready())
-        if not args.lockstep:
-            waiting = waiting[-1:]
         now = time.monotonic()
-        while waiting:
-            tracks, odom = waiting[0]
-            seq = tracks.header.seq
-            answer = pairs.answers[tp.COOP.topic].get(seq)
-            if args.lockstep:
-                waited = now - pairs.latest_recv.get(tp.TRACKS.topic, now)
-                if (
-                    answer is None
-                    and coop_alive["coop_inference"]
-                    and waited < FallbackConfig().lockstep_wait_s
-                ):
-                    break  # the coop estimate for exactly this step is on its way
-                coop = answer[0] if answer else None
-            else:
-                fresh = now - pairs.latest_recv.get(tp.COOP.topic, -1e9) <= max_age
-                coop = (
-                    pairs.latest.get(tp.COOP.topic)
-                    if fresh and coop_alive["coop_inference"]
-                    else None
-                )
-                if coop is None:
-                    rt.counters["coop_stale"] += 1
-            waiting.pop(0)
-            goal = pairs.latest.get(tp.GOAL.topic)
-            if goal is None:
-                continue
-            obs = wire.observation_of(tracks)
-            p = wire.coop_for(obs, coop)
-            h = source.horizon(wire.robot_of(odom), wire.goal_of(goal), obs, np.asarray(p))
-            rt.bus.publish(tp.HORIZON, m.HORIZON, {"t": obs.t, "tracks_seq": seq, "h": int(h)})
-            rt.counters["published"] += 1
+        try:
+            serve(now)
+        except Exception as exc:  # never die on input
+            rt.step_failed("horizon loop", exc)
         rt.beat(now)
     rt.close()
     return 0

@@ -11,120 +11,99 @@ from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController
 from ohsn_common.sim.config import RobotConfig
 from services.common import Runtime, add_common_args, run_main
-from services.mpc.core import FallbackConfig, MpcNode, Stamped
+from services.mpc.core import Decision, FallbackConfig, MpcNode
+from services.pairing import MAX_PENDING, TracksWithOdom, must_wait
 
 NAME = "mpc"
+ANSWERS = ((tp.COOP, "coop_inference"), (tp.HORIZON, "horizon_policy"))
 
 
 def main(args: argparse.Namespace) -> int:
     rt = Runtime(NAME, args)
-    rid = args.robot_id
     mpc_cfg = MpcConfig()
     node = MpcNode(
         MpcController(RobotConfig(), args.human_radius, mpc_cfg),
         mpc_cfg.h_default,
         FallbackConfig(),
     )
-    keys = {tp.key(rid, t): t for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON)}
-    beats = {tp.health_key(rid, peer): peer for peer in node.alive}
-    rt.bus.subscribe([*keys, *beats], rt.inbox)
-
-    def on_alive(service: str, alive: bool) -> None:
-        node.alive[service] = alive  # a dict store: safe from Zenoh's thread
-
-    rt.bus.watch_alive(node.alive.keys(), on_alive)
-    latest: dict[str, Stamped] = {}
-    pending: list[Stamped] = []  # tracks not yet answered, oldest first
-    coop_by_seq: dict[int, Stamped] = {}
-    horizon_by_seq: dict[int, Stamped] = {}
-    odom_by_t: dict[float, Stamped] = {}  # lockstep: the odometry of each step, by its stamp
+    pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP, tp.HORIZON),
+                           on_reset=node.mpc.reset, peers=node.peers)  # fmt: skip
+    waiting: list = []  # (tracks, odometry, arrival) not yet answered, oldest first
+    last_pair: tuple[m.Message, m.Message, float] | None = None
     last_stop = 0.0
-    last_t = -1.0
     last_mode = ""
+
+    def send(d: Decision, seq: int) -> None:
+        nonlocal last_mode
+        if d.note:
+            rt.count(d.note)
+        safe = node.brake(d.cmd["t"], seq)
+        rt.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd, safe.cmd)
+        rt.publish(tp.PLAN, m.MPC_PLAN, d.plan, safe.plan)
+        if d.cmd["mode"] != last_mode:
+            rt.log.info("mode %s -> %s", last_mode or "-", d.cmd["mode"])
+            last_mode = d.cmd["mode"]
+
     rt.log.info("solver patterns ready in %.2f s", node.mpc.warm_up())
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("ready (%s)", "lockstep" if args.lockstep else "realtime")
+
+    def serve(now: float) -> None:
+        nonlocal waiting, last_pair, last_stop
+        new = list(pairs.ready())
+        if new:
+            last_pair = new[-1]
+        waiting += new
+        if not args.lockstep and len(waiting) > 1:
+            rt.count("tracks_skipped", len(waiting) - 1)
+            waiting = waiting[-1:]  # realtime: only the freshest tracks matter
+        while len(waiting) > MAX_PENDING:  # lockstep, far behind (a replay faster than us)
+            waiting.pop(0)
+            rt.count("lockstep_gave_up")
+        while waiting:
+            tracks, odom, arrived = waiting[0]
+            seq = tracks.header.seq
+            tables = [(pairs.answers[t.topic], peer) for t, peer in ANSWERS]
+            if args.lockstep:
+                if any(
+                    must_wait(tb, peer, node.peers, tracks, arrived, now) for tb, peer in tables
+                ):
+                    break  # the stage outputs answering this very Tracks message are on their way
+                coop, hor = (tb.get(tracks) for tb, _ in tables)
+                rt.count("lockstep_gave_up", (coop is None) + (hor is None))
+            else:
+                coop, hor = (tb.latest for tb, _ in tables)
+            waiting.pop(0)
+            try:
+                d = node.decide(tracks, odom, pairs.goal_at(now), coop, hor, now, args.lockstep)
+            except Exception as exc:  # a bug met by some input: brake, count, keep serving
+                rt.step_failed("MPC step", exc)
+                d = node.brake(tracks["t"], seq, odom)
+            send(d, seq)
+            rt.count("commands")
+            if args.lockstep:
+                for tb, _ in tables:
+                    tb.drop_upto(seq)
+        # Blind (no fresh tracks + odometry pair) and not merely waiting for a stage: stop, and
+        # keep commanding zero every period. Not in lockstep: there the simulator waits for us.
+        stale = node.inputs_stale(last_pair[2] if last_pair else None, now)
+        blind = stale and bool(pairs.latest) and not waiting and not args.lockstep
+        if blind and now - last_stop >= node.cfg.period_s:
+            last_stop = now
+            if last_mode != "stopped":
+                rt.log.warning("tracks or odometry stale: stopping the robot")
+            t, seq = (last_pair[0]["t"], last_pair[0].header.seq) if last_pair else (0.0, -1)
+            send(node.stop(t, seq), seq)
+            rt.count("stops")
+
     while not rt.stop.is_set():
         rt.inbox.wait(0.02)
         now = time.monotonic()
-        for r in rt.inbox.pop_all():
-            if r.key in beats:
-                if rt.decode(r, m.HEARTBEAT) is not None:
-                    node.last_beat[beats[r.key]] = r.t_recv
-                continue
-            topic = keys.get(r.key)
-            if topic is None:
-                continue
-            msg = rt.decode(r, topic.schema)
-            if msg is None:
-                continue
-            s = Stamped(msg, r.t_recv)
-            latest[topic.topic] = s
-            if topic is tp.TRACKS:
-                pending.append(s)
-            elif topic is tp.COOP:
-                coop_by_seq[msg["tracks_seq"]] = s
-            elif topic is tp.HORIZON:
-                horizon_by_seq[msg["tracks_seq"]] = s
-            elif topic is tp.ODOM and args.lockstep:
-                odom_by_t.pop(msg["t"], None)  # re-insert: the newest stamp goes last
-                odom_by_t[msg["t"]] = s
-        if not args.lockstep and len(pending) > 1:
-            rt.counters["tracks_skipped"] += len(pending) - 1
-            pending = pending[-1:]  # realtime: only the freshest tracks matter
-        while pending:
-            tr = pending[0]
-            seq = tr.msg.header.seq
-            if args.lockstep:
-                # Messages on different keys may overtake each other: take the odometry of
-                # this very step, not merely the latest one.
-                odom = odom_by_t.get(tr.msg["t"])
-                ready = seq in coop_by_seq and seq in horizon_by_seq and odom is not None
-                peers_up = all(node.alive.values())
-                if not ready and peers_up and now - tr.t_recv < node.cfg.lockstep_wait_s:
-                    break  # wait for the stage outputs answering this very Tracks message
-                coop, hor = coop_by_seq.get(seq), horizon_by_seq.get(seq)
-            else:
-                odom = latest.get(tp.ODOM.topic)
-                coop, hor = latest.get(tp.COOP.topic), latest.get(tp.HORIZON.topic)
-            pending.pop(0)
-            if odom is None:
-                continue
-            if (
-                tr.msg["t"] < last_t
-            ):  # time ran backwards: a new episode, no plan to warm-start from
-                node.mpc.reset()
-            last_t = tr.msg["t"]
-            goal = latest.get(tp.GOAL.topic)
-            d = node.decide(
-                tr.msg, odom.msg, goal.msg if goal else None, coop, hor, now, args.lockstep
-            )
-            rt.bus.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd)
-            rt.bus.publish(tp.PLAN, m.MPC_PLAN, d.plan)
-            rt.counters["commands"] += 1
-            if d.cmd["mode"] != last_mode:
-                rt.log.info("mode %s -> %s", last_mode or "-", d.cmd["mode"])
-                last_mode = d.cmd["mode"]
-            for table in (coop_by_seq, horizon_by_seq):
-                for k in [k for k in table if k <= seq]:
-                    del table[k]
-            odom_by_t.pop(tr.msg["t"], None)
-            while len(odom_by_t) > 64:  # unanswered steps (a replay faster than the stages)
-                del odom_by_t[next(iter(odom_by_t))]
-        # Blind (no fresh tracks or odometry) and not merely waiting for a stage: stop, and keep
-        # commanding zero every period. Not in lockstep: there the simulator waits for us.
-        stale = node.inputs_stale(latest.get(tp.TRACKS.topic), latest.get(tp.ODOM.topic), now)
-        blind = stale and bool(latest) and not pending and not args.lockstep
-        if blind and now - last_stop >= node.cfg.period_s:
-            last_stop = now
-            tr = latest.get(tp.TRACKS.topic)
-            d = node.stop(tr.msg["t"] if tr else 0.0, tr.msg.header.seq if tr else -1)
-            rt.bus.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd)
-            rt.bus.publish(tp.PLAN, m.MPC_PLAN, d.plan)
-            if last_mode != "stopped":
-                rt.log.warning("tracks or odometry stale: stopping the robot")
-                last_mode = "stopped"
+        try:
+            serve(now)
+        except Exception as exc:  # never die on input; the blind-stop rule still runs next time
+            rt.step_failed("MPC loop", exc)
         rt.state = "running" if last_mode in ("", "nominal") else "degraded"
         rt.beat(now)
     rt.close()

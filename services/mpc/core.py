@@ -1,22 +1,27 @@
 """The onboard MPC node's logic: the freshest inputs it has, fallbacks for stale ones.
 
 Pure (no transport). The rules of the robot:
-- cooperation estimates older than 0.5 s (or from a dead peer): everyone non-cooperative;
-- a horizon older than 0.5 s (or from a dead peer): the default horizon;
-- tracks or odometry older than three control periods, or no goal: stop.
+- cooperation estimates older than 0.5 s (or from a dead or frozen peer): everyone
+  non-cooperative;
+- a horizon older than 0.5 s (or from a dead or frozen peer): the default horizon;
+- tracks or odometry older than three control periods, or no valid goal: stop;
+- whatever happens inside, every command is finite and within the robot's limits
+  (`safe`): a non-finite one becomes a brake, an out-of-range one is clamped.
 In lockstep (simulation) the node pairs inputs by the Tracks sequence number
 instead of by age, so a distributed episode equals the in-process one.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ohsn_common import wire
 from ohsn_common.messages import Message
 from ohsn_common.mpc.controller import InvalidInputError, MpcController
+from services.pairing import Peers, Stamped
 
 
 @dataclass(frozen=True)
@@ -25,46 +30,32 @@ class FallbackConfig:
     horizon_max_age_s: float = 0.5
     periods_to_stop: int = 3  # tracks / odometry older than this many control periods: stop
     period_s: float = 0.25
-    lockstep_wait_s: float = (
-        10.0  # lockstep: longest wait for the matching coop / horizon (live peers)
-    )
-    heartbeat_timeout_s: float = 1.5  # a peer whose heartbeats (2 Hz) stop this long is frozen
 
     @property
     def tracks_max_age_s(self) -> float:
         return self.periods_to_stop * self.period_s
 
 
-@dataclass
-class Stamped:
-    msg: Message
-    t_recv: float  # monotonic seconds at arrival
-
-
 @dataclass(frozen=True)
 class Decision:
     cmd: dict  # VelocityCmd body
     plan: dict  # MpcPlan body
+    note: str = ""  # "" | "clamped" | "nonfinite_outputs": what `safe` had to do (counted)
 
 
 class MpcNode:
+    PEERS = ("coop_inference", "horizon_policy")
+
     def __init__(
         self, controller: MpcController, h_default: int, cfg: FallbackConfig | None = None
     ) -> None:
         self.mpc = controller
         self.h_default = h_default
         self.cfg = cfg or FallbackConfig()
-        self.alive = {
-            "coop_inference": True,
-            "horizon_policy": True,
-        }  # Zenoh liveliness (dead peers)
-        self.last_beat: dict[str, float] = {}  # monotonic time of each peer's last heartbeat
-
-    def peer_ok(self, peer: str, now: float) -> bool:
-        """Alive (liveliness token present) and not frozen (heartbeats still coming)."""
-        beat = self.last_beat.get(peer)
-        frozen = beat is not None and now - beat > self.cfg.heartbeat_timeout_s
-        return self.alive.get(peer, True) and not frozen
+        self.peers = Peers(self.PEERS)
+        rc = controller.robot_cfg
+        self._v = (rc.v_min, rc.v_max)
+        self._w = rc.omega_max
 
     def _mode(self, coop_ok: bool, horizon_ok: bool) -> str:
         if coop_ok and horizon_ok:
@@ -82,7 +73,7 @@ class MpcNode:
             return False
         if tracks_seq is not None:
             return s.msg["tracks_seq"] == tracks_seq
-        return self.peer_ok(peer, now) and now - s.t_recv <= max_age
+        return self.peers.ok(peer, now) and now - s.t_recv <= max_age
 
     def decide(
         self,
@@ -97,7 +88,7 @@ class MpcNode:
         seq = tracks.header.seq
         t = tracks["t"]
         if goal is None:
-            return self.stop(t, seq, "no goal")
+            return self.stop(t, seq, "no goal", odom)
         cfg = self.cfg
         pair = seq if lockstep else None
         coop_ok = self.usable(coop, now, cfg.coop_max_age_s, "coop_inference", pair)
@@ -110,27 +101,47 @@ class MpcNode:
         try:
             r = self.mpc.solve(wire.robot_of(odom), wire.goal_of(goal), obs.pos, obs.vel, p, h)
         except InvalidInputError:
-            return self.stop(t, seq, "invalid_input")
+            return self.stop(t, seq, "invalid_input", odom)
         if not r.ok:
             mode = "fallback"
         cmd = {"t": t, "tracks_seq": seq, "v": r.command.v, "omega": r.command.omega, "mode": mode}
         plan = {"t": t, "tracks_seq": seq, "plan": r.plan, "h": h, "solve_ms": r.solve_ms, "ok": r.ok,
                 "fallback": r.fallback, "mode": mode}  # fmt: skip
-        return Decision(cmd, plan)
+        return self.safe(Decision(cmd, plan), odom)
 
-    def stop(self, t: float, seq: int, why: str = "stale_inputs") -> Decision:
+    def safe(self, d: Decision, odom: Message | None = None) -> Decision:
+        """The last check before the wire: finite (else brake) and within the robot's limits."""
+        v, w = d.cmd["v"], d.cmd["omega"]
+        plan = np.asarray(d.plan["plan"], dtype=float)
+        if not (math.isfinite(v) and math.isfinite(w) and np.all(np.isfinite(plan))):
+            return replace(
+                self.brake(d.cmd["t"], d.cmd["tracks_seq"], odom), note="nonfinite_outputs"
+            )
+        cv = min(max(v, self._v[0]), self._v[1])
+        cw = min(max(w, -self._w), self._w)
+        if (cv, cw) == (v, w):
+            return d
+        return Decision(d.cmd | {"v": cv, "omega": cw}, d.plan, "clamped")
+
+    def _halt(self, t: float, seq: int, mode: str, fallback: str, odom: Message | None) -> Decision:
         self.mpc.reset()
-        fallback = "invalid_input" if why == "invalid_input" else "stale_inputs"
-        cmd = {"t": t, "tracks_seq": seq, "v": 0.0, "omega": 0.0, "mode": "stopped"}
-        plan = {"t": t, "tracks_seq": seq, "plan": np.zeros((1, 3)), "h": 0, "solve_ms": 0.0, "ok": False,
-                "fallback": fallback, "mode": "stopped"}  # fmt: skip
+        now = [[odom["x"], odom["y"], odom["theta"]]] if odom is not None else np.zeros((1, 3))
+        cmd = {"t": t, "tracks_seq": seq, "v": 0.0, "omega": 0.0, "mode": mode}
+        plan = {"t": t, "tracks_seq": seq, "plan": np.asarray(now, dtype=float), "h": 0,
+                "solve_ms": 0.0, "ok": False, "fallback": fallback, "mode": mode}  # fmt: skip
         return Decision(cmd, plan)
 
-    def inputs_stale(self, tracks: Stamped | None, odom: Stamped | None, now: float) -> bool:
-        limit = self.cfg.tracks_max_age_s
-        return (
-            tracks is None
-            or odom is None
-            or now - tracks.t_recv > limit
-            or now - odom.t_recv > limit
-        )
+    def stop(
+        self, t: float, seq: int, why: str = "stale_inputs", odom: Message | None = None
+    ) -> Decision:
+        """Blind (tracks, odometry or goal missing or stale) or unusable input: zero."""
+        fallback = "invalid_input" if why == "invalid_input" else "stale_inputs"
+        return self._halt(t, seq, "stopped", fallback, odom)
+
+    def brake(self, t: float, seq: int, odom: Message | None = None) -> Decision:
+        """The answer to a step that failed inside (an exception, a non-finite result): zero."""
+        return self._halt(t, seq, "fallback", "brake", odom)
+
+    def inputs_stale(self, tracks_recv: float | None, now: float) -> bool:
+        """No Tracks + Odometry pair for three control periods."""
+        return tracks_recv is None or now - tracks_recv > self.cfg.tracks_max_age_s

@@ -21,6 +21,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common import wire
+from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
 
 PERSON_MSG = """string name
@@ -37,6 +38,12 @@ TRACK_GATE_M = (
     1.0  # PoseArray association: a pose farther than this from every track starts a new one
 )
 ODOM_MAX_AGE_S = 0.75  # three control periods: older odometry is not paired with new tracks
+# Like diff_drive_controller's cmd_vel_timeout (0.5 s), less our loop tick and the transport:
+# the base has a zero Twist within 0.5 s of the last fresh command.
+CMD_VEL_TIMEOUT_S = 0.45
+ZERO_PERIOD_S = 0.25  # while no fresh command comes, zero is repeated at the control rate
+NAMES_CAP = 4096  # people_msgs names remembered (a tracker may invent a new one per person)
+SENT_WINDOW = 64  # Tracks whose commands are still accepted
 
 
 def typestore():
@@ -61,14 +68,18 @@ class Ros2Adapter:
 
     def __init__(self) -> None:
         self.ts = typestore()
-        self._names: dict[str, int] = {}
+        self._names: dict[str, int] = {}  # people_msgs name -> id, the most recent NAMES_CAP
         self._tracks: dict[int, tuple[np.ndarray, float]] = {}  # PoseArray tracker: id -> (pos, t)
         self._next_id = 0
 
     def _id_of(self, name: str) -> int:
-        if name not in self._names:
-            self._names[name] = len(self._names)
-        return self._names[name]
+        i = self._names.pop(name, None)
+        if i is None:
+            i, self._next_id = self._next_id, self._next_id + 1
+        self._names[name] = i  # the most recently seen goes last
+        while len(self._names) > NAMES_CAP:
+            del self._names[next(iter(self._names))]
+        return i
 
     def people(self, raw: bytes) -> Observation:
         msg = self.ts.deserialize_cdr(raw, "people_msgs/msg/People")
@@ -79,7 +90,7 @@ class Ros2Adapter:
         vel = np.array([[p.velocity.x, p.velocity.y] for p in msg.people], dtype=float).reshape(
             -1, 2
         )
-        return Observation(stamp_s(msg.header), ids, pos, vel)
+        return plausible(Observation(stamp_s(msg.header), ids, pos, vel))
 
     def poses(self, raw: bytes) -> Observation:
         """PoseArray has no ids: associate greedily with the previous frame, difference for velocity."""
@@ -88,6 +99,7 @@ class Ros2Adapter:
         pos = np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float).reshape(
             -1, 2
         )
+        pos = pos[np.all(np.isfinite(pos), axis=1)]  # a NaN pose would poison the tracker
         ids = np.full(len(pos), -1, dtype=np.int64)
         vel = np.zeros_like(pos)
         free = dict(self._tracks)
@@ -108,15 +120,21 @@ class Ros2Adapter:
             ids[j] = self._next_id
             self._next_id += 1
         self._tracks = {int(i): (pos[j], t) for j, i in enumerate(ids)}
-        return Observation(t, ids, pos, vel)
+        return plausible(Observation(t, ids, pos, vel))
 
     def odometry(self, raw: bytes) -> tuple[RobotState, float]:
         msg = self.ts.deserialize_cdr(raw, "nav_msgs/msg/Odometry")
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         tw = msg.twist.twist
-        return RobotState(
+        robot = RobotState(
             float(p.x), float(p.y), yaw_of(q), float(tw.linear.x), float(tw.angular.z)
-        ), stamp_s(msg.header)
+        )
+        t = stamp_s(msg.header)
+        body = wire.odom_body(robot, t)
+        for f in m.ODOMETRY.fields:
+            if not (math.isfinite(body[f.name]) and f.lo <= body[f.name] <= f.hi):
+                raise ValueError(f"odometry {f.name} is not finite or implausible")
+        return robot, t
 
     def twist(self, v: float, omega: float) -> bytes:
         T = self.ts.types
@@ -127,9 +145,65 @@ class Ros2Adapter:
         return bytes(self.ts.serialize_cdr(msg, "geometry_msgs/msg/Twist"))
 
 
+def plausible(obs: Observation) -> Observation:
+    """Only people the protocol can carry: finite, in range, at most MAX_PEOPLE (a tracker's
+    glitch drops a row, not the whole frame). A bad stamp drops the frame (ValueError)."""
+    if not (math.isfinite(obs.t) and 0.0 <= obs.t <= m.T_MAX_S):
+        raise ValueError("stamp outside the protocol's time range")
+    pos_f, vel_f = (next(f for f in m.TRACKS.fields if f.name == n) for n in ("pos", "vel"))
+    ok = np.all(np.isfinite(obs.pos) & (np.abs(obs.pos) <= pos_f.hi), axis=1) & np.all(
+        np.isfinite(obs.vel) & (np.abs(obs.vel) <= vel_f.hi), axis=1
+    )
+    keep = np.flatnonzero(ok)[: m.MAX_PEOPLE]
+    return Observation(obs.t, obs.ids[keep], obs.pos[keep], obs.vel[keep])
+
+
+class CmdGate:
+    """The last hop to the base, pure. A command goes out only if it is fresh (it answers a
+    Tracks message this bridge sent less than CMD_VEL_TIMEOUT_S ago: same seq and t), and
+    always clamped to the robot's limits; when no fresh command came for CMD_VEL_TIMEOUT_S,
+    the base gets zero, repeated every ZERO_PERIOD_S."""
+
+    def __init__(self, robot: RobotConfig | None = None) -> None:
+        self.robot = robot or RobotConfig()
+        self.sent: dict[int, tuple[float, float]] = {}  # tracks seq -> (t, monotonic sent)
+        self.last_fresh = -math.inf
+        self.last_zero = -math.inf
+
+    def tracks_sent(self, seq: int, t: float, now: float) -> None:
+        self.sent[seq] = (t, now)
+        while len(self.sent) > SENT_WINDOW:
+            del self.sent[next(iter(self.sent))]
+
+    def command(self, msg: m.Message, now: float) -> tuple[float, float, bool] | None:
+        """(v, omega, clamped) to send now, or None for a command that is not fresh."""
+        row = self.sent.get(msg["tracks_seq"])
+        if row is None or row[0] != msg["t"] or now - row[1] > CMD_VEL_TIMEOUT_S:
+            return None
+        rc = self.robot
+        v = min(max(float(msg["v"]), rc.v_min), rc.v_max)
+        w = min(max(float(msg["omega"]), -rc.omega_max), rc.omega_max)
+        self.last_fresh = now
+        return v, w, (v, w) != (msg["v"], msg["omega"])
+
+    def zero_due(self, now: float) -> bool:
+        """Whether to send a zero Twist now (and note that it was sent)."""
+        if now - self.last_fresh < CMD_VEL_TIMEOUT_S or now - self.last_zero < ZERO_PERIOD_S:
+            return False
+        self.last_zero = now
+        return True
+
+    def next_due(self, now: float) -> float:
+        """Seconds until zero_due may change its answer (the loop sleeps no longer)."""
+        return max(
+            0.0, max(self.last_fresh + CMD_VEL_TIMEOUT_S, self.last_zero + ZERO_PERIOD_S) - now
+        )
+
+
 def run(rt, args: argparse.Namespace) -> int:
     """Bridge keys in, OHSN keys out; cmd_vel back to the bridge as Twist."""
     ad = Ros2Adapter()
+    gate = CmdGate()
     people_key = args.ros2_poses or args.ros2_people
     cmd_key = tp.key(args.robot_id, tp.CMD_VEL)
     rt.bus.subscribe([people_key, args.ros2_odom, cmd_key], rt.inbox)
@@ -139,32 +213,57 @@ def run(rt, args: argparse.Namespace) -> int:
     rt.log.info(
         "bridging %s + %s -> tracks/odom, cmd_vel -> %s", people_key, args.ros2_odom, args.ros2_cmd
     )
+
+    def twist(v: float, w: float) -> None:
+        rt.bus.put_raw(args.ros2_cmd, ad.twist(v, w))
+
+    def handle(r) -> None:
+        nonlocal odom
+        if r.key == cmd_key:
+            cmd = rt.decode(r, m.VELOCITY_CMD)
+            out = gate.command(cmd, r.t_recv) if cmd is not None else None
+            if cmd is not None and out is None:
+                rt.count("out_of_window")  # stale, or not an answer to our own tracks
+            if out is not None:
+                twist(out[0], out[1])
+                rt.count("twists")
+                if out[2]:
+                    rt.count("clamped")
+            return
+        try:
+            if r.key == args.ros2_odom:
+                odom = (ad.odometry(r.payload)[0], r.t_recv)
+                return
+            obs = ad.poses(r.payload) if args.ros2_poses else ad.people(r.payload)
+        except Exception as exc:  # a bad CDR payload from the robot: count it, keep serving
+            rt.count("rejected")
+            rt.warn("cdr", "undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
+            return
+        body = wire.tracks_body(obs)
+        if odom is None or time.monotonic() - odom[1] > ODOM_MAX_AGE_S:
+            rt.count("tracks_without_odom")  # no pairing: the MPC will stop the robot
+            rt.publish(tp.TRACKS, m.TRACKS, body)
+            return
+        if args.goal:
+            rt.publish(
+                tp.GOAL, m.GOAL, {"x": args.goal[0], "y": args.goal[1], "ttl_s": args.goal_ttl}
+            )
+        rt.publish(tp.ODOM, m.ODOMETRY, wire.odom_body(odom[0], obs.t))
+        seq = rt.publish(tp.TRACKS, m.TRACKS, body)
+        if seq is not None:
+            gate.tracks_sent(seq, obs.t, time.monotonic())
+            rt.count("tracks")
+
     while not rt.stop.is_set():
-        rt.inbox.wait(0.05)
+        rt.inbox.wait(min(0.05, gate.next_due(time.monotonic())))
         for r in rt.inbox.pop_all():
             try:
-                if r.key == cmd_key:
-                    cmd = rt.decode(r, m.VELOCITY_CMD)
-                    if cmd is not None:
-                        rt.bus.put_raw(args.ros2_cmd, ad.twist(cmd["v"], cmd["omega"]))
-                        rt.counters["twists"] += 1
-                    continue
-                if r.key == args.ros2_odom:
-                    odom = (ad.odometry(r.payload)[0], r.t_recv)
-                    continue
-                obs = ad.poses(r.payload) if args.ros2_poses else ad.people(r.payload)
-            except Exception as exc:  # a bad CDR payload from the robot: count it, keep serving
-                rt.counters["rejected"] += 1
-                rt.log.warning("undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
-                continue
-            if odom is None or time.monotonic() - odom[1] > ODOM_MAX_AGE_S:
-                rt.counters["tracks_without_odom"] += 1  # no pairing: the MPC will stop the robot
-                rt.bus.publish(tp.TRACKS, m.TRACKS, wire.tracks_body(obs))
-                continue
-            if args.goal:
-                rt.bus.publish(tp.GOAL, m.GOAL, {"x": args.goal[0], "y": args.goal[1]})
-            rt.bus.publish(tp.ODOM, m.ODOMETRY, wire.odom_body(odom[0], obs.t))
-            rt.bus.publish(tp.TRACKS, m.TRACKS, wire.tracks_body(obs))
-            rt.counters["tracks"] += 1
+                handle(r)
+            except Exception as exc:  # never die on input; the base still gets its zeros
+                rt.step_failed("ros2 bridge", exc)
+        if gate.zero_due(time.monotonic()):
+            twist(0.0, 0.0)
+            rt.count("zero_twists")
         rt.beat()
+    twist(0.0, 0.0)  # leaving: the base must not keep the last command
     return 0

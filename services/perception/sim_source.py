@@ -33,13 +33,20 @@ class Out:
 
 class SimSource:
     def __init__(
-        self, scenario: Scenario, seed: int, first: int, episodes: int | None, method: str = "stack"
+        self,
+        scenario: Scenario,
+        seed: int,
+        first: int,
+        episodes: int | None,
+        method: str = "stack",
+        goal_ttl_s: float = 2.0,
     ) -> None:
         self.scenario = scenario
         self.seed = seed
         self.next_index = first
         self.last_index = None if episodes is None else first + episodes  # None: forever
         self.method = method
+        self.goal_ttl_s = goal_ttl_s  # the goal is re-sent every step; it expires if we stop
         self.records: list[EpisodeRecord] = []
         self.world: World | None = None
         self.episode: Episode | None = None
@@ -69,7 +76,7 @@ class SimSource:
         truth = {"t": w.t, "ids": c.ids, "pos": c.pos, "vel": c.vel, "cooperative": c.cooperative,
                  "present": c.present}  # fmt: skip
         return [
-            Out(tp.GOAL, m.GOAL, wire.goal_body(w.goal)),
+            Out(tp.GOAL, m.GOAL, wire.goal_body(w.goal, self.goal_ttl_s)),
             Out(tp.TRUTH, m.SIM_TRUTH, truth),
             Out(tp.ODOM, m.ODOMETRY, wire.odom_body(w.robot, w.t)),
             Out(tp.TRACKS, m.TRACKS, wire.tracks_body(w.observe())),

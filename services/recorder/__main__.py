@@ -1,38 +1,57 @@
-"""The recorder: every message under ohsn/<robot-id>/** into a rerun recording."""
+"""The recorder: every message under ohsn/<robot-id>/** into a rerun recording.
+
+Restarted on the same `--out` (the launcher does that after a crash), it writes the next
+segment `<run>.<i>.rrd` and never touches the earlier ones; once it records, it repairs
+segments whose recorder was killed (docs/protocol.md, "Recordings").
+"""
 
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 from pathlib import Path
 
 from ohsn_common import topics as tp
-from ohsn_common.recording import Recorder, repair_unfinished
+from ohsn_common.recording import Recorder, next_segment, repair_unfinished
 from services.common import Runtime, add_common_args, run_main
 
 NAME = "recorder"
 
 
 def main(args: argparse.Namespace) -> int:
-    out = args.out or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-{args.robot_id}.rrd"
-    for fixed in repair_unfinished(out.parent if out.parent.exists() else Path(".")):
-        print(f"{NAME}: repaired {fixed}")
-    rt = Runtime(NAME, args, inbox_depth=4096)
+    base = args.out or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-{args.robot_id}.rrd"
+    out = next_segment(base)
+    rt = Runtime(NAME, args, inbox_depth=4096, inbox_bytes=64 << 20)
     recorder = Recorder(out, args.robot_id)
     rt.bus.subscribe([tp.all_keys(args.robot_id)], rt.inbox)
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("recording to %s", out)
+
+    def repair() -> None:  # in the background: recording must not wait for an old file
+        for fixed in repair_unfinished(out.parent, skip=out):
+            rt.log.warning("repaired %s (its recorder was killed)", fixed)
+
+    threading.Thread(target=repair, name="repair", daemon=True).start()
+
+    def record(items) -> None:
+        for r in items:
+            try:
+                kept, valid = recorder.log(r.key, r.payload, r.wall_ns)
+            except Exception as exc:  # a payload rerun cannot take: count it, keep recording
+                rt.step_failed("recording", exc)
+                continue
+            rt.count("recorded" if kept else "not_recorded")
+            if not valid and tp.topic_of(args.robot_id, r.key) is not None:
+                rt.count("rejected")
+
     try:
         while not rt.stop.is_set():
             rt.inbox.wait(0.1)
-            for r in rt.inbox.pop_all():
-                recorder.log(r.key, r.payload, r.wall_ns)
-            rt.counters["recorded"] = recorder.count
-            rt.counters["undecodable"] = recorder.rejected
+            record(rt.inbox.pop_all())
             rt.beat()
-        for r in rt.inbox.pop_all():  # what arrived while stopping
-            recorder.log(r.key, r.payload, r.wall_ns)
+        record(rt.inbox.pop_all())  # what arrived while stopping
     finally:
         recorder.close()
         rt.log.info("wrote %d messages to %s", recorder.count, out)
@@ -45,7 +64,10 @@ def parser() -> argparse.ArgumentParser:
         argparse.ArgumentParser(prog="python -m services.recorder", description=__doc__)
     )
     p.add_argument(
-        "--out", type=Path, help="the .rrd file (default: recordings/<time>-<robot-id>.rrd)"
+        "--out",
+        type=Path,
+        help="the .rrd file (default: recordings/<time>-<robot-id>.rrd); if it exists, the next "
+        "free segment <out>.<i>.rrd",
     )
     return p
 

@@ -1,0 +1,548 @@
+"""`ohsn fuzz`: hostile traffic of every kind against a running stack, and what it did.
+
+`Hostile` (pure) makes the payloads: for every key a service subscribes to and
+every category below, variants built from a valid message of the key's schema,
+so each one breaks exactly one rule (or, for `future_seq`, none: a well-formed
+message that no window may accept). `run` starts the local profile in realtime
+(or attaches to a robot id on an endpoint), lets it settle, floods every key at
+a paced rate, and reports per key what was sent, per service what its heartbeats
+counted, restarts (liveliness), resident memory at start and end, and the rate of
+genuine commands (answers of the MPC to the simulator's own Tracks) against the
+nominal 1 / dt.
+
+Payloads of 64 KiB or more (a 10^6-element msgpack array, an oversize payload)
+are sent once every HEAVY_EVERY messages of a key: they test the same rule each
+time and would otherwise turn a CPU test into a bandwidth test.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from ohsn_common import messages as m
+from ohsn_common import topics as tp
+from ohsn_common.errors import OhsnError
+
+CATEGORIES = (
+    "deep_nesting", "huge_ints", "big_arrays", "wrong_types", "unknown_schema", "nonfinite",
+    "out_of_range", "future_seq", "garbage", "oversize",
+)  # fmt: skip
+VALID = ("future_seq",)  # well-formed: windows, not the decoder, must refuse these
+HEAVY_EVERY = 500
+# Whose heartbeats each service watches (services/mpc/core.py PEERS, horizon_policy COOP_PEER).
+HEALTH_WATCHERS = {"coop_inference": ("horizon_policy", "mpc"), "horizon_policy": ("mpc",)}
+SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
+NOMINAL_HZ = 4.0  # 1 / dt of the simulator
+
+
+def fuzz_topics() -> list[tuple[str, tp.Topic]]:
+    """(topic name, Topic) of every key some service subscribes to."""
+    out = [(t.topic, t) for t in tp.TOPICS if t is not tp.HEALTH]
+    return out + [(f"health/{svc}", tp.HEALTH) for svc in HEALTH_WATCHERS]
+
+
+def subscribers(name: str, topic: tp.Topic) -> tuple[str, ...]:
+    if topic is tp.HEALTH:
+        return (*HEALTH_WATCHERS.get(name.split("/", 1)[1], ()), "recorder")
+    return topic.subscribers
+
+
+EXAMPLES: dict[str, dict[str, Any]] = {
+    "Tracks": {"t": 1.0, "ids": np.arange(3), "pos": np.ones((3, 2)), "vel": np.zeros((3, 2))},
+    "Odometry": {"t": 1.0, "x": 1.0, "y": 2.0, "theta": 0.1, "v": 0.5, "omega": 0.0},
+    "Goal": {"x": 3.0, "y": -1.0, "ttl_s": 2.0},
+    "CoopProbs": {"t": 1.0, "tracks_seq": 4, "ids": np.arange(2), "p": np.array([0.1, 0.9])},
+    "Horizon": {"t": 1.0, "tracks_seq": 4, "h": 7},
+    "VelocityCmd": {"t": 1.0, "tracks_seq": 4, "v": 0.4, "omega": -0.2, "mode": "nominal"},
+    "MpcPlan": {"t": 1.0, "tracks_seq": 4, "plan": np.zeros((8, 3)), "h": 7, "solve_ms": 0.6,
+                "ok": True, "fallback": "", "mode": "nominal"},
+    "Heartbeat": {"service": "fuzz", "state": "running", "counters": {"rejected": 0}},
+    "EpisodeEvent": {"t": 3.0, "event": "end", "scenario": "mid", "seed": 0, "index": 1,
+                     "outcome": "success", "metrics": {"time_s": 11.5}},
+    "SimTruth": {"t": 1.0, "ids": np.arange(2), "pos": np.zeros((2, 2)), "vel": np.zeros((2, 2)),
+                 "cooperative": np.array([True, False]), "present": np.array([True, True])},
+}  # fmt: skip
+
+_HOLE = "\x00hole\x00"  # stands for a value spliced in as raw msgpack bytes
+
+
+def _pack(obj: Any, hole: bytes | None = None) -> bytes:
+    raw = msgpack.packb(obj, use_bin_type=True)
+    return raw if hole is None else raw.replace(msgpack.packb(_HOLE), hole, 1)
+
+
+def _decodes(payload: bytes, schema: m.Schema) -> bool:
+    try:
+        m.decode(payload, schema)
+    except m.DecodeError:
+        return False
+    return True
+
+
+class Hostile:
+    """Hostile payloads for one schema's key, by category and index (deterministic)."""
+
+    def __init__(self, schema: m.Schema, seed: int = 0, source: str = "fuzz") -> None:
+        self.schema = schema
+        self.rng = np.random.default_rng(seed)
+        good = m.encode(schema, EXAMPLES[schema.name], 1, time.time_ns(), source)
+        self.good = good
+        self.wire = msgpack.unpackb(good, raw=False)
+        self._cache: dict[tuple[str, bool, int], bytes] = {}
+        self._variants: dict[tuple[str, bool], list] = {}
+
+    def fields(self, kind: str | None = None) -> list[m.Field]:
+        return [f for f in self.schema.fields if kind is None or f.kind == kind]
+
+    def _with(self, where: str, name: str, value: Any, hole: bytes | None = None) -> bytes:
+        w = copy.deepcopy(self.wire)
+        w[where][name] = value
+        return _pack(w, hole)
+
+    def payload(self, category: str, i: int) -> bytes:
+        heavy = i % HEAVY_EVERY == 0
+        if category == "future_seq":
+            return self._future(i)  # distinct every time: the tables must not grow
+        key = (category, heavy, i)
+        variants = self._variants.get(key[:2])
+        if variants is None:
+            variants = self._variants[key[:2]] = getattr(self, f"_{category}")(heavy)
+        key = (category, heavy, i % len(variants))
+        if key not in self._cache:
+            p = variants[key[2]]()
+            if _decodes(p, self.schema):  # e.g. a bit flip that landed in a float's mantissa
+                p = self.good[:-1]
+            self._cache[key] = p
+        return self._cache[key]
+
+    # Each category: a list of payload makers (called once each, then cached).
+    def _deep_nesting(self, heavy: bool):
+        def nested(depth: int, where: str, name: str):
+            return lambda: self._with(where, name, _HOLE, b"\x91" * depth + b"\x00")
+
+        body = self.fields()[0].name
+        return [nested(1000, "header", "seq"), nested(64, "body", body),
+                nested(5000, "header", "stamp_ns"), nested(10, "header", "schema")]  # fmt: skip
+
+    def _huge_ints(self, heavy: bool):
+        out = [lambda: self._with("header", "seq", 2**64 - 1),
+               lambda: self._with("header", "stamp_ns", -(2**63)),
+               lambda: self._with("header", "seq", -1)]  # fmt: skip
+        for f in self.fields("int") + self.fields("float"):
+            out.append(lambda f=f: self._with("body", f.name, 2**64 - 1))
+            out.append(lambda f=f: self._with("body", f.name, -(2**63)))
+        for f in self.fields("array"):
+            shape = [2**64 - 1, *self.wire["body"][f.name]["shape"][1:]]
+            out.append(lambda f=f, shape=shape: self._with("body", f.name, dict(
+                self.wire["body"][f.name], shape=shape)))  # fmt: skip
+        return out
+
+    def _big_arrays(self, heavy: bool):
+        name = self.fields()[0].name
+        million = (10**6).to_bytes(4, "big")
+        if heavy:  # a real msgpack array of a million elements (1 MB)
+            return [lambda: self._with("body", name, _HOLE, b"\xdd" + million + b"\x00" * 10**6)]
+        out = [lambda: self._with("body", name, _HOLE, b"\xdd" + million),  # claimed, not sent
+               lambda: self._with("body", name, _HOLE, b"\xdf" + million)]  # fmt: skip
+        for f in self.fields("array"):
+            shape = [10**6, *self.wire["body"][f.name]["shape"][1:]]
+            out.append(lambda f=f, shape=shape: self._with("body", f.name, dict(
+                self.wire["body"][f.name], shape=shape)))  # fmt: skip
+        return out
+
+    def _wrong_types(self, heavy: bool):
+        out = [lambda: _pack(["header", "body"]),
+               lambda: _pack({"header": self.wire["header"], "body": [1, 2, 3]}),
+               lambda: self._with("header", "seq", "7"),
+               lambda: self._with("header", "source", ["x"] * 5),
+               lambda: self._with("header", "frame", "w" * 1000),
+               lambda: self._with("header", "schema", 42)]  # fmt: skip
+        wrong = ("soon", [1.0], {"a": 1}, None, True, b"\x00\x01", 1.5)
+        for f in self.fields():
+            for j, v in enumerate(wrong):
+                if (f.kind, j) in (("float", 6), ("bool", 4), ("str", 0)):
+                    continue  # a float is a float, a bool a bool, a string a string
+                out.append(lambda f=f, v=v: self._with("body", f.name, v))
+        for f in self.fields("array"):
+            arr = self.wire["body"][f.name]
+            out.append(lambda f=f, arr=arr: self._with("body", f.name, dict(arr, dtype="<f4")))
+            out.append(lambda f=f, arr=arr: self._with("body", f.name, dict(arr, shape="n")))
+            out.append(lambda f=f, arr=arr: self._with("body", f.name, dict(arr, bytes=b"\x07")))
+        return out
+
+    def _unknown_schema(self, heavy: bool):
+        name = self.schema.name
+        other = m.GOAL if self.schema is not m.GOAL else m.HORIZON
+        return [lambda: self._with("header", "schema", f"ohsn.{name}/99"),
+                lambda: self._with("header", "schema", f"ohsn.{name}/0"),
+                lambda: self._with("header", "schema", "ohsn.Nope/1"),
+                lambda: self._with("header", "schema", "\x1b[31mohsn.Tracks/1\x1b[0m"),
+                lambda: self._with("header", "schema", ""),
+                lambda: m.encode(other, EXAMPLES[other.name], 0, 0, "fuzz")]  # fmt: skip
+
+    def _nonfinite(self, heavy: bool):
+        out = []
+        for f in self.fields("float"):
+            for v in (math.nan, math.inf, -math.inf):
+                out.append(lambda f=f, v=v: self._with("body", f.name, v))
+        for f in self.fields("array"):
+            arr = self.wire["body"][f.name]
+            if arr["dtype"] != "<f8" or not arr["bytes"]:
+                continue
+            a = np.frombuffer(arr["bytes"], "<f8").copy()
+            for v in (math.nan, math.inf):
+                b = a.copy()
+                b[-1] = v
+                out.append(lambda f=f, arr=arr, b=b: self._with("body", f.name, dict(
+                    arr, bytes=b.tobytes())))  # fmt: skip
+        return out or self._wrong_types(heavy)
+
+    def _out_of_range(self, heavy: bool):
+        out = []
+        for f in self.fields("float") + self.fields("int"):
+            for v in (f.lo, f.hi):
+                if math.isfinite(v):
+                    bad = v - 1 if f.kind == "int" else v - max(1.0, abs(v)) * 1e-3 - 1e-9
+                    if v == f.hi:
+                        bad = v + 1 if f.kind == "int" else v + max(1.0, abs(v)) * 1e-3 + 1e-9
+                    out.append(lambda f=f, bad=bad: self._with("body", f.name, bad))
+            if f.name == "t":
+                out.append(lambda: self._with("body", "t", 1e19))  # the recorder's old crash
+        for f in self.fields("array"):
+            arr = self.wire["body"][f.name]
+            if arr["dtype"] != "<f8" or not arr["bytes"] or not math.isfinite(f.hi):
+                continue
+            a = np.frombuffer(arr["bytes"], "<f8").copy()
+            a[0] = 1e20  # a person at x = 1e20 m (Stage I's old NaN)
+            out.append(lambda f=f, arr=arr, a=a: self._with("body", f.name, dict(
+                arr, bytes=a.tobytes())))  # fmt: skip
+        for f in self.fields("str"):
+            if f.choices:
+                out.append(lambda f=f: self._with("body", f.name, "bogus"))
+        return out or self._wrong_types(heavy)
+
+    def _garbage(self, heavy: bool):
+        rng = np.random.default_rng(int(self.rng.integers(1 << 30)))
+        good = self.good
+        out = [lambda: b"", lambda: b"\xc1", lambda: good[: len(good) // 2], lambda: good + b"\x00",
+               lambda: msgpack.packb("hello"), lambda: b"\xc7\x01\x05x",
+               lambda: _pack({"header": 1, "body": 2})]  # fmt: skip
+        for _ in range(16):
+            noise = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+            out.append(lambda noise=noise: noise)
+        for _ in range(16):
+            b = bytearray(good)
+            for _ in range(int(rng.integers(1, 6))):
+                b[int(rng.integers(len(b)))] = int(rng.integers(256))
+            out.append(lambda b=bytes(b): b)
+        return out
+
+    def _oversize(self, heavy: bool):
+        if heavy:
+            return [lambda: b"\x00" * (m.MAX_PAYLOAD_BYTES + 1)]
+        return self._garbage(heavy)  # light stand-in between the heavy ones
+
+    def _future(self, i: int) -> bytes:
+        """Well-formed, plausible, and still refused: a Tracks / answer / command for a
+        sequence number or time no genuine message will ever have."""
+        s, body = self.schema, dict(self.wire["body"])
+        header = dict(self.wire["header"], seq=10**15 + i)
+        if "tracks_seq" in body:
+            body["tracks_seq"] = 10**9 + i
+        if "t" in body:
+            body["t"] = 3.0e9 + 0.25 * i
+        if s is m.GOAL:  # stamped an hour ahead, or long expired
+            header["stamp_ns"] = time.time_ns() + (3600 if i % 2 else -3600) * 10**9
+        if s is m.HEARTBEAT:  # someone else's heartbeat on this key
+            body["service"] = f"impostor{i % 7}"
+        return _pack({"header": header, "body": body})
+
+
+@dataclass
+class Monitor:
+    """What the fuzzer sees of the stack: heartbeats, liveliness, genuine commands."""
+
+    robot_id: str
+    beats: dict[str, dict[str, int]] = field(default_factory=dict)
+    downs: Counter = field(default_factory=Counter)
+    ups: Counter = field(default_factory=Counter)
+    alive: set[str] = field(default_factory=set)
+    tracks: dict[int, float] = field(default_factory=dict)  # genuine Tracks seq -> t
+    genuine_cmds: list[float] = field(default_factory=list)  # arrival times
+
+    def on_alive(self, svc: str, up: bool) -> None:
+        if up:
+            self.ups[svc] += 1
+            self.alive.add(svc)
+        else:
+            self.downs[svc] += 1
+            self.alive.discard(svc)
+
+    def ingest(self, items) -> None:
+        tracks_key = tp.key(self.robot_id, tp.TRACKS)
+        cmd_key = tp.key(self.robot_id, tp.CMD_VEL)
+        for r in items:
+            try:
+                if r.key == tracks_key:
+                    msg = m.decode(r.payload, m.TRACKS)
+                    if msg.header.source == "perception":
+                        self.tracks[msg.header.seq] = msg["t"]
+                        while len(self.tracks) > 256:
+                            del self.tracks[next(iter(self.tracks))]
+                elif r.key == cmd_key:
+                    msg = m.decode(r.payload, m.VELOCITY_CMD)
+                    ok = self.tracks.get(msg["tracks_seq"]) == msg["t"]
+                    if msg.header.source == "mpc" and ok:
+                        self.genuine_cmds.append(r.t_recv)
+                else:
+                    msg = m.decode(r.payload, m.HEARTBEAT)
+                    if r.key == tp.health_key(self.robot_id, msg["service"]):
+                        self.beats[msg["service"]] = dict(msg["counters"])
+            except m.DecodeError:
+                continue  # our own flood
+
+    def rate(self, t0: float, t1: float) -> float:
+        n = sum(1 for t in self.genuine_cmds if t0 <= t < t1)
+        return n / max(t1 - t0, 1e-9)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _say(text: str) -> None:
+    print(f"[ohsn fuzz] {text}", file=sys.stderr, flush=True)
+
+
+class OwnStack:
+    """`ohsn up local --clock realtime --forever` in a run folder of its own."""
+
+    def __init__(self, robot_id: str, run_dir: Path) -> None:
+        self.port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.run_dir = run_dir
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.log = run_dir / "launcher.log"
+        cmd = [sys.executable, "-m", "ohsn_common.cli", "up", "local", "--clock", "realtime",
+               "--forever", "--robot-id", robot_id, "--port", str(self.port)]  # fmt: skip
+        with open(self.log, "wb") as fh:
+            self.proc = subprocess.Popen(cmd, cwd=run_dir, stdout=fh, stderr=subprocess.STDOUT,
+                                         env=dict(os.environ, OMP_NUM_THREADS="1"))  # fmt: skip
+
+    def restarts(self) -> int:
+        text = self.log.read_text(errors="replace") if self.log.exists() else ""
+        return sum(1 for line in text.splitlines() if "] restarted " in line)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+DELTA_COUNTERS = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "step_errors",
+                  "nonfinite_outputs", "publish_errors", "recorded", "not_recorded")  # fmt: skip
+
+
+def run(opts: dict[str, Any]) -> dict[str, Any]:
+    """Flood a stack; the report (see the module docstring)."""
+    from ohsn_common.bus import Bus, Inbox, zenoh_config
+
+    count, rate = opts["count"], opts["rate"]
+    own = None
+    rid = opts.get("robot_id") or f"fuzz{os.getpid()}"
+    if opts.get("connect"):
+        endpoint = opts["connect"]
+    else:
+        run_dir = Path("runs") / "fuzz" / f"{time.strftime('%Y%m%d-%H%M%S')}-{rid}"
+        own = OwnStack(rid, run_dir)
+        endpoint = own.endpoint
+        _say(f"started `ohsn up local --clock realtime` as robot {rid} on {endpoint} ({run_dir})")
+    try:
+        return _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config)
+    finally:
+        if own is not None:
+            own.stop()
+            _say("stack stopped")
+
+
+def _open_bus(name, rid, endpoint, Bus, zenoh_config, deadline):
+    while True:
+        try:
+            return Bus(name, rid, zenoh_config("local", [endpoint]))
+        except OhsnError:
+            if time.monotonic() > deadline:
+                raise OhsnError(f"no Zenoh router at {endpoint}") from None
+            time.sleep(0.5)
+
+
+def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dict[str, Any]:
+    deadline = time.monotonic() + opts.get("startup_s", 180.0)
+    probe = _open_bus("fuzz_monitor", rid, endpoint, Bus, zenoh_config, deadline)
+    sender = _open_bus("fuzz", rid, endpoint, Bus, zenoh_config, deadline)
+    mon = Monitor(rid)
+    inbox = Inbox(depth=100_000, max_bytes=256 << 20)
+    probe.subscribe([tp.key(rid, tp.TRACKS), tp.key(rid, tp.CMD_VEL), tp.key(rid, "health/*")],
+                    inbox)  # fmt: skip
+    probe.watch_alive(SERVICES, mon.on_alive)
+    try:
+        expected = set(opts.get("services") or SERVICES)
+        while time.monotonic() < deadline and not (
+            expected <= mon.alive and mon.genuine_cmds and expected - {"router"} <= set(mon.beats)
+        ):
+            inbox.wait(0.2)
+            mon.ingest(inbox.pop_all())
+            if own is not None and own.proc.poll() is not None:
+                raise OhsnError(f"the stack exited (see {own.log})")
+        if not expected <= mon.alive or not mon.genuine_cmds:
+            raise OhsnError(f"the stack did not come up (alive: {sorted(mon.alive)}; commands: "
+                            f"{len(mon.genuine_cmds)})")  # fmt: skip
+        settle = opts.get("settle_s", 10.0)
+        _say(f"stack up; settling {settle:.0f} s")
+        t_end = time.monotonic() + settle
+        while time.monotonic() < t_end:
+            inbox.wait(0.2)
+            mon.ingest(inbox.pop_all())
+        start_beats = {k: dict(v) for k, v in mon.beats.items()}
+        downs0, restarts0 = Counter(mon.downs), own.restarts() if own else 0
+        t0 = time.monotonic()
+        sent = _flood(sender, rid, count, rate, opts.get("seed", 0), mon, inbox, t0)
+        t1 = time.monotonic()
+        time.sleep(0.2)
+        t_end = time.monotonic() + opts.get("drain_s", 4.0)  # late heartbeats carry the counts
+        while time.monotonic() < t_end:
+            inbox.wait(0.2)
+            mon.ingest(inbox.pop_all())
+        return _report(opts, rid, sent, mon, start_beats, downs0, restarts0, own, t0, t1)
+    finally:
+        sender.close()
+        probe.close()
+
+
+def _flood(sender, rid, count, rate, seed, mon, inbox, t0) -> dict[str, Counter]:
+    names = fuzz_topics()
+    makers = {name: Hostile(t.schema, seed + j) for j, (name, t) in enumerate(names)}
+    keys = {name: tp.key(rid, name) for name, _ in names}
+    sent: dict[str, Counter] = {name: Counter() for name, _ in names}
+    total = count * len(names)
+    next_note = t0 + 5.0
+    for i in range(count):
+        cat = CATEGORIES[i % len(CATEGORIES)]
+        for name, _ in names:
+            sender.put_raw(keys[name], makers[name].payload(cat, i))
+            sent[name][cat] += 1
+        done = (i + 1) * len(names)
+        ahead = t0 + done / rate - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+        if i % 64 == 0:
+            mon.ingest(inbox.pop_all())
+        now = time.monotonic()
+        if now >= next_note:
+            next_note = now + 5.0
+            _say(f"{done}/{total} sent ({done / (now - t0):.0f} msg/s); genuine cmd_vel "
+                 f"{mon.rate(now - 5.0, now):.2f} Hz; down events {sum(mon.downs.values())}")  # fmt: skip
+    return sent
+
+
+def _report(opts, rid, sent, mon, start, downs0, restarts0, own, t0, t1) -> dict[str, Any]:
+    names = dict(fuzz_topics())
+    per_service: dict[str, Any] = {}
+    for svc in SERVICES:
+        keys = [n for n, t in names.items() if svc in subscribers(n, t)]
+        hostile = sum(sum(sent[n].values()) for n in keys)
+        invalid = sum(v for n in keys for c, v in sent[n].items() if c not in VALID)
+        a, b = start.get(svc, {}), mon.beats.get(svc, {})
+        delta = {c: b.get(c, 0) - a.get(c, 0) for c in DELTA_COUNTERS if c in a or c in b}
+        refused = sum(delta.get(c, 0) for c in
+                      ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks"))  # fmt: skip
+        if svc == "recorder":  # it keeps what is well-formed; it must count what is not
+            refused = delta.get("rejected", 0) + delta.get("inbox_dropped", 0)
+            hostile_check = invalid
+        else:
+            hostile_check = hostile
+        per_service[svc] = {
+            "keys": keys, "hostile_in": hostile, "invalid_in": invalid, "counted": refused,
+            "must_count": hostile_check,
+            "counters": delta,
+            "rss_mb_start": round(a.get("rss_kb", 0) / 1024, 1),
+            "rss_mb_end": round(b.get("rss_kb", 0) / 1024, 1),
+            "rss_mb_growth": round((b.get("rss_kb", 0) - a.get("rss_kb", 0)) / 1024, 1),
+            "down_events": mon.downs[svc] - downs0[svc],
+            "uptime_s_end": b.get("uptime_s"),
+        }  # fmt: skip
+    # Tables hold at most one window of refused-but-not-yet-counted messages (odometry and
+    # tracks waiting to pair): 2 x 64 of them may be uncounted at the end.
+    slack = 128
+    cmd_rate = mon.rate(t0, t1)
+    restarts = (own.restarts() - restarts0) if own else None
+    crashes = sum(s["down_events"] for s in per_service.values())
+    checks = {
+        "no_crashes": crashes == 0,
+        "no_restarts": (restarts or 0) == 0,
+        "every_rejection_counted": all(
+            s["counted"] >= s["must_count"] - slack for s in per_service.values() if s["counters"]),
+        "cmd_rate_95pct": cmd_rate >= 0.95 * NOMINAL_HZ,
+        "rss_within_30mb": all(s["rss_mb_growth"] <= 30 for s in per_service.values()
+                               if s["rss_mb_start"]),
+    }  # fmt: skip
+    return {
+        "robot_id": rid, "count_per_key": opts["count"], "rate_target": opts["rate"],
+        "flood_s": round(t1 - t0, 2),
+        "sent_total": sum(sum(c.values()) for c in sent.values()),
+        "rate_achieved": round(sum(sum(c.values()) for c in sent.values()) / max(t1 - t0, 1e-9)),
+        "sent": {k: dict(v) for k, v in sent.items()},
+        "services": per_service,
+        "crashes": crashes, "restarts": restarts,
+        "cmd_vel_hz": round(cmd_rate, 3), "cmd_vel_nominal_hz": NOMINAL_HZ,
+        "cmd_vel_ratio": round(cmd_rate / NOMINAL_HZ, 3),
+        "checks": checks, "ok": all(checks.values()),
+        "run_dir": str(own.run_dir) if own else None,
+    }  # fmt: skip
+
+
+def format_report(r: dict[str, Any]) -> str:
+    lines = [f"ohsn fuzz: {r['count_per_key']} hostile messages on each of {len(r['sent'])} keys "
+             f"({r['sent_total']} in {r['flood_s']:.1f} s, {r['rate_achieved']} msg/s)", "",
+             "| key | sent |", "|---|---|"]  # fmt: skip
+    for k, v in r["sent"].items():
+        lines.append(f"| `{k}` | {sum(v.values())} |")
+    lines += [
+        "",
+        "| service | hostile in | counted | rejected | out of window | inbox dropped "
+        "| step errors | RSS start → end (MB) | down |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for svc, s in r["services"].items():
+        c = s["counters"]
+        lines.append(f"| {svc} | {s['hostile_in']} | {s['counted']} | {c.get('rejected', 0)} | "
+                     f"{c.get('out_of_window', 0)} | {c.get('inbox_dropped', 0)} | "
+                     f"{c.get('step_errors', 0)} | {s['rss_mb_start']} → {s['rss_mb_end']} "
+                     f"({s['rss_mb_growth']:+.1f}) | {s['down_events']} |")  # fmt: skip
+    lines += ["", f"genuine cmd_vel: {r['cmd_vel_hz']:.2f} Hz of {r['cmd_vel_nominal_hz']:.0f} Hz "
+              f"nominal ({100 * r['cmd_vel_ratio']:.1f} %); crashes {r['crashes']}, restarts "
+              f"{r['restarts'] if r['restarts'] is not None else 'n/a (attached)'}"]  # fmt: skip
+    lines.append(
+        "checks: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in r["checks"].items())
+    )
+    return "\n".join(lines)
