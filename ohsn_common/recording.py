@@ -277,6 +277,9 @@ def replay(
     """
     if speed <= 0:
         raise OhsnError("--speed must be positive")
+    asked = sorted(CONTROL_NAMES & set(topics or ()))
+    if asked and not control:
+        raise OhsnError(f"{', '.join(asked)}: control topics are replayed only with --control")
     rows = read_raw(path, topics)
     if not control:
         rows = [r for r in rows if _topic_name(r[1]) not in CONTROL_NAMES]

@@ -93,3 +93,77 @@ def test_odometry_and_twist(ad):
 def test_garbage_cdr_raises_for_the_service_to_count(ad):
     with pytest.raises(Exception):  # noqa: B017 - the service catches and counts any decode failure
         ad.people(b"\x00\x01garbage")
+
+
+# -- the last hop to the base (issue 11) ---------------------------------------------------------
+
+
+def cmd(seq, t, v, w):
+    """A VelocityCmd as a decoded Message, built directly: the bridge must clamp even values the
+    schema would already refuse (defence in depth)."""
+    from ohsn_common import messages as m
+
+    h = m.Header("ohsn.VelocityCmd/1", 0, 0, "world", "mpc")
+    return m.Message(h, {"t": t, "tracks_seq": seq, "v": v, "omega": w, "mode": "nominal"})
+
+
+def test_gate_clamps_every_twist_to_the_robots_limits():
+    from ohsn_common.sim.config import RobotConfig
+    from services.perception.ros2 import CmdGate
+
+    rc = RobotConfig()
+    gate = CmdGate(rc)
+    rng = np.random.default_rng(0)
+    for k in range(2000):
+        gate.tracks_sent(k, 0.25 * k, now=float(k))
+        v, w = rng.uniform(-30, 30, 2)
+        out = gate.command(cmd(k, 0.25 * k, float(v), float(w)), now=k + 0.01)
+        assert out is not None
+        assert rc.v_min <= out[0] <= rc.v_max and abs(out[1]) <= rc.omega_max
+        assert out[2] == (not (rc.v_min <= v <= rc.v_max and abs(w) <= rc.omega_max))
+    assert gate.command(cmd(1999, 0.25 * 1999, 10.0, 20.0), now=1999.02)[:2] == (
+        rc.v_max,
+        rc.omega_max,
+    )
+
+
+def test_gate_forwards_only_fresh_answers_to_its_own_tracks():
+    from services.perception.ros2 import CMD_VEL_TIMEOUT_S, CmdGate
+
+    gate = CmdGate()
+    gate.tracks_sent(5, 1.25, now=100.0)
+    assert gate.command(cmd(5, 1.25, 0.3, 0.0), now=100.05) is not None
+    assert gate.command(cmd(6, 1.5, 0.3, 0.0), now=100.05) is None  # a Tracks we never sent
+    assert gate.command(cmd(5, 9.0, 0.3, 0.0), now=100.05) is None  # same seq, other time
+    assert gate.command(cmd(5, 1.25, 0.3, 0.0), now=100.0 + CMD_VEL_TIMEOUT_S + 0.01) is None
+    for k in range(10_000):  # a flood of well-formed answers to nothing: nothing grows
+        assert gate.command(cmd(10**9 + k, 1.25, 0.3, 0.0), now=100.1) is None
+    assert len(gate.sent) == 1
+
+
+def test_gate_sends_zero_within_half_a_second_of_the_last_fresh_command():
+    from services.perception.ros2 import CMD_VEL_TIMEOUT_S, ZERO_PERIOD_S, CmdGate
+
+    gate = CmdGate()
+    assert gate.zero_due(0.0)  # nothing ever came: the base is held at zero
+    gate.tracks_sent(1, 0.25, now=10.0)
+    assert gate.command(cmd(1, 0.25, 0.8, 0.5), now=10.0) is not None
+    t = 10.0
+    while not gate.zero_due(t):
+        assert t - 10.0 < CMD_VEL_TIMEOUT_S + 1e-9
+        t += 0.001
+    assert CMD_VEL_TIMEOUT_S <= t - 10.0 <= 0.5
+    assert not gate.zero_due(t + 0.01) and gate.zero_due(t + ZERO_PERIOD_S)  # repeated
+    assert gate.next_due(t + ZERO_PERIOD_S) == pytest.approx(ZERO_PERIOD_S)
+
+
+def test_adapter_drops_implausible_people_and_keeps_ids_bounded(ad):
+    import services.perception.ros2 as ros2
+
+    obs = ad.people(people_cdr(ad, 2.0, [("a", (1, 1), (0, 0)), ("b", (math.nan, 0), (0, 0)),
+                                          ("c", (1e20, 0), (0, 0)), ("d", (0, 0), (50, 0))]))  # fmt: skip
+    assert len(obs) == 1 and obs.pos.tolist() == [[1.0, 1.0]]
+    for k in range(ros2.NAMES_CAP + 100):
+        ad._id_of(f"person{k}")
+    assert len(ad._names) == ros2.NAMES_CAP
+    assert ad._id_of("person0") not in set(ad._names.values()) - {ad._names["person0"]}

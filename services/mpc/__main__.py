@@ -37,7 +37,7 @@ def main(args: argparse.Namespace) -> int:
         nonlocal last_mode
         if d.note:
             rt.count(d.note)
-        safe = node.brake(d.cmd["t"], seq)
+        safe = node.halt(d.cmd["t"], seq, "fallback", "brake")  # if d fails its own validation
         rt.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd, safe.cmd)
         rt.publish(tp.PLAN, m.MPC_PLAN, d.plan, safe.plan)
         if d.cmd["mode"] != last_mode:

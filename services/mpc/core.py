@@ -123,8 +123,9 @@ class MpcNode:
             return d
         return Decision(d.cmd | {"v": cv, "omega": cw}, d.plan, "clamped")
 
-    def _halt(self, t: float, seq: int, mode: str, fallback: str, odom: Message | None) -> Decision:
-        self.mpc.reset()
+    @staticmethod
+    def halt(t: float, seq: int, mode: str, fallback: str, odom: Message | None = None) -> Decision:
+        """A zero command and its one-row plan (pure: what to send when all else fails)."""
         now = [[odom["x"], odom["y"], odom["theta"]]] if odom is not None else np.zeros((1, 3))
         cmd = {"t": t, "tracks_seq": seq, "v": 0.0, "omega": 0.0, "mode": mode}
         plan = {"t": t, "tracks_seq": seq, "plan": np.asarray(now, dtype=float), "h": 0,
@@ -136,11 +137,13 @@ class MpcNode:
     ) -> Decision:
         """Blind (tracks, odometry or goal missing or stale) or unusable input: zero."""
         fallback = "invalid_input" if why == "invalid_input" else "stale_inputs"
-        return self._halt(t, seq, "stopped", fallback, odom)
+        self.mpc.reset()  # no plan to warm-start from once stopped
+        return self.halt(t, seq, "stopped", fallback, odom)
 
     def brake(self, t: float, seq: int, odom: Message | None = None) -> Decision:
         """The answer to a step that failed inside (an exception, a non-finite result): zero."""
-        return self._halt(t, seq, "fallback", "brake", odom)
+        self.mpc.reset()
+        return self.halt(t, seq, "fallback", "brake", odom)
 
     def inputs_stale(self, tracks_recv: float | None, now: float) -> bool:
         """No Tracks + Odometry pair for three control periods."""

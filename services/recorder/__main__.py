@@ -42,7 +42,10 @@ def main(args: argparse.Namespace) -> int:
             except Exception as exc:  # a payload rerun cannot take: count it, keep recording
                 rt.step_failed("recording", exc)
                 continue
-            rt.count("recorded" if kept else "not_recorded")
+            if kept:
+                rt.count("recorded")
+            else:
+                rt.count("not_recorded")
             if not valid and tp.topic_of(args.robot_id, r.key) is not None:
                 rt.count("rejected")
 

@@ -58,7 +58,9 @@ def test_recording_has_every_topic_verifies_and_replays(tmp_path):
 
     # Replay the perception topics into fresh stages at the recorded pace: they drive the MPC
     # again. The stages run in lockstep, so they answer every replayed Tracks message however
-    # fast the recording was made (realtime stages would skip to the freshest).
+    # fast the recording was made (realtime stages would skip to the freshest). Recorded goals
+    # have expired (and control topics are left out): an operator gives a fresh one.
+    goal = next(m.decode(p, m.GOAL) for _, k, p in rows if k.endswith("/goal"))
     (tmp_path / "replay").mkdir()
     stack = Stack(tmp_path / "replay")
     try:
@@ -69,9 +71,16 @@ def test_recording_has_every_topic_verifies_and_replays(tmp_path):
         probe, inbox = stack.bus()
         probe.subscribe([stack.key(tp.CMD_VEL)], inbox)
         assert wait_alive(probe, STAGES, 60) >= set(STAGES)
+        refused = subprocess.run(
+            [*_ohsn(), "replay", str(rec), "--robot-id", stack.robot_id, "--connect",
+             stack.endpoint, "--control"], capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert refused.returncode == 2 and "an MPC is alive" in refused.stderr, refused.stderr
+        assert len(refused.stderr.strip().splitlines()) == 1  # one line, no traceback
+        probe.publish(tp.GOAL, m.GOAL, {"x": goal["x"], "y": goal["y"], "ttl_s": 600.0})
         out = subprocess.run(
             [*_ohsn(), "replay", str(rec), "--speed", "1", "--robot-id", stack.robot_id,
-             "--connect", stack.endpoint, "--topics", "perception/tracks,state/odom,goal"],
+             "--connect", stack.endpoint],
             capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         assert out.returncode == 0, out.stderr
@@ -79,6 +88,7 @@ def test_recording_has_every_topic_verifies_and_replays(tmp_path):
         answered = []
         for r in inbox.pop_all():
             c = m.decode(r.payload, m.VELOCITY_CMD)
+            assert c.header.source == "mpc", "replay republished a recorded command"
             if c["mode"] != "stopped":
                 answered.append(c["tracks_seq"])
         assert len(set(answered)) >= 0.9 * len(tracks), (len(set(answered)), len(tracks))
