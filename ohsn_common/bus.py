@@ -92,6 +92,10 @@ class Inbox:
             self._bytes += len(payload)
             self._cv.notify_all()
 
+    @property
+    def queued_bytes(self) -> int:
+        return self._bytes
+
     def wait(self, timeout: float) -> None:
         with self._cv:
             if not any(self._queues.values()):
@@ -120,6 +124,7 @@ class Bus:
         self._seq: dict[str, int] = {}
         self._subs: list[Any] = []
         self._token: Any = None
+        self.block = False  # puts wait for a congested link instead of dropping (tools only)
 
     def announce(self) -> None:
         """Declare this service alive; call it once its subscriptions are in place."""
@@ -147,9 +152,10 @@ class Bus:
     def put_raw(self, key: str, payload: bytes) -> None:
         pub = self._pubs.get(key)
         if pub is None:
+            cc = zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DROP
             pub = self._pubs[key] = self.session.declare_publisher(
                 key,
-                congestion_control=zenoh.CongestionControl.DROP,
+                congestion_control=cc,
                 priority=zenoh.Priority.DATA_HIGH,
             )
         pub.put(payload)

@@ -42,6 +42,7 @@ CATEGORIES = (
 )  # fmt: skip
 VALID = ("future_seq",)  # well-formed: windows, not the decoder, must refuse these
 HEAVY_EVERY = 500
+WARMUP = 100  # messages per key sent before the baseline (see `run`)
 # Whose heartbeats each service watches (services/mpc/core.py PEERS, horizon_policy COOP_PEER).
 HEALTH_WATCHERS = {"coop_inference": ("horizon_policy", "mpc"), "horizon_policy": ("mpc",)}
 SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
@@ -113,7 +114,7 @@ class Hostile:
         return _pack(w, hole)
 
     def payload(self, category: str, i: int) -> bytes:
-        heavy = i % HEAVY_EVERY == 0
+        heavy = i % HEAVY_EVERY < len(CATEGORIES)  # once per category every HEAVY_EVERY
         if category == "future_seq":
             return self._future(i)  # distinct every time: the tables must not grow
         key = (category, heavy, i)
@@ -262,8 +263,9 @@ class Hostile:
         header = dict(self.wire["header"], seq=10**15 + i)
         if "tracks_seq" in body:
             body["tracks_seq"] = 10**9 + i
-        if "t" in body:
-            body["t"] = 3.0e9 + 0.25 * i
+        if "t" in body:  # odometry never at a Tracks' t: a pairable fake perception is an
+            # impostor with the whole protocol right, which only access control can stop
+            body["t"] = (3.5e9 if s is m.ODOMETRY else 3.0e9) + 0.25 * i
         if s is m.GOAL:  # stamped an hour ahead, or long expired
             header["stamp_ns"] = time.time_ns() + (3600 if i % 2 else -3600) * 10**9
         if s is m.HEARTBEAT:  # someone else's heartbeat on this key
@@ -281,7 +283,7 @@ class Monitor:
     ups: Counter = field(default_factory=Counter)
     alive: set[str] = field(default_factory=set)
     tracks: dict[int, float] = field(default_factory=dict)  # genuine Tracks seq -> t
-    genuine_cmds: list[float] = field(default_factory=list)  # arrival times
+    genuine_cmds: dict[int, float] = field(default_factory=dict)  # tracks seq -> first arrival
 
     def on_alive(self, svc: str, up: bool) -> None:
         if up:
@@ -305,8 +307,8 @@ class Monitor:
                 elif r.key == cmd_key:
                     msg = m.decode(r.payload, m.VELOCITY_CMD)
                     ok = self.tracks.get(msg["tracks_seq"]) == msg["t"]
-                    if msg.header.source == "mpc" and ok:
-                        self.genuine_cmds.append(r.t_recv)
+                    if msg.header.source == "mpc" and ok:  # an answer to a genuine Tracks
+                        self.genuine_cmds.setdefault(msg["tracks_seq"], r.t_recv)
                 else:
                     msg = m.decode(r.payload, m.HEARTBEAT)
                     if r.key == tp.health_key(self.robot_id, msg["service"]):
@@ -315,7 +317,9 @@ class Monitor:
                 continue  # our own flood
 
     def rate(self, t0: float, t1: float) -> float:
-        n = sum(1 for t in self.genuine_cmds if t0 <= t < t1)
+        """Genuine commands per second: distinct genuine Tracks answered (a repeated stop for
+        the same stale Tracks counts once)."""
+        n = sum(1 for t in self.genuine_cmds.values() if t0 <= t < t1)
         return n / max(t1 - t0, 1e-9)
 
 
@@ -361,7 +365,8 @@ class OwnStack:
 
 
 DELTA_COUNTERS = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "step_errors",
-                  "nonfinite_outputs", "publish_errors", "recorded", "not_recorded")  # fmt: skip
+                  "nonfinite_outputs", "publish_errors", "recorded", "not_recorded", "commands",
+                  "stops", "tracks_skipped", "published", "received")  # fmt: skip
 
 
 def run(opts: dict[str, Any]) -> dict[str, Any]:
@@ -400,6 +405,7 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
     deadline = time.monotonic() + opts.get("startup_s", 180.0)
     probe = _open_bus("fuzz_monitor", rid, endpoint, Bus, zenoh_config, deadline)
     sender = _open_bus("fuzz", rid, endpoint, Bus, zenoh_config, deadline)
+    sender.block = True  # every hostile message must arrive: this tests the services, not Zenoh
     mon = Monitor(rid)
     inbox = Inbox(depth=100_000, max_bytes=256 << 20)
     probe.subscribe([tp.key(rid, tp.TRACKS), tp.key(rid, tp.CMD_VEL), tp.key(rid, "health/*")],
@@ -417,55 +423,78 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
         if not expected <= mon.alive or not mon.genuine_cmds:
             raise OhsnError(f"the stack did not come up (alive: {sorted(mon.alive)}; commands: "
                             f"{len(mon.genuine_cmds)})")  # fmt: skip
+        first_beats = {k: dict(v) for k, v in mon.beats.items()}
+        makers = {name: Hostile(t.schema, opts.get("seed", 0) + j)
+                  for j, (name, t) in enumerate(fuzz_topics())}  # fmt: skip
+        # A short burst first: the first large message on a host maps Zenoh's 16 MiB shared-
+        # memory pool and wakes its transport threads, once. RSS growth is measured after it.
+        _flood(sender, rid, makers, range(WARMUP), rate, mon, inbox)
         settle = opts.get("settle_s", 10.0)
-        _say(f"stack up; settling {settle:.0f} s")
-        t_end = time.monotonic() + settle
-        while time.monotonic() < t_end:
+        _say(f"stack up; warm-up burst sent; settling {settle:.0f} s")
+        t_settle = time.monotonic()
+        while time.monotonic() < t_settle + settle:
             inbox.wait(0.2)
             mon.ingest(inbox.pop_all())
+        before_hz = mon.rate(t_settle + 2.0, time.monotonic())  # after the burst's tail
         start_beats = {k: dict(v) for k, v in mon.beats.items()}
         downs0, restarts0 = Counter(mon.downs), own.restarts() if own else 0
         t0 = time.monotonic()
-        sent = _flood(sender, rid, count, rate, opts.get("seed", 0), mon, inbox, t0)
+        sent = _flood(sender, rid, makers, range(WARMUP, WARMUP + count), rate, mon, inbox)
         t1 = time.monotonic()
-        time.sleep(0.2)
-        t_end = time.monotonic() + opts.get("drain_s", 4.0)  # late heartbeats carry the counts
-        while time.monotonic() < t_end:
-            inbox.wait(0.2)
-            mon.ingest(inbox.pop_all())
-        return _report(opts, rid, sent, mon, start_beats, downs0, restarts0, own, t0, t1)
+        _drain(mon, inbox, opts.get("drain_s", 30.0))
+        window = (downs0, restarts0, t0, t1, before_hz)
+        return _report(opts, rid, sent, mon, first_beats, start_beats, window, own)
     finally:
         sender.close()
         probe.close()
 
 
-def _flood(sender, rid, count, rate, seed, mon, inbox, t0) -> dict[str, Counter]:
-    names = fuzz_topics()
-    makers = {name: Hostile(t.schema, seed + j) for j, (name, t) in enumerate(names)}
-    keys = {name: tp.key(rid, name) for name, _ in names}
-    sent: dict[str, Counter] = {name: Counter() for name, _ in names}
-    total = count * len(names)
+def _drain(mon: Monitor, inbox, limit_s: float) -> None:
+    """Until every service's counters stayed the same for 1.5 s (three heartbeats): the slowest
+    (the recorder) may still be working through its queue when the flood ends."""
+    deadline = time.monotonic() + limit_s
+    last, since = None, time.monotonic()
+    while time.monotonic() < deadline:
+        inbox.wait(0.2)
+        mon.ingest(inbox.pop_all())
+        now_counts = {s: {k: v for k, v in b.items() if k in DELTA_COUNTERS}
+                      for s, b in mon.beats.items()}  # fmt: skip
+        if now_counts != last:
+            last, since = now_counts, time.monotonic()
+        elif time.monotonic() - since >= 1.5:
+            return
+
+
+def _flood(sender, rid, makers, indices: range, rate, mon, inbox) -> dict[str, Counter]:
+    keys = {name: tp.key(rid, name) for name in makers}
+    sent: dict[str, Counter] = {name: Counter() for name in makers}
+    total = len(indices) * len(makers)
+    t0 = time.monotonic()
     next_note = t0 + 5.0
-    for i in range(count):
+    for n, i in enumerate(indices):
         cat = CATEGORIES[i % len(CATEGORIES)]
-        for name, _ in names:
-            sender.put_raw(keys[name], makers[name].payload(cat, i))
+        for name, maker in makers.items():
+            sender.put_raw(keys[name], maker.payload(cat, i))
             sent[name][cat] += 1
-        done = (i + 1) * len(names)
+        done = (n + 1) * len(makers)
         ahead = t0 + done / rate - time.monotonic()
         if ahead > 0:
             time.sleep(ahead)
-        if i % 64 == 0:
+        if n % 64 == 0:
             mon.ingest(inbox.pop_all())
         now = time.monotonic()
         if now >= next_note:
             next_note = now + 5.0
+            rss = " ".join(f"{k[:4]}:{v.get('rss_kb', 0) // 1024}/{v.get('inbox_kb', 0) // 1024}"
+                           for k, v in mon.beats.items())  # fmt: skip
             _say(f"{done}/{total} sent ({done / (now - t0):.0f} msg/s); genuine cmd_vel "
-                 f"{mon.rate(now - 5.0, now):.2f} Hz; down events {sum(mon.downs.values())}")  # fmt: skip
+                 f"{mon.rate(now - 5.0, now):.2f} Hz; down events {sum(mon.downs.values())}; "
+                 f"RSS/inbox MB {rss}")  # fmt: skip
     return sent
 
 
-def _report(opts, rid, sent, mon, start, downs0, restarts0, own, t0, t1) -> dict[str, Any]:
+def _report(opts, rid, sent, mon, first, start, window, own) -> dict[str, Any]:
+    downs0, restarts0, t0, t1, before_hz = window
     names = dict(fuzz_topics())
     per_service: dict[str, Any] = {}
     for svc in SERVICES:
@@ -485,6 +514,7 @@ def _report(opts, rid, sent, mon, start, downs0, restarts0, own, t0, t1) -> dict
             "keys": keys, "hostile_in": hostile, "invalid_in": invalid, "counted": refused,
             "must_count": hostile_check,
             "counters": delta,
+            "rss_mb_up": round(first.get(svc, {}).get("rss_kb", 0) / 1024, 1),
             "rss_mb_start": round(a.get("rss_kb", 0) / 1024, 1),
             "rss_mb_end": round(b.get("rss_kb", 0) / 1024, 1),
             "rss_mb_growth": round((b.get("rss_kb", 0) - a.get("rss_kb", 0)) / 1024, 1),
@@ -515,6 +545,7 @@ def _report(opts, rid, sent, mon, start, downs0, restarts0, own, t0, t1) -> dict
         "services": per_service,
         "crashes": crashes, "restarts": restarts,
         "cmd_vel_hz": round(cmd_rate, 3), "cmd_vel_nominal_hz": NOMINAL_HZ,
+        "cmd_vel_hz_before": round(before_hz, 3),
         "cmd_vel_ratio": round(cmd_rate / NOMINAL_HZ, 3),
         "checks": checks, "ok": all(checks.values()),
         "run_dir": str(own.run_dir) if own else None,
@@ -537,10 +568,11 @@ def format_report(r: dict[str, Any]) -> str:
         c = s["counters"]
         lines.append(f"| {svc} | {s['hostile_in']} | {s['counted']} | {c.get('rejected', 0)} | "
                      f"{c.get('out_of_window', 0)} | {c.get('inbox_dropped', 0)} | "
-                     f"{c.get('step_errors', 0)} | {s['rss_mb_start']} → {s['rss_mb_end']} "
+                     f"{c.get('step_errors', 0)} | {s['rss_mb_up']} / {s['rss_mb_start']} → {s['rss_mb_end']} "
                      f"({s['rss_mb_growth']:+.1f}) | {s['down_events']} |")  # fmt: skip
     lines += ["", f"genuine cmd_vel: {r['cmd_vel_hz']:.2f} Hz of {r['cmd_vel_nominal_hz']:.0f} Hz "
-              f"nominal ({100 * r['cmd_vel_ratio']:.1f} %); crashes {r['crashes']}, restarts "
+              f"nominal ({100 * r['cmd_vel_ratio']:.1f} %; {r['cmd_vel_hz_before']:.2f} Hz before "
+              f"the flood); crashes {r['crashes']}, restarts "
               f"{r['restarts'] if r['restarts'] is not None else 'n/a (attached)'}"]  # fmt: skip
     lines.append(
         "checks: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in r["checks"].items())

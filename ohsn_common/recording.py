@@ -120,32 +120,45 @@ class Recorder:
         self.count = 0
         self.rejected = 0
 
-    def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[bool, bool]:
-        """Record one bus message; (recorded raw, decoded)."""
-        topic = tp.topic_of(self.robot_id, key)
-        msg = None
-        if topic is not None:
-            try:
-                msg = m.decode(payload, topic.schema)
-            except m.DecodeError:
-                self.rejected += 1
-        if msg is None and len(payload) > UNDECODABLE_KEEP:
-            return False, False
+    def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[int, int, int]:
+        return self.log_many([(key, payload, wall_ns)])
+
+    def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
+        """Record bus messages as they arrived (key, payload, arrival wall clock ns); returns
+        (recorded, undecodable, not recorded). The raw rows go in one column batch per
+        entity: ~10x cheaper than a log call each, so a flood does not outrun the recorder."""
+        raw: dict[str, list[tuple[str, bytes, int]]] = {}
+        bad = dropped = 0
+        for key, payload, wall_ns in items:
+            topic = tp.topic_of(self.robot_id, key)
+            msg = None
+            if topic is not None:
+                try:
+                    msg = m.decode(payload, topic.schema)
+                except m.DecodeError:
+                    bad += 1
+            if msg is None and len(payload) > UNDECODABLE_KEEP:
+                dropped += 1
+                continue
+            raw.setdefault(self._entity(key), []).append((key, payload, wall_ns))
+            if msg is not None and topic is not None:
+                self.rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
+                if "t" in msg.body:
+                    self.rec.set_time("sim_time", duration=float(msg["t"]))  # t <= T_MAX_S
+                self._typed(topic, msg)
         rr, pa = _rr(), self._pa
-        rec = self.rec
-        rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
-        rec.log(
-            self._entity(key),
-            [rr.AnyBatchValue(self._key_desc, pa.array([key], type=pa.utf8())),
-             rr.AnyBatchValue(self._data_desc, pa.array([payload], type=pa.binary()))],
-        )  # fmt: skip
-        self.count += 1
-        if msg is None or topic is None:
-            return True, False
-        if "t" in msg.body:
-            rec.set_time("sim_time", duration=float(msg["t"]))  # t <= T_MAX_S: fits in ns
-        self._typed(topic, msg)
-        return True, True
+        for entity, rows in raw.items():
+            keys, payloads, walls = zip(*rows)
+            self.rec.send_columns(
+                entity,
+                indexes=[rr.TimeColumn("wall_time", timestamp=np.array(walls, "datetime64[ns]"))],
+                columns=[rr.AnyBatchValue.column(self._key_desc, pa.array(keys, pa.utf8())),
+                         rr.AnyBatchValue.column(self._data_desc, pa.array(payloads, pa.binary()))],
+            )  # fmt: skip
+        n = sum(len(r) for r in raw.values())
+        self.count += n
+        self.rejected += bad
+        return n, bad, dropped
 
     def _entity(self, key: str) -> str:
         name = key.split("/", 2)[2] if key.count("/") >= 2 else key
@@ -257,7 +270,7 @@ def read_raw(path: Path, topics: Iterable[str] | None = None) -> list[tuple[int,
     except RuntimeError as exc:
         raise OhsnError(f"{path}: unreadable recording ({str(exc)[:160]}); if it was cut by a crash, "
                         f"repair it with `rerun rrd filter {path} -o fixed.rrd`") from None  # fmt: skip
-    rows.sort(key=lambda r: r[0])
+    rows.sort(key=lambda r: (r[1], r[0]))  # arrival time; rows of one batch keep their order
     return [(w, k, d) for _, w, k, d in rows]
 
 

@@ -56,7 +56,7 @@ class Runtime:
         self,
         name: str,
         args: argparse.Namespace,
-        inbox_depth: int = 64,
+        inbox_depth: int = 256,
         inbox_bytes: int = 16 << 20,
     ) -> None:
         logging.basicConfig(
@@ -133,6 +133,7 @@ class Runtime:
             counters = dict(self.counters) | {
                 "rejected": self.counters["rejected"] + self.inbox.oversize,
                 "inbox_dropped": self.inbox.dropped,
+                "inbox_kb": self.inbox.queued_bytes // 1024,
                 "rss_kb": rss_kb(),
                 "uptime_s": int(min(now, time.monotonic()) - self._started),
             }

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from ohsn_common import topics as tp
-from ohsn_common.recording import Recorder, next_segment, repair_unfinished
+from ohsn_common.recording import FLUSH_S, Recorder, next_segment, repair_unfinished
 from services.common import Runtime, add_common_args, run_main
 
 NAME = "recorder"
@@ -36,22 +36,20 @@ def main(args: argparse.Namespace) -> int:
     threading.Thread(target=repair, name="repair", daemon=True).start()
 
     def record(items) -> None:
-        for r in items:
-            try:
-                kept, valid = recorder.log(r.key, r.payload, r.wall_ns)
-            except Exception as exc:  # a payload rerun cannot take: count it, keep recording
-                rt.step_failed("recording", exc)
-                continue
-            if kept:
-                rt.count("recorded")
-            else:
-                rt.count("not_recorded")
-            if not valid and tp.topic_of(args.robot_id, r.key) is not None:
-                rt.count("rejected")
+        try:
+            kept, bad, dropped = recorder.log_many((r.key, r.payload, r.wall_ns) for r in items)
+        except Exception as exc:  # a batch rerun cannot take: count it, keep recording
+            rt.step_failed("recording", exc)
+            return
+        rt.count("recorded", kept)
+        rt.count("rejected", bad)
+        rt.count("not_recorded", dropped)
 
     try:
-        while not rt.stop.is_set():
-            rt.inbox.wait(0.1)
+        # A fixed cadence, not "whenever something came": each call writes one chunk per
+        # entity, and rerun keeps an index entry per chunk until the file closes (a flood
+        # logged message by message grew this process by ~1.4 KiB per message).
+        while not rt.stop.wait(FLUSH_S):
             record(rt.inbox.pop_all())
             rt.beat()
         record(rt.inbox.pop_all())  # what arrived while stopping
