@@ -42,7 +42,7 @@ CATEGORIES = (
 )  # fmt: skip
 VALID = ("future_seq",)  # well-formed: windows, not the decoder, must refuse these
 HEAVY_EVERY = 500
-WARMUP = 100  # messages per key sent before the baseline (see `run`)
+WARMUP = 1000  # messages per key sent before the baseline (see `run`)
 # Whose heartbeats each service watches (services/mpc/core.py PEERS, horizon_policy COOP_PEER).
 HEALTH_WATCHERS = {"coop_inference": ("horizon_policy", "mpc"), "horizon_policy": ("mpc",)}
 SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
@@ -283,7 +283,7 @@ class Monitor:
     ups: Counter = field(default_factory=Counter)
     alive: set[str] = field(default_factory=set)
     tracks: dict[int, float] = field(default_factory=dict)  # genuine Tracks seq -> t
-    genuine_cmds: dict[int, float] = field(default_factory=dict)  # tracks seq -> first arrival
+    cmds: dict[int, tuple[float, float]] = field(default_factory=dict)  # seq -> (t, arrival)
 
     def on_alive(self, svc: str, up: bool) -> None:
         if up:
@@ -302,13 +302,10 @@ class Monitor:
                     msg = m.decode(r.payload, m.TRACKS)
                     if msg.header.source == "perception":
                         self.tracks[msg.header.seq] = msg["t"]
-                        while len(self.tracks) > 256:
-                            del self.tracks[next(iter(self.tracks))]
-                elif r.key == cmd_key:
+                elif r.key == cmd_key:  # may arrive before its Tracks: keys do not keep order
                     msg = m.decode(r.payload, m.VELOCITY_CMD)
-                    ok = self.tracks.get(msg["tracks_seq"]) == msg["t"]
-                    if msg.header.source == "mpc" and ok:  # an answer to a genuine Tracks
-                        self.genuine_cmds.setdefault(msg["tracks_seq"], r.t_recv)
+                    if msg.header.source == "mpc":
+                        self.cmds.setdefault(msg["tracks_seq"], (msg["t"], r.t_recv))
                 else:
                     msg = m.decode(r.payload, m.HEARTBEAT)
                     if r.key == tp.health_key(self.robot_id, msg["service"]):
@@ -316,10 +313,15 @@ class Monitor:
             except m.DecodeError:
                 continue  # our own flood
 
+    @property
+    def genuine_cmds(self) -> list[float]:
+        """Arrival times of the first answer to each genuine Tracks (same seq and t)."""
+        return [t_recv for seq, (t, t_recv) in self.cmds.items() if self.tracks.get(seq) == t]
+
     def rate(self, t0: float, t1: float) -> float:
         """Genuine commands per second: distinct genuine Tracks answered (a repeated stop for
         the same stale Tracks counts once)."""
-        n = sum(1 for t in self.genuine_cmds.values() if t0 <= t < t1)
+        n = sum(1 for t in self.genuine_cmds if t0 <= t < t1)
         return n / max(t1 - t0, 1e-9)
 
 
@@ -364,6 +366,8 @@ class OwnStack:
                 self.proc.wait()
 
 
+# What the flood moves; the rest (commands, received, ...) goes on at the stack's own pace.
+SETTLING = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "not_recorded")
 DELTA_COUNTERS = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "step_errors",
                   "nonfinite_outputs", "publish_errors", "recorded", "not_recorded", "commands",
                   "stops", "tracks_skipped", "published", "received")  # fmt: skip
@@ -457,7 +461,7 @@ def _drain(mon: Monitor, inbox, limit_s: float) -> None:
     while time.monotonic() < deadline:
         inbox.wait(0.2)
         mon.ingest(inbox.pop_all())
-        now_counts = {s: {k: v for k, v in b.items() if k in DELTA_COUNTERS}
+        now_counts = {s: {k: v for k, v in b.items() if k in SETTLING}
                       for s, b in mon.beats.items()}  # fmt: skip
         if now_counts != last:
             last, since = now_counts, time.monotonic()
