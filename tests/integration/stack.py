@@ -95,3 +95,61 @@ def decode_all(inbox: Inbox, key: str, schema: m.Schema) -> list[tuple[float, m.
         if r.key == key:
             out.append((r.t_recv, m.decode(r.payload, schema)))
     return out
+
+
+class Launched:
+    """`ohsn up local` as a user runs it (supervisor, restarts, recorder), in a folder of its own."""
+
+    def __init__(self, tmp: Path, clock: str, robot_id: str = "itest", *extra: str) -> None:
+        self.tmp = tmp
+        self.port = free_port()
+        self.robot_id = robot_id
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.log_path = tmp / "launcher.log"
+        cmd = [sys.executable, "-m", "ohsn_common.cli", "up", "local", "--clock", clock,
+               "--robot-id", robot_id, "--port", str(self.port), *extra]  # fmt: skip
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        with open(self.log_path, "wb") as fh:
+            self.proc = subprocess.Popen(cmd, cwd=tmp, stdout=fh, stderr=subprocess.STDOUT, env=env)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def pid(self, service: str) -> int:
+        """The pid of the newest process of `service` (from the supervisor's log lines)."""
+        pids = [int(line.split("(pid ")[1].split(")")[0].split(",")[0])
+                for line in self.log().splitlines()
+                if (f"] started {service} (" in line or f"] restarted {service} (" in line)]  # fmt: skip
+        return pids[-1]
+
+    def bus(self, name: str = "itest_probe") -> tuple[Bus, Inbox]:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                bus = Bus(name, self.robot_id, zenoh_config("local", [self.endpoint]))
+                return bus, Inbox(depth=100_000, max_bytes=512 << 20)
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.3)
+
+    def run_dir(self) -> Path:
+        return next((self.tmp / "runs" / "up").iterdir())
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for line in self.log().splitlines():  # a supervisor that died must not leave orphans
+            if "(pid " in line:
+                pid = int(line.split("(pid ")[1].split(")")[0].split(",")[0])
+                try:
+                    cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+                except OSError:
+                    continue
+                if b"services." in cmdline and self.robot_id.encode() in cmdline:
+                    os.kill(pid, signal.SIGKILL)

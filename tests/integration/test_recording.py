@@ -131,3 +131,64 @@ def test_crashed_recording_is_repaired_on_next_start(tmp_path):
     assert fixed.returncode == 0, (broken.stderr, fixed.stderr)
     rows = read_raw(rec)
     assert any(k.endswith("/perception/tracks") for _, k, _ in rows)
+
+
+def test_recorder_killed_mid_run_loses_at_most_a_second(tmp_path):
+    """kill -9 of the recorder under `ohsn up`: the run goes on, the supervisor restarts it into
+    a new segment (the old file untouched), the killed segment is repaired until `rerun rrd
+    verify` accepts it, and it holds everything that arrived up to 1 s before the kill."""
+    import os
+
+    from ohsn_common.recording import segments
+    from tests.integration.stack import Launched
+
+    up = Launched(tmp_path, "lockstep", "reckill", "--forever", "--fixed-horizon", "4")
+    try:
+        probe, inbox = up.bus()
+        probe.subscribe([tp.all_keys(up.robot_id)], inbox)
+        seen: list[tuple[int, bytes]] = []  # (arrival wall ns, payload) of every message
+
+        def collect(seconds: float) -> None:
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                inbox.wait(0.1)
+                seen.extend((r.wall_ns, r.payload) for r in inbox.pop_all())
+
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not any(b"VelocityCmd" in p for _, p in seen):
+            collect(0.5)
+        collect(3.0)  # a few seconds of recording
+        rec = next((tmp_path / "recordings").glob("*.rrd"))
+        os.kill(up.pid("recorder"), signal.SIGKILL)
+        t_kill = time.time_ns()
+        collect(1.0)
+        n_before = len(seen)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (
+            rec.with_name(rec.name + ".open").exists() or len(segments(rec)) < 2
+        ):
+            collect(0.5)
+        collect(2.0)
+        assert len(seen) > n_before, "the run stopped when the recorder died"
+        assert "restarted recorder" in up.log()
+    finally:
+        probe.close()
+        up.close()
+    files = segments(rec)
+    assert len(files) == 2 and not rec.with_name(rec.name + ".open").exists(), files
+    for f in files:
+        verify = subprocess.run(
+            [rerun_cli(), "rrd", "verify", str(f)], capture_output=True, text=True
+        )
+        assert verify.returncode == 0, (f, verify.stderr)
+    rows = read_raw(files[0])
+    kept = {p for _, _, p in rows}
+    t_first = rows[0][0] + 100_000_000  # from when the recorder listened (+0.1 s of slack)
+    before = [(w, p) for w, p in seen if t_first < w < t_kill]
+    missing = [w for w, p in before if p not in kept]
+    lost_s = (t_kill - min(missing)) / 1e9 if missing else 0.0
+    print(f"kill -9: {len(before)} messages before the kill, {len(missing)} missing from the "
+          f"repaired segment, covering the last {lost_s:.2f} s")  # fmt: skip
+    assert lost_s <= 1.0, f"{len(missing)} messages of the last {lost_s:.2f} s are missing"
+    after = read_raw(files[1])
+    assert after and after[0][0] > t_kill
