@@ -432,7 +432,8 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
                   for j, (name, t) in enumerate(fuzz_topics())}  # fmt: skip
         # A short burst first: the first large message on a host maps Zenoh's 16 MiB shared-
         # memory pool and wakes its transport threads, once. RSS growth is measured after it.
-        _flood(sender, rid, makers, range(WARMUP), rate, mon, inbox)
+        warmup = opts.get("warmup", min(WARMUP, count))
+        _flood(sender, rid, makers, range(warmup), rate, mon, inbox)
         settle = opts.get("settle_s", 10.0)
         _say(f"stack up; warm-up burst sent; settling {settle:.0f} s")
         t_settle = time.monotonic()
@@ -443,7 +444,7 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
         start_beats = {k: dict(v) for k, v in mon.beats.items()}
         downs0, restarts0 = Counter(mon.downs), own.restarts() if own else 0
         t0 = time.monotonic()
-        sent = _flood(sender, rid, makers, range(WARMUP, WARMUP + count), rate, mon, inbox)
+        sent = _flood(sender, rid, makers, range(warmup, warmup + count), rate, mon, inbox)
         t1 = time.monotonic()
         _drain(mon, inbox, opts.get("drain_s", 30.0))
         window = (downs0, restarts0, t0, t1, before_hz)

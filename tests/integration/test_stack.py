@@ -6,7 +6,6 @@ import json
 import signal
 import time
 
-import msgpack
 import numpy as np
 import pytest
 import torch
@@ -71,40 +70,6 @@ def _split(poses, episodes):
     return out
 
 
-def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
-    good = msgpack.unpackb(
-        m.encode(
-            m.TRACKS,
-            {"t": 1.0, "ids": np.arange(2), "pos": np.zeros((2, 2)), "vel": np.zeros((2, 2))},
-            0,
-            0,
-            "x",
-        ),
-        raw=False,
-    )
-    variants = [b"", b"\xff" * 50, msgpack.packb("hello"), msgpack.packb({"header": 1, "body": 2})]
-    for patch in (
-        {"schema": "ohsn.Tracks/99"}, {"schema": "ohsn.Odometry/1"}, {"seq": -5}, {"stamp_ns": "now"},
-    ):  # fmt: skip
-        w = json.loads(json.dumps(good, default=lambda b: b.hex()))
-        w["header"].update(patch)
-        variants.append(msgpack.packb(w))
-    big = dict(good)
-    big["body"] = dict(good["body"], ids={"dtype": "<i8", "shape": [10**9], "bytes": b""})
-    variants.append(msgpack.packb(big, use_bin_type=True))
-    nan = np.frombuffer(good["body"]["pos"]["bytes"], "<f8").copy()
-    nan[1] = np.inf
-    inf_msg = {
-        "header": good["header"],
-        "body": dict(good["body"], pos=dict(good["body"]["pos"], bytes=nan.tobytes())),
-    }
-    variants.append(msgpack.packb(inf_msg, use_bin_type=True))
-    variants += [
-        rng.integers(0, 256, rng.integers(1, 300), dtype=np.uint8).tobytes() for _ in range(20)
-    ]
-    return variants
-
-
 def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
     stack.start("router")
     stack.start("coop_inference")
@@ -134,38 +99,20 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
 
     assert cmds(60, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal", stack.log("mpc")
 
-    # 10 000 hostile messages on every key a service subscribes to.
-    rng = np.random.default_rng(0)
-    bad = hostile_payloads(rng)
-    keys = [
-        stack.key(t)
-        for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON, tp.CMD_VEL, tp.PLAN)
-    ]
-    for k in keys:
-        for i in range(10_000):
-            probe.put_raw(k, bad[i % len(bad)])
-            if i % 500 == 0:
-                time.sleep(0.005)  # let the receivers drain: we test validation, not congestion
-    time.sleep(1.5)
+    # `ohsn fuzz`, attached: 2000 hostile messages of every category on every subscribed key.
+    from ohsn_common import fuzz
+
+    rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
+                    "connect": stack.endpoint, "robot_id": stack.robot_id,
+                    "services": ["router", *STAGES, "perception"]})  # fmt: skip
     for name, p in stack.procs.items():
         assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
-    beats: dict[str, dict] = {}
-    for _ in range(2):
-        for r in inbox.pop_all():
-            if "/health/" in r.key:
-                msg = m.decode(r.payload, m.HEARTBEAT)
-                beats[msg["service"]] = msg["counters"]
-        time.sleep(1.0)
-
-    # Every subscriber accounted for the flood: rejected after decoding, or dropped unread by
-    # its bounded inbox (drop-oldest) when they came faster than it reads.
-    def seen_bad(svc: str) -> int:
-        return beats[svc]["rejected"] + beats[svc]["inbox_dropped"]
-
-    assert seen_bad("mpc") >= 0.8 * 5 * 10_000, beats["mpc"]
-    assert seen_bad("coop_inference") >= 0.8 * 2 * 10_000, beats["coop_inference"]
-    assert seen_bad("perception") >= 0.8 * 2 * 10_000, beats["perception"]
-    assert beats["mpc"]["rejected"] > 1000  # and decoding really ran on many of them
+    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
+    for svc in (*STAGES, "perception"):
+        s = rep["services"][svc]
+        assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
+        assert s["counters"].get("step_errors", 0) == 0, (svc, s)
+    assert rep["cmd_vel_ratio"] >= 0.8, rep["cmd_vel_hz"]
     assert cmds(5, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal"
 
     # A dead inference service: fallback within 0.5 s, and the robot keeps moving.
