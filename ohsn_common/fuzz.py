@@ -25,7 +25,9 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +87,9 @@ def _pack(obj: Any, hole: bytes | None = None) -> bytes:
     return raw if hole is None else raw.replace(msgpack.packb(_HOLE), hole, 1)
 
 
+Maker = Callable[[], bytes]
+
+
 def _decodes(payload: bytes, schema: m.Schema) -> bool:
     try:
         m.decode(payload, schema)
@@ -103,7 +108,7 @@ class Hostile:
         self.good = good
         self.wire = msgpack.unpackb(good, raw=False)
         self._cache: dict[tuple[str, bool, int], bytes] = {}
-        self._variants: dict[tuple[str, bool], list] = {}
+        self._variants: dict[tuple[str, bool], list[Maker]] = {}
 
     def fields(self, kind: str | None = None) -> list[m.Field]:
         return [f for f in self.schema.fields if kind is None or f.kind == kind]
@@ -139,15 +144,15 @@ class Hostile:
                 nested(5000, "header", "stamp_ns"), nested(10, "header", "schema")]  # fmt: skip
 
     def _huge_ints(self, heavy: bool):
-        out = [lambda: self._with("header", "seq", 2**64 - 1),
+        out: list[Maker] = [lambda: self._with("header", "seq", 2**64 - 1),
                lambda: self._with("header", "stamp_ns", -(2**63)),
                lambda: self._with("header", "seq", -1)]  # fmt: skip
         for f in self.fields("int") + self.fields("float"):
-            out.append(lambda f=f: self._with("body", f.name, 2**64 - 1))
-            out.append(lambda f=f: self._with("body", f.name, -(2**63)))
+            out.append(partial(self._with, "body", f.name, 2**64 - 1))
+            out.append(partial(self._with, "body", f.name, -(2**63)))
         for f in self.fields("array"):
             shape = [2**64 - 1, *self.wire["body"][f.name]["shape"][1:]]
-            out.append(lambda f=f, shape=shape: self._with("body", f.name, dict(
+            out.append(partial(self._with, "body", f.name, dict(
                 self.wire["body"][f.name], shape=shape)))  # fmt: skip
         return out
 
@@ -156,16 +161,16 @@ class Hostile:
         million = (10**6).to_bytes(4, "big")
         if heavy:  # a real msgpack array of a million elements (1 MB)
             return [lambda: self._with("body", name, _HOLE, b"\xdd" + million + b"\x00" * 10**6)]
-        out = [lambda: self._with("body", name, _HOLE, b"\xdd" + million),  # claimed, not sent
+        out: list[Maker] = [lambda: self._with("body", name, _HOLE, b"\xdd" + million),  # claimed, not sent
                lambda: self._with("body", name, _HOLE, b"\xdf" + million)]  # fmt: skip
         for f in self.fields("array"):
             shape = [10**6, *self.wire["body"][f.name]["shape"][1:]]
-            out.append(lambda f=f, shape=shape: self._with("body", f.name, dict(
+            out.append(partial(self._with, "body", f.name, dict(
                 self.wire["body"][f.name], shape=shape)))  # fmt: skip
         return out
 
     def _wrong_types(self, heavy: bool):
-        out = [lambda: _pack(["header", "body"]),
+        out: list[Maker] = [lambda: _pack(["header", "body"]),
                lambda: _pack({"header": self.wire["header"], "body": [1, 2, 3]}),
                lambda: self._with("header", "seq", "7"),
                lambda: self._with("header", "source", ["x"] * 5),
@@ -176,12 +181,12 @@ class Hostile:
             for j, v in enumerate(wrong):
                 if (f.kind, j) in (("float", 6), ("bool", 4), ("str", 0)):
                     continue  # a float is a float, a bool a bool, a string a string
-                out.append(lambda f=f, v=v: self._with("body", f.name, v))
+                out.append(partial(self._with, "body", f.name, v))
         for f in self.fields("array"):
             arr = self.wire["body"][f.name]
-            out.append(lambda f=f, arr=arr: self._with("body", f.name, dict(arr, dtype="<f4")))
-            out.append(lambda f=f, arr=arr: self._with("body", f.name, dict(arr, shape="n")))
-            out.append(lambda f=f, arr=arr: self._with("body", f.name, dict(arr, bytes=b"\x07")))
+            out.append(partial(self._with, "body", f.name, dict(arr, dtype="<f4")))
+            out.append(partial(self._with, "body", f.name, dict(arr, shape="n")))
+            out.append(partial(self._with, "body", f.name, dict(arr, bytes=b"\x07")))
         return out
 
     def _unknown_schema(self, heavy: bool):
@@ -195,10 +200,10 @@ class Hostile:
                 lambda: m.encode(other, EXAMPLES[other.name], 0, 0, "fuzz")]  # fmt: skip
 
     def _nonfinite(self, heavy: bool):
-        out = []
+        out: list[Maker] = []
         for f in self.fields("float"):
             for v in (math.nan, math.inf, -math.inf):
-                out.append(lambda f=f, v=v: self._with("body", f.name, v))
+                out.append(partial(self._with, "body", f.name, v))
         for f in self.fields("array"):
             arr = self.wire["body"][f.name]
             if arr["dtype"] != "<f8" or not arr["bytes"]:
@@ -207,19 +212,19 @@ class Hostile:
             for v in (math.nan, math.inf):
                 b = a.copy()
                 b[-1] = v
-                out.append(lambda f=f, arr=arr, b=b: self._with("body", f.name, dict(
+                out.append(partial(self._with, "body", f.name, dict(
                     arr, bytes=b.tobytes())))  # fmt: skip
         return out or self._wrong_types(heavy)
 
     def _out_of_range(self, heavy: bool):
-        out = []
+        out: list[Maker] = []
         for f in self.fields("float") + self.fields("int"):
             for v in (f.lo, f.hi):
                 if math.isfinite(v):
                     bad = v - 1 if f.kind == "int" else v - max(1.0, abs(v)) * 1e-3 - 1e-9
                     if v == f.hi:
                         bad = v + 1 if f.kind == "int" else v + max(1.0, abs(v)) * 1e-3 + 1e-9
-                    out.append(lambda f=f, bad=bad: self._with("body", f.name, bad))
+                    out.append(partial(self._with, "body", f.name, bad))
             if f.name == "t":
                 out.append(lambda: self._with("body", "t", 1e19))  # the recorder's old crash
         for f in self.fields("array"):
@@ -228,27 +233,27 @@ class Hostile:
                 continue
             a = np.frombuffer(arr["bytes"], "<f8").copy()
             a[0] = 1e20  # a person at x = 1e20 m (Stage I's old NaN)
-            out.append(lambda f=f, arr=arr, a=a: self._with("body", f.name, dict(
+            out.append(partial(self._with, "body", f.name, dict(
                 arr, bytes=a.tobytes())))  # fmt: skip
         for f in self.fields("str"):
             if f.choices:
-                out.append(lambda f=f: self._with("body", f.name, "bogus"))
+                out.append(partial(self._with, "body", f.name, "bogus"))
         return out or self._wrong_types(heavy)
 
     def _garbage(self, heavy: bool):
         rng = np.random.default_rng(int(self.rng.integers(1 << 30)))
         good = self.good
-        out = [lambda: b"", lambda: b"\xc1", lambda: good[: len(good) // 2], lambda: good + b"\x00",
+        out: list[Maker] = [lambda: b"", lambda: b"\xc1", lambda: good[: len(good) // 2], lambda: good + b"\x00",
                lambda: msgpack.packb("hello"), lambda: b"\xc7\x01\x05x",
                lambda: _pack({"header": 1, "body": 2})]  # fmt: skip
         for _ in range(16):
             noise = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
-            out.append(lambda noise=noise: noise)
+            out.append(partial(bytes, noise))
         for _ in range(16):
             b = bytearray(good)
             for _ in range(int(rng.integers(1, 6))):
                 b[int(rng.integers(len(b)))] = int(rng.integers(256))
-            out.append(lambda b=bytes(b): b)
+            out.append(partial(bytes, bytes(b)))
         return out
 
     def _oversize(self, heavy: bool):

@@ -37,6 +37,7 @@ import uuid
 from collections.abc import Iterable
 from datetime import timedelta
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -253,7 +254,7 @@ def read_raw(path: Path, topics: Iterable[str] | None = None) -> list[tuple[int,
     if not path.exists():
         raise OhsnError(f"{path}: no such recording")
     wanted = None if topics is None else set(topics)
-    rows = []
+    rows: list[tuple[Any, int, str, bytes]] = []
     try:
         for chunk in RrdReader(str(path)).stream():
             entity = chunk.entity_path

@@ -207,7 +207,7 @@ def run_sim(rt: Runtime, args: argparse.Namespace) -> int:
                 continue
             next_tick += sc.dt
             fresh = last_cmd is not None and now - last_cmd[1] <= 3 * sc.dt
-            cmd = wire.cmd_of(last_cmd[0]) if fresh else Command(0.0, 0.0)
+            cmd = wire.cmd_of(last_cmd[0]) if fresh and last_cmd else Command(0.0, 0.0)
         plan = plans.get(seq)
         stats = (
             {"horizon": plan["h"], "solve_ms": plan["solve_ms"], "fallback": not plan["ok"]}

@@ -116,8 +116,8 @@ class Ros2Adapter:
             p0, t0 = free.pop(i)
             ids[j] = i
             vel[j] = (pos[j] - p0) / max(t - t0, 1e-3)
-        for j in np.flatnonzero(ids < 0):
-            ids[j] = self._next_id
+        for k in np.flatnonzero(ids < 0):
+            ids[k] = self._next_id
             self._next_id += 1
         self._tracks = {int(i): (pos[j], t) for j, i in enumerate(ids)}
         return plausible(Observation(t, ids, pos, vel))
