@@ -103,3 +103,34 @@ def test_runs_resume_within_a_second_after_a_peer_restarts(launched):
             assert during and all(c["mode"] != "stopped" for c in during[1:]), peer
     assert "restarted coop_inference" in up.log() and "restarted mpc" in up.log()
     w.bus.close()
+
+
+def test_a_killed_simulator_continues_its_episodes_and_keeps_the_results(tmp_path):
+    import json
+
+    up = Launched(tmp_path, "lockstep", "recsim", "--episodes", "3", "--fixed-horizon", "4")
+    probe, inbox = up.bus()
+    try:
+        probe.subscribe([tp.key(up.robot_id, tp.EPISODE)], inbox)
+        ends: list[int] = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not ends:
+            inbox.wait(0.2)
+            for r in inbox.pop_all():
+                ev = m.decode(r.payload, m.EPISODE)
+                if ev["event"] == "end":
+                    ends.append(ev["index"])
+        assert ends == [0], up.log()[-2000:]
+        results = up.run_dir() / "results.json"
+        while time.monotonic() < deadline and not results.exists():  # written after the event
+            time.sleep(0.01)
+        first = json.loads(results.read_text())["episodes"]
+        os.kill(up.pid("perception"), signal.SIGKILL)
+        assert up.proc.wait(180) == 0, up.log()[-3000:]
+    finally:
+        probe.close()
+        up.close()
+    assert "restarted perception" in up.log()
+    episodes = json.loads(results.read_text())["episodes"]
+    assert [e["index"] for e in episodes] == [0, 1, 2]
+    assert episodes[0] == first[0]  # the episode finished before the crash is kept as it was
