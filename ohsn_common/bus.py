@@ -20,7 +20,7 @@ import zenoh
 
 from ohsn_common import messages as m
 from ohsn_common import topics
-from ohsn_common.errors import ConfigError
+from ohsn_common.errors import ConfigError, OhsnError
 
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
 
@@ -184,12 +184,32 @@ class Bus:
             )
         )
 
-    def is_alive(self, service: str, timeout: float = 1.0) -> bool:
-        """Whether a liveliness token of `service` exists on this robot id right now."""
-        replies = self.session.liveliness().get(
-            topics.alive_key(self.robot_id, service), timeout=timeout
+    def is_alive(self, service: str, settle: float = 1.0, timeout: float = 3.0) -> bool:
+        """Whether a liveliness token of `service` exists on this robot id. A session just
+        opened may not have its routes yet, and then a query finds nothing although the token
+        exists: so this listens (with history) and asks again for `settle` seconds after the
+        first link before it says no. No link within `timeout`: OhsnError (no answer is not no)."""
+        deadline = time.monotonic() + timeout
+        info = self.session.info
+        while not (list(info.routers_zid()) or list(info.peers_zid())):
+            if time.monotonic() > deadline:
+                raise OhsnError("not connected to any Zenoh router or peer: cannot tell whether "
+                                f"{service} is alive")  # fmt: skip
+            time.sleep(0.02)
+        seen = threading.Event()
+        key = topics.alive_key(self.robot_id, service)
+        sub = self.session.liveliness().declare_subscriber(
+            key, lambda s: seen.set() if s.kind == zenoh.SampleKind.PUT else None, history=True
         )
-        return any(r.ok is not None for r in replies)
+        try:
+            until = time.monotonic() + settle
+            while not seen.is_set() and time.monotonic() < until:
+                if any(r.ok is not None for r in self.session.liveliness().get(key, timeout=0.2)):
+                    return True
+                seen.wait(0.1)
+            return seen.is_set()
+        finally:
+            sub.undeclare()
 
     def close(self) -> None:
         try:

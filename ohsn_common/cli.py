@@ -425,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fz.add_argument("--count", type=_positive_int, default=1000, help="hostile messages per key")
     fz.add_argument(
-        "--rate", type=_positive_float, default=6000.0, help="messages per second, all keys"
+        "--rate", type=_positive_float, default=4000.0, help="messages per second, all keys"
     )
     fz.add_argument("--seed", type=int, default=0)
     fz.add_argument(

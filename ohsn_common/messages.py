@@ -629,8 +629,9 @@ def _behaviour() -> list[str]:
         "- **CoopProbs / Horizon ↔ Tracks**: `tracks_seq` is the `header.seq` of the Tracks answered "
         "and `t` its `t`; both must match. An answer is kept only if `tracks_seq` is within "
         f"[c − {pr.BEHIND}, c + {pr.AHEAD}] of c = the newest Tracks paired or the newest Tracks "
-        f"received (at most {pr.BEHIND + pr.AHEAD + 1} kept). A `tracks_seq` of 10^9 when the "
-        "Tracks are at 1000 is dropped on arrival.",
+        f"received (at most {pr.BEHIND + pr.AHEAD + 1} kept; before the first Tracks, any "
+        "`tracks_seq`, still capped). A `tracks_seq` of 10^9 when the Tracks are at 1000 is "
+        "dropped on arrival.",
         "- **VelocityCmd / MpcPlan ↔ Tracks**: the same fields. The simulator accepts a command only "
         f"if it answers one of the last {SENT_WINDOW} Tracks it sent (same seq and `t`); the ROS 2 "
         f"bridge only if it answers a Tracks it sent less than {CMD_VEL_TIMEOUT_S:g} s ago.",
@@ -692,7 +693,8 @@ def _behaviour() -> list[str]:
         "(`zero_twists`), so the base has zero within 0.5 s (like diff_drive_controller's "
         "`cmd_vel_timeout`); and zero when it exits. `ohsn replay` never republishes "
         "`control/cmd_vel`, `goal` or `mpc/plan` unless given `--control`, and refuses that while "
-        "a liveliness token `alive/mpc` exists on the robot id.",
+        "a liveliness token `alive/mpc` exists on the robot id (it looks before it starts and "
+        "keeps watching; it stops when an MPC appears).",
         "",
         "## Heartbeats",
         "",
