@@ -12,7 +12,8 @@ Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s).
 
 Segments: a recorder never truncates a file. Given `<run>.rrd` that already
 exists (a restarted recorder of the same run), it writes the next free segment
-`<run>.1.rrd`, `<run>.2.rrd`, ... (`next_segment`); `segments()` lists a run's files in order.
+`<run>.1.rrd`, `<run>.2.rrd`, ... (`next_segment`); it also moves on to the next
+segment every 10 minutes (`SegmentedRecorder`); `segments()` lists a run's files in order.
 
 Crash safety: data reaches the file every 0.25 s, and a marker file
 `<segment>.rrd.open` exists while a segment is being written. A segment
@@ -48,6 +49,7 @@ from ohsn_common.errors import OhsnError
 # What `perception --source replay` republishes: no goal (a recorded goal has expired anyway).
 PERCEPTION_TOPICS = (tp.ODOM.topic, tp.TRACKS.topic, tp.TRUTH.topic, tp.EPISODE.topic)
 FLUSH_S = 0.25
+SEGMENT_S = 600.0  # a new segment every 10 minutes (see SegmentedRecorder)
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
 MAX_SERVICES = 64  # services whose health states are drawn
@@ -222,12 +224,41 @@ class Recorder:
         self.marker.unlink(missing_ok=True)
 
 
-def repair_unfinished(directory: Path, skip: Path | None = None) -> list[Path]:
-    """Repair recordings whose writer died (their `.open` marker remains; `skip`: the segment
-    being written now); returns them."""
+class SegmentedRecorder:
+    """A Recorder that starts the next segment every `segment_s`: rerun keeps an index entry
+    per chunk in memory until its file is closed (~0.4 KiB each, ~100 chunks a second here),
+    so one endless file would grow the recorder without bound."""
+
+    def __init__(self, base: Path, robot_id: str, segment_s: float = SEGMENT_S) -> None:
+        self.base, self.robot_id, self.segment_s = base, robot_id, segment_s
+        self.paths: list[Path] = []
+        self.count = 0
+        self._open()
+
+    def _open(self) -> None:
+        self.current = Recorder(next_segment(self.base), self.robot_id)
+        self.paths.append(self.current.path)
+        self._until = time.monotonic() + self.segment_s
+
+    def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
+        if time.monotonic() >= self._until:
+            self.current.close()
+            self._open()
+        out = self.current.log_many(items)
+        self.count += out[0]
+        return out
+
+    def close(self) -> None:
+        self.current.close()
+
+
+def repair_unfinished(directory: Path, skip: Iterable[Path] = ()) -> list[Path]:
+    """Repair recordings whose writer died (their `.open` marker remains; `skip`: the segments
+    this recorder writes); returns them."""
     repaired = []
+    mine = {p.with_name(p.name + ".open") for p in skip}
     for marker in sorted(directory.glob("*.rrd.open")):
-        if skip is not None and marker == skip.with_name(skip.name + ".open"):
+        if marker in mine:
             continue
         rrd = marker.with_name(marker.name[: -len(".open")])
         if rrd.exists():

@@ -149,3 +149,26 @@ def test_recorder_segments_never_reuse_a_file(tmp_path):
     (tmp_path / "run.10.rrd").write_bytes(b"x")
     (tmp_path / "run.other.rrd").write_bytes(b"x")
     assert segments(base) == [base, tmp_path / "run.1.rrd", tmp_path / "run.10.rrd"]
+
+
+def test_the_recorder_moves_to_a_new_segment_and_every_segment_verifies(tmp_path):
+    import subprocess
+    import time
+
+    from ohsn_common.recording import SegmentedRecorder, read_raw, rerun_cli
+
+    base = tmp_path / "run.rrd"
+    rec = SegmentedRecorder(base, "r1", segment_s=0.3)
+    body = {"x": 1.0, "y": 2.0, "ttl_s": 1.0}
+    for k in range(6):
+        rec.log_many([(tp.key("r1", tp.GOAL), m.encode(m.GOAL, body, k, 0, "x"), time.time_ns())])
+        time.sleep(0.12)
+    rec.close()
+    assert len(rec.paths) >= 2 and rec.paths == segments(base) and rec.count == 6
+    total = 0
+    for p in rec.paths:
+        ok = subprocess.run([rerun_cli(), "rrd", "verify", str(p)], capture_output=True, text=True)
+        assert ok.returncode == 0, ok.stderr
+        total += len(read_raw(p))
+        assert not p.with_name(p.name + ".open").exists()
+    assert total == 6

@@ -1,8 +1,9 @@
 """The recorder: every message under ohsn/<robot-id>/** into a rerun recording.
 
 Restarted on the same `--out` (the launcher does that after a crash), it writes the next
-segment `<run>.<i>.rrd` and never touches the earlier ones; once it records, it repairs
-segments whose recorder was killed (docs/protocol.md, "Recordings").
+segment `<run>.<i>.rrd` and never touches the earlier ones (it also moves on to a new segment
+every 10 minutes); once it records, it repairs segments whose recorder was killed
+(docs/protocol.md, "Recordings").
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import time
 from pathlib import Path
 
 from ohsn_common import topics as tp
-from ohsn_common.recording import FLUSH_S, Recorder, next_segment, repair_unfinished
+from ohsn_common.recording import FLUSH_S, SegmentedRecorder, repair_unfinished
 from services.common import Runtime, add_common_args, run_main
 
 NAME = "recorder"
@@ -21,16 +22,16 @@ NAME = "recorder"
 
 def main(args: argparse.Namespace) -> int:
     base = args.out or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-{args.robot_id}.rrd"
-    out = next_segment(base)
     rt = Runtime(NAME, args, inbox_depth=4096, inbox_bytes=64 << 20)
-    recorder = Recorder(out, args.robot_id)
+    recorder = SegmentedRecorder(base, args.robot_id)
+    out = recorder.paths[0]
     rt.bus.subscribe([tp.all_keys(args.robot_id)], rt.inbox)
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("recording to %s", out)
 
     def repair() -> None:  # in the background: recording must not wait for an old file
-        for fixed in repair_unfinished(out.parent, skip=out):
+        for fixed in repair_unfinished(out.parent, skip=recorder.paths):
             rt.log.warning("repaired %s (its recorder was killed)", fixed)
 
     threading.Thread(target=repair, name="repair", daemon=True).start()
@@ -55,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
         record(rt.inbox.pop_all())  # what arrived while stopping
     finally:
         recorder.close()
-        rt.log.info("wrote %d messages to %s", recorder.count, out)
+        rt.log.info("wrote %d messages to %s", recorder.count, ", ".join(map(str, recorder.paths)))
         rt.close()
     return 0
 
