@@ -715,7 +715,7 @@ def _behaviour() -> list[str]:
         "payload of everything that decodes, and of undecodable payloads up to 4 KiB (larger ones "
         "are counted as `not_recorded`). A restarted recorder never truncates: given `<run>.rrd` "
         "that exists, it writes the next segment `<run>.1.rrd`, `<run>.2.rrd`, ..., and it moves on "
-        "to the next segment every 10 minutes (bounded memory). A segment whose "
+        "to the next segment every 10 minutes or 200 000 messages (bounded memory). A segment whose "
         "recorder was killed is repaired (complete chunks kept, the file passes `rerun rrd verify`) "
         "by the next recorder, after it already records; data reaches the file every 0.25 s, so a "
         "crash loses at most about a second. A restarted simulator continues after the episodes its "

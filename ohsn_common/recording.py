@@ -13,7 +13,8 @@ Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s).
 Segments: a recorder never truncates a file. Given `<run>.rrd` that already
 exists (a restarted recorder of the same run), it writes the next free segment
 `<run>.1.rrd`, `<run>.2.rrd`, ... (`next_segment`); it also moves on to the next
-segment every 10 minutes (`SegmentedRecorder`); `segments()` lists a run's files in order.
+segment every 10 minutes or 200 000 messages (`SegmentedRecorder`); `segments()` lists a
+run's files in order.
 
 Crash safety: data reaches the file every 0.25 s, and a marker file
 `<segment>.rrd.open` exists while a segment is being written. A segment
@@ -49,7 +50,8 @@ from ohsn_common.errors import OhsnError
 # What `perception --source replay` republishes: no goal (a recorded goal has expired anyway).
 PERCEPTION_TOPICS = (tp.ODOM.topic, tp.TRACKS.topic, tp.TRUTH.topic, tp.EPISODE.topic)
 FLUSH_S = 0.25
-SEGMENT_S = 600.0  # a new segment every 10 minutes (see SegmentedRecorder)
+SEGMENT_S = 600.0  # a new segment every 10 minutes ...
+SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
 MAX_SERVICES = 64  # services whose health states are drawn
@@ -225,12 +227,20 @@ class Recorder:
 
 
 class SegmentedRecorder:
-    """A Recorder that starts the next segment every `segment_s`: rerun keeps an index entry
-    per chunk in memory until its file is closed (~0.4 KiB each, ~100 chunks a second here),
-    so one endless file would grow the recorder without bound."""
+    """A Recorder that starts the next segment every `segment_s` or `segment_rows` messages:
+    rerun keeps some state per row and per chunk in memory until its file is closed (measured
+    here: ~50 B a message, ~0.3 KiB a chunk), so one endless file would grow the recorder
+    without bound; a flood of 4000 messages a second added ~0.2 MB a second."""
 
-    def __init__(self, base: Path, robot_id: str, segment_s: float = SEGMENT_S) -> None:
-        self.base, self.robot_id, self.segment_s = base, robot_id, segment_s
+    def __init__(
+        self,
+        base: Path,
+        robot_id: str,
+        segment_s: float = SEGMENT_S,
+        segment_rows: int = SEGMENT_ROWS,
+    ) -> None:
+        self.base, self.robot_id = base, robot_id
+        self.segment_s, self.segment_rows = segment_s, segment_rows
         self.paths: list[Path] = []
         self.count = 0
         self._open()
@@ -241,7 +251,7 @@ class SegmentedRecorder:
         self._until = time.monotonic() + self.segment_s
 
     def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
-        if time.monotonic() >= self._until:
+        if time.monotonic() >= self._until or self.current.count >= self.segment_rows:
             self.current.close()
             self._open()
         out = self.current.log_many(items)

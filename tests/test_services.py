@@ -172,3 +172,8 @@ def test_the_recorder_moves_to_a_new_segment_and_every_segment_verifies(tmp_path
         total += len(read_raw(p))
         assert not p.with_name(p.name + ".open").exists()
     assert total == 6
+    by_rows = SegmentedRecorder(tmp_path / "rows.rrd", "r1", segment_rows=2)
+    for k in range(5):
+        by_rows.log_many([(tp.key("r1", tp.GOAL), m.encode(m.GOAL, body, k, 0, "x"), k)])
+    by_rows.close()
+    assert len(by_rows.paths) == 3 and sum(len(read_raw(p)) for p in by_rows.paths) == 5

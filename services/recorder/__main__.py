@@ -2,7 +2,7 @@
 
 Restarted on the same `--out` (the launcher does that after a crash), it writes the next
 segment `<run>.<i>.rrd` and never touches the earlier ones (it also moves on to a new segment
-every 10 minutes); once it records, it repairs segments whose recorder was killed
+every 10 minutes or 200 000 messages); once it records, it repairs segments whose recorder was killed
 (docs/protocol.md, "Recordings").
 """
 
