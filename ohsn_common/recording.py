@@ -334,7 +334,8 @@ def replay(
         raise OhsnError("--speed must be positive")
     asked = sorted(CONTROL_NAMES & set(topics or ()))
     if asked and not control:
-        raise OhsnError(f"{', '.join(asked)}: control topics are replayed only with --control")
+        raise OhsnError(f"{', '.join(asked)}: control topics are replayed only when asked "
+                        "(`ohsn replay --control`)")  # fmt: skip
     rows = read_raw(path, topics)
     if not control:
         rows = [r for r in rows if _topic_name(r[1]) not in CONTROL_NAMES]
