@@ -177,3 +177,11 @@ def test_the_recorder_moves_to_a_new_segment_and_every_segment_verifies(tmp_path
         by_rows.log_many([(tp.key("r1", tp.GOAL), m.encode(m.GOAL, body, k, 0, "x"), k)])
     by_rows.close()
     assert len(by_rows.paths) == 3 and sum(len(read_raw(p)) for p in by_rows.paths) == 5
+
+
+def test_replay_leaves_control_topics_out_unless_asked(tmp_path):
+    from ohsn_common.recording import CONTROL_NAMES, replay
+
+    assert CONTROL_NAMES == {"control/cmd_vel", "goal", "mpc/plan"}
+    with pytest.raises(OhsnError, match="control topics"):
+        replay(tmp_path / "x.rrd", None, "r1", ["perception/tracks", "goal"], 1.0, None)
