@@ -126,9 +126,13 @@ class Bus:
         self._token: Any = None
         self.block = False  # puts wait for a congested link instead of dropping (tools only)
 
-    def announce(self) -> None:
-        """Declare this service alive; call it once its subscriptions are in place."""
+    def announce(self, settle_s: float = 0.3) -> None:
+        """Declare this service alive; call it once its subscriptions are in place. A moment
+        passes first: a peer that sees the token waits for this service's answers, so the
+        routes from publishers to the new subscriptions must exist by then (a stage restarted
+        under lockstep otherwise missed the first Tracks after its token, costing a timeout)."""
         if self._token is None:
+            time.sleep(settle_s)
             self._token = self.session.liveliness().declare_token(
                 topics.alive_key(self.robot_id, self.name)
             )
