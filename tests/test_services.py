@@ -182,6 +182,6 @@ def test_the_recorder_moves_to_a_new_segment_and_every_segment_verifies(tmp_path
 def test_replay_leaves_control_topics_out_unless_asked(tmp_path):
     from ohsn_common.recording import CONTROL_NAMES, replay
 
-    assert CONTROL_NAMES == {"control/cmd_vel", "goal", "mpc/plan"}
+    assert {"control/cmd_vel", "goal", "mpc/plan"} == CONTROL_NAMES
     with pytest.raises(OhsnError, match="control topics"):
         replay(tmp_path / "x.rrd", None, "r1", ["perception/tracks", "goal"], 1.0, None)
