@@ -4,10 +4,31 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 from ohsn_common.errors import OhsnError
+
+
+def finite_json(obj):
+    """JSON that every parser reads: NaN and infinities (not JSON) become null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_json(v) for v in obj]
+    return obj
+
+
+def print_json(obj) -> None:
+    print(json.dumps(finite_json(obj), indent=2, allow_nan=False))
+
+
+def note(text: str) -> None:
+    """Messages about the run go to stderr: stdout carries results (pure JSON with --json)."""
+    print(text, file=sys.stderr, flush=True)
 
 
 def _positive_int(text: str) -> int:
@@ -20,10 +41,35 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _scenarios(spec: str):
-    from ohsn_common.sim.scenarios import load_scenario
+def _scenarios(args: argparse.Namespace):
+    """Every command's --scenarios: names, sets, .toml and .txt files (+ --frame-period)."""
+    from ohsn_common.sim.scenarios import load_scenarios
 
-    return [load_scenario(s.strip()) for s in spec.split(",") if s.strip()]
+    return load_scenarios(args.scenarios, getattr(args, "frame_period", None))
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return v
+
+
+def add_scenarios_arg(p: argparse.ArgumentParser, default: str = "low,mid,high") -> None:
+    p.add_argument(
+        "--scenarios",
+        default=default,
+        help="comma list: low, mid, high, the set realcrowds, .toml scenarios, ETH/UCY .txt files",
+    )
+    p.add_argument(
+        "--frame-period",
+        type=_positive_float,
+        metavar="S",
+        help="seconds per frame id of the .txt files given (default 0.04; ETH biwi_eth: 1/15)",
+    )
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -31,12 +77,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from ohsn_common.sim.metrics import markdown_table
 
     names = methods.expand(args.methods)
-    scenarios = _scenarios(args.scenarios)
+    scenarios = _scenarios(args)
     # `--methods all` is Table I: it also regenerates docs/results.md and its figures.
     docs = args.docs or (Path("docs") if "all" in args.methods.split(",") else None)
     result = harness.bench(names, scenarios, args.episodes, args.seed, args.workers, args.out, docs)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print_json(result)
     else:
         print(markdown_table(result["results"]))
         meta = result["meta"]
@@ -53,9 +99,12 @@ def cmd_render(args: argparse.Namespace) -> int:
     from ohsn_common.bench import methods
     from ohsn_common.bench.figures import render_episode
     from ohsn_common.bench.runner import Trace, run_episode
-    from ohsn_common.sim.scenarios import load_scenario, make_episode
+    from ohsn_common.sim.scenarios import load_scenarios, make_episode
 
-    sc = load_scenario(args.scenario)
+    scenarios = load_scenarios(args.scenario, args.frame_period)
+    if len(scenarios) != 1:
+        raise OhsnError("render draws one scenario; --scenario names a set of several")
+    sc = scenarios[0]
     policy = methods.build(args.method, sc)
     episode = make_episode(sc, args.seed, args.episode)
     coop = episode.crowd.cooperative.copy()
@@ -72,7 +121,7 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     from ohsn_common.sim.benchmark import bench_sim
 
     res = bench_sim(args.scenario, args.steps, args.seed)
-    print(json.dumps(res, indent=2) if args.json else res["text"])
+    print_json(res) if args.json else print(res["text"])
     return 0
 
 
@@ -84,7 +133,7 @@ def cmd_bench_mpc(args: argparse.Namespace) -> int:
         horizons, args.states, args.ipopt_states, args.seed, args.no_filter, args.figure
     )
     if args.json:
-        print(json.dumps(res, indent=2))
+        print_json(res)
     else:
         print(format_rows(res))
         print(f"targets at h = 10: median <= 1 ms, p99 <= 3 ms; figure: {res.get('figure')}")
@@ -96,11 +145,11 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
 
     horizons = list(range(1, args.h_max + 1))
     res = sweep_horizon(
-        horizons, _scenarios(args.scenarios), args.episodes, args.seed, args.workers, args.out,
+        horizons, _scenarios(args), args.episodes, args.seed, args.workers, args.out,
         "-nocoop" if args.nocoop else "",
     )  # fmt: skip
-    print(json.dumps(res, indent=2) if args.json else format_sweep(res))
-    print(f"wrote {args.out}/sweep.json and sweep.png")
+    print_json(res) if args.json else print(format_sweep(res))
+    note(f"wrote {args.out}/sweep.json and sweep.png")
     if args.ship:
         from ohsn_common.bench.methods import FIXED_HORIZON_FILE
 
@@ -110,7 +159,7 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
             "command": res["meta"]["command"],
         }
         FIXED_HORIZON_FILE.write_text(json.dumps(one, indent=2) + "\n")
-        print(f"ours-fixed-h will use h = {one['horizon']} (wrote {FIXED_HORIZON_FILE})")
+        note(f"ours-fixed-h will use h = {one['horizon']} (wrote {FIXED_HORIZON_FILE})")
     return 0
 
 
@@ -194,10 +243,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from ohsn_common.coop.evaluate import eval_coop, format_eval
 
-    scen = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
-    res = eval_coop(args.seed, args.episodes, scen, args.weights, args.figure)
+    res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, args.figure)
     if args.json:
-        print(json.dumps(res, indent=2))
+        print_json(res)
     else:
         print(format_eval(res))
         print(f"reliability diagram: {res.get('figure')}")
@@ -210,7 +258,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     opts = {
         "robot_id": args.robot_id, "port": args.port, "connect": args.connect, "clock": args.clock,
         "episodes": args.episodes, "forever": args.forever, "scenario": args.scenario, "seed": args.seed,
-        "first": args.first, "fixed_horizon": args.fixed_horizon,
+        "first": args.first, "fixed_horizon": args.fixed_horizon, "frame_period": args.frame_period,
     }  # fmt: skip
     return up(args.profile, opts)
 
@@ -225,7 +273,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     res = bench_stack(opts)
     lat = res["latency"]
     if args.json:
-        print(json.dumps(res, indent=2))
+        print_json(res)
     else:
         print(
             f"tracks -> cmd_vel over Zenoh, 4 processes, realtime: p50 {lat['p50_ms']:.2f} ms, "
@@ -265,7 +313,7 @@ def cmd_bench_inference(args: argparse.Namespace) -> int:
 
     fn = inference.bench_coop if args.command == "bench-coop" else inference.bench_horizon
     res = fn(args.people, args.steps, args.seed)
-    print(json.dumps(res, indent=2) if args.json else res["text"])
+    print_json(res) if args.json else print(res["text"])
     return 0
 
 
@@ -275,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmark methods on scenarios (Table I)")
     b.add_argument("--methods", default="orca,sf", help="comma list, or 'all' for the Table I rows")
-    b.add_argument("--scenarios", default="low,mid,high", help="names, .toml or ETH/UCY .txt files")
+    add_scenarios_arg(b)
     b.add_argument("--episodes", type=_positive_int, default=250)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=_positive_int, default=2)
@@ -288,7 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="trajectory figure of one episode (PNG)")
     r.add_argument("--method", required=True)
-    r.add_argument("--scenario", default="mid")
+    r.add_argument("--scenario", default="mid", help="a name, .toml or ETH/UCY .txt file")
+    r.add_argument("--frame-period", type=_positive_float, metavar="S", help="for a .txt file")
     r.add_argument("--episode", type=int, default=0)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", type=Path, default=Path("out/episode.png"))
@@ -316,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_bench_mpc)
 
     w = sub.add_parser("sweep-horizon", help="success vs fixed MPC horizon (the paper's Fig. 1)")
-    w.add_argument("--scenarios", default="low,mid,high")
+    add_scenarios_arg(w)
     w.add_argument("--episodes", type=_positive_int, default=250)
     w.add_argument("--h-max", type=_positive_int, default=10)
     w.add_argument("--seed", type=int, default=0)
@@ -355,7 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("what", choices=["coop"])
     e.add_argument("--seed", type=int, default=2000, help="episode seed (not the training seed)")
     e.add_argument("--episodes", type=_positive_int, default=100, help="per scenario")
-    e.add_argument("--scenarios", default="low,mid,high")
+    add_scenarios_arg(e)
     e.add_argument("--weights", type=Path)
     e.add_argument("--figure", type=Path, default=Path("out/coop_reliability.png"))
     e.add_argument("--json", action="store_true")
@@ -372,6 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--episodes", type=_positive_int, default=3)
     u.add_argument("--forever", action="store_true", help="keep serving episodes until Ctrl-C")
     u.add_argument("--scenario")
+    u.add_argument("--frame-period", type=_positive_float, metavar="S", help="for a .txt scenario")
     u.add_argument("--seed", type=int)
     u.add_argument("--first", type=int, help="index of the first episode")
     u.add_argument("--fixed-horizon", type=int, help="run the horizon service with a fixed horizon")

@@ -106,7 +106,8 @@ def wait_port(host: str, port: int, timeout: float) -> bool:
 
 
 def say(text: str) -> None:
-    print(f"[ohsn up] {text}", flush=True)
+    # stderr: the supervisor's messages are a log; stdout stays free for results (--json).
+    print(f"[ohsn up] {text}", file=sys.stderr, flush=True)
 
 
 def build_commands(profile: Profile, opts: dict[str, Any], run_dir: Path) -> list[Proc]:
@@ -131,9 +132,9 @@ def build_commands(profile: Profile, opts: dict[str, Any], run_dir: Path) -> lis
             stages = [x.name for x in profile.services if x.name in LOCKSTEP_AWARE]
             if stages:
                 cmd += ["--wait-for", ",".join(stages)]
-            for flag in ("scenario", "seed", "episodes", "first"):
+            for flag in ("scenario", "frame_period", "seed", "episodes", "first"):
                 if opts.get(flag) is not None:
-                    cmd += [f"--{flag}", str(opts[flag])]
+                    cmd += [f"--{flag.replace('_', '-')}", str(opts[flag])]
             if opts.get("forever"):
                 cmd.append("--forever")
         if spec.name == "recorder":
@@ -262,7 +263,7 @@ def report(run_dir: Path, opts: dict[str, Any]) -> None:
         from ohsn_common.sim.metrics import markdown_table
 
         res = json.loads(results.read_text())
-        print(markdown_table([res["summary"]]))
+        print(markdown_table([res["summary"]]), file=sys.stderr)
         lat = res.get("latency", {})
         if lat.get("answered"):
             say(f"tracks -> cmd_vel: p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, "

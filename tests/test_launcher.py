@@ -38,7 +38,7 @@ def test_crashing_service_is_restarted_with_backoff(tmp_path, monkeypatch, capsy
     for p in (crash, main):
         p.start()
     assert supervise([crash, main], main, lambda: False) == 0
-    out = capsys.readouterr().out
+    out = capsys.readouterr().err
     assert "mpc exited with code 1; restarting in 0 s" in out
     assert "restarted mpc" in out and crash.restarts >= 2
     assert "perception finished" in out
@@ -52,5 +52,5 @@ def test_user_error_stops_the_profile(tmp_path, capsys):
     for p in (bad, main):
         p.start()
     assert supervise([bad, main], main, lambda: False) == 2
-    assert "refused to start" in capsys.readouterr().out
+    assert "refused to start" in capsys.readouterr().err
     launcher.stop_all([bad, main])

@@ -89,6 +89,7 @@ def test_paired_differences_compare_the_same_episodes():
         rec("orca", i, o) for i, o in enumerate(b)
     ]
     records.append(rec("orca", 99, "success"))  # no partner episode: left out
-    row = next(line for line in paired_differences(records).splitlines() if "ours − orca" in line)
+    table = paired_differences(records, ["low", "mid", "high"])
+    row = next(line for line in table.splitlines() if "ours − orca" in line)
     # d = (0,0,0,0,0,0,1,1,0,0): mean 0.2, sd 0.4216, half-width 1.96 * 0.4216 / sqrt(10) = 0.261
     assert "+20.0 (-6.1 to +46.1)" in row and row.count("—") == 2  # mid, high: no episodes

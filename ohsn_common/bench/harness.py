@@ -20,14 +20,15 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.bench import methods
 from ohsn_common.bench.runner import run_episode
+from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize
-from ohsn_common.sim.scenarios import make_episode
+from ohsn_common.sim.scenarios import make_episode, recording_of, scenario_fingerprint
 
 CHUNK = 5
 
@@ -89,7 +90,7 @@ def run_tasks(tasks: list[Task], workers: int, label: str = "episodes") -> list[
         TimeElapsedColumn(),
         TextColumn("{task.fields[last]}"),
     )
-    with Progress(*columns, transient=False) as progress:
+    with progress_bar(*columns, transient=False) as progress:
         bar = progress.add_task(label, total=total, last="")
         if workers <= 1:
             _worker_init()
@@ -159,6 +160,7 @@ def bench(
     meta = machine_info()
     meta.update(
         {
+            "scenarios": {sc.name: scenario_info(sc) for sc in scenarios},
             "seed": seed,
             "workers": workers,
             "wall_s": wall,
@@ -181,6 +183,18 @@ def bench(
 
         result["docs"] = str(write_results_md(result, records, docs))
     return result
+
+
+def scenario_info(sc: Scenario) -> dict[str, Any]:
+    """What identifies a scenario in results.json: its content fingerprint, its data's warnings."""
+    info: dict[str, Any] = {"fingerprint": scenario_fingerprint(sc)[:16]}
+    if sc.humans_source == "recorded":
+        info |= {
+            "file": Path(sc.recorded.file).name,
+            "frame_period_s": sc.recorded.frame_period_s,
+            "data_warnings": list(recording_of(sc).warnings),
+        }
+    return info
 
 
 def method_info(name: str) -> dict[str, Any]:

@@ -30,7 +30,8 @@ def _timed(fn, stream) -> np.ndarray:
         t0 = time.perf_counter()
         fn(robot, obs)
         times.append(time.perf_counter() - t0)
-    return np.asarray(times[20:]) * 1e3  # skip warm-up (first calls allocate)
+    warm = min(20, len(times) // 2)  # skip warm-up (first calls allocate)
+    return np.asarray(times[warm:]) * 1e3
 
 
 def _stats(arr: np.ndarray, what: str, target: float) -> dict[str, Any]:

@@ -30,7 +30,13 @@ def _sf(sc: Scenario) -> RobotPolicy:
     return SocialForceRobot(sc)
 
 
-FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf}
+def _stay(sc: Scenario) -> RobotPolicy:
+    from ohsn_common.baselines.stay import StayRobot
+
+    return StayRobot()
+
+
+FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf, "stay": _stay}
 
 # The rows of Table I, in the paper's order; `--methods all` expands to these.
 TABLE_I: list[str] = ["orca", "sf"]

@@ -56,16 +56,26 @@ class EpisodeMeter:
         self.path = 0.0
         self.intrusion = self.frozen = self.human_hits = self.fallbacks = 0
         self.min_sep = math.inf
+        self.saw_someone = False  # min separation only means something if someone was in view
         self.horizons: list[int] = []
         self.solve_ms: list[float] = []
         self.noncoop_share: list[float] = []
         self._visible_before = world.visible()
         self.last: StepInfo | None = None
         self._p0 = world.robot.position
+        self._open = True
+        self.crowdnav_outcome = "running"
+        self.crowdnav_time_s = 0.0
+
+    @property
+    def open(self) -> bool:
+        """The primary outcome was not decided before the last step."""
+        return self._open
 
     def before_step(self) -> None:
         self._p0 = self.world.robot.position
         self._visible_before = self.world.visible()
+        self._open = not self.world.done  # after the primary outcome only CrowdNav's runs on
 
     def _visible_noncoop_share(self) -> float:
         """Truth: share of non-cooperative people among those the robot saw when it chose h."""
@@ -74,8 +84,14 @@ class EpisodeMeter:
 
     def after_step(self, info: StepInfo, stats: dict[str, Any], elapsed_ms: float) -> None:
         w = self.world
+        self.crowdnav_outcome = w.crowdnav_outcome
+        self.crowdnav_time_s = w.t
+        if not self._open:
+            return
         mc = w.scenario.metrics
         self.last = info
+        self.t_end, self.steps_end = w.t, w.steps
+        self.saw_someone = self.saw_someone or bool(self._visible_before.any())
         self.path += float(np.hypot(*(w.robot.position - self._p0)))
         self.min_sep = min(self.min_sep, info.min_surface_dist)
         self.human_hits += info.human_collisions
@@ -100,17 +116,22 @@ class EpisodeMeter:
             seed=episode.base_seed,
             index=episode.index,
             outcome=self.last.outcome,
-            time_s=w.t,
+            time_s=self.t_end,
             path_length_m=self.path,
-            steps=w.steps,
+            steps=self.steps_end,
             intrusion_steps=self.intrusion,
             frozen_steps=self.frozen,
-            min_separation_m=self.min_sep if math.isfinite(self.min_sep) else 99.0,
+            min_separation_m=self.min_sep
+            if self.saw_someone and math.isfinite(self.min_sep)
+            else None,
             human_collisions=self.human_hits,
             horizons=self.horizons,
             solve_ms=self.solve_ms,
             fallbacks=self.fallbacks,
             noncoop_share=self.noncoop_share,
+            crowdnav_outcome=self.crowdnav_outcome,
+            crowdnav_time_s=self.crowdnav_time_s,
+            fair_start_draws=episode.draws,
         )
 
 
@@ -122,7 +143,7 @@ def run_episode(
     meter = EpisodeMeter(world)
     if trace is not None:
         trace.add(world)
-    while not world.done:
+    while not world.finished:
         obs = world.observe()
         t0 = time.perf_counter()
         cmd = policy.act(world.robot, world.goal, obs)
@@ -131,6 +152,6 @@ def run_episode(
         meter.before_step()
         info = world.step(cmd)
         meter.after_step(info, stats, elapsed)
-        if trace is not None:
+        if trace is not None and meter.open:
             trace.add(world, stats.get("plan"), stats.get("horizon"))
     return meter.record(method or policy.name, episode)

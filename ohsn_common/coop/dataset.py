@@ -19,12 +19,13 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from rich.progress import Progress
 
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig
 from ohsn_common.coop.features import TrackHistory, min_robot_distance
-from ohsn_common.sim.scenarios import BUILTIN, make_episode
+from ohsn_common.progress import progress as progress_bar
+from ohsn_common.sim.config import Scenario
+from ohsn_common.sim.scenarios import EPISODE_PROTOCOL, load_scenario, make_episode
 from ohsn_common.sim.world import World
 from ohsn_common.state import Command, Observation, RobotState
 
@@ -85,9 +86,8 @@ class Scenes:
 
 
 def scenes_from_episode(
-    scenario_name: str, seed: int, index: int, behaviour: str, mcfg: CoopModelConfig, stride: int
+    sc: Scenario, seed: int, index: int, behaviour: str, mcfg: CoopModelConfig, stride: int
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    sc = BUILTIN[scenario_name]
     episode = make_episode(sc, seed, index)
     world = World(episode)
     rng = np.random.default_rng([seed, index, 7])
@@ -124,25 +124,32 @@ def _pack(chunks, mcfg: CoopModelConfig) -> tuple[np.ndarray, ...]:
 
 
 def _episode_job(args) -> tuple[int, int, tuple[np.ndarray, ...]]:
-    si, name, seed, index, behaviour, mcfg, stride = args
-    chunks = scenes_from_episode(name, seed, index, behaviour, mcfg, stride)
+    si, sc, seed, index, behaviour, mcfg, stride = args
+    chunks = scenes_from_episode(sc, seed, index, behaviour, mcfg, stride)
     return si, index, _pack(chunks, mcfg)
 
 
 def generate(
-    dcfg: CoopDataConfig, mcfg: CoopModelConfig, workers: int = 2, label: str = "episodes"
+    dcfg: CoopDataConfig,
+    mcfg: CoopModelConfig,
+    workers: int = 2,
+    label: str = "episodes",
+    scenarios: list[Scenario] | None = None,
 ) -> Scenes:
+    """Scenes of `scenarios` (default: dcfg.scenarios, by name), indexed in that order."""
+    if scenarios is None:
+        scenarios = [load_scenario(name) for name in dcfg.scenarios]
     jobs = []
-    for si, name in enumerate(dcfg.scenarios):
+    for si, sc in enumerate(scenarios):
         for index in range(dcfg.episodes_per_scenario):
             # The behaviour is a function of (seed, index) too: reproducible from the config.
             b = dcfg.behaviours[
                 int(np.random.default_rng([dcfg.seed, si, index]).integers(len(dcfg.behaviours)))
             ]
-            jobs.append((si, name, dcfg.seed, index, b, mcfg, dcfg.stride))
+            jobs.append((si, sc, dcfg.seed, index, b, mcfg, dcfg.stride))
     parts = []
     with (
-        Progress() as progress,
+        progress_bar() as progress,
         ProcessPoolExecutor(workers, mp_context=get_context("fork")) as pool,
     ):
         bar = progress.add_task(f"simulating {label}", total=len(jobs))
@@ -158,7 +165,13 @@ def cache_key(dcfg: CoopDataConfig, mcfg: CoopModelConfig) -> str:
     from ohsn_common.coop.features import FEATURES
 
     blob = json.dumps(
-        {"data": asdict(dcfg), "window": mcfg.window, "dt": mcfg.dt, "features": FEATURES},
+        {
+            "data": asdict(dcfg),
+            "window": mcfg.window,
+            "dt": mcfg.dt,
+            "features": FEATURES,
+            "episodes": EPISODE_PROTOCOL,
+        },
         sort_keys=True,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:12]

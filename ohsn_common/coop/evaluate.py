@@ -16,12 +16,13 @@ from ohsn_common.coop.config import CoopDataConfig
 from ohsn_common.coop.dataset import generate
 from ohsn_common.coop.train import evaluate, predict
 from ohsn_common.errors import OhsnError
+from ohsn_common.sim.config import Scenario
 
 
 def eval_coop(
     seed: int,
     episodes: int,
-    scenarios: tuple[str, ...],
+    scenarios: list[Scenario],
     weights: Path | None,
     figure: Path | None,
     workers: int = 2,
@@ -29,11 +30,12 @@ def eval_coop(
     net = coop_model.load(weights)
     if seed == CoopDataConfig().seed:
         raise OhsnError(f"seed {seed} is the training data seed; evaluate on a fresh one")
+    names = tuple(sc.name for sc in scenarios)
     dcfg = dataclasses.replace(
-        CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=scenarios
+        CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=names
     )
-    scenes = generate(dcfg, net.cfg, workers, label="fresh episodes")
-    res = evaluate(scenes, predict(net, scenes), scenarios)
+    scenes = generate(dcfg, net.cfg, workers, label="fresh episodes", scenarios=scenarios)
+    res = evaluate(scenes, predict(net, scenes), names)
     res["seed"] = seed
     res["episodes_per_scenario"] = episodes
     if figure is not None:

@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
 from ohsn_common.coop.dataset import CACHE_DIR, Scenes, load_or_generate, split
 from ohsn_common.coop.metrics import classifier_metrics
+from ohsn_common.progress import progress as progress_bar
 
 DIST_BINS = (
     ("near (< 1.5 m)", 0.0, 1.5),
@@ -105,7 +106,7 @@ def train(
         TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*cols) as progress:
+    with progress_bar(*cols) as progress:
         ep_bar = progress.add_task("epochs", total=tcfg.epochs, info="")
         for epoch in range(tcfg.epochs):
             net.train()

@@ -56,11 +56,12 @@ def evaluate_policy(
 def train(
     env_cfg: HorizonEnvConfig, tcfg: HorizonTrainConfig, out: Path, command: str
 ) -> dict[str, Any]:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     from ohsn_common.horizon.env import HorizonEnv
+    from ohsn_common.progress import progress as progress_bar
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
@@ -114,7 +115,7 @@ def train(
         TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*cols) as progress:
+    with progress_bar(*cols) as progress:
         bar = progress.add_task("ppo", total=tcfg.total_steps, info="")
         cb = make_callback(
             eval_every=tcfg.eval_every, time_budget_s=tcfg.time_budget_s, t0=t0, run_dir=run_dir,

@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rich.progress import track
 
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController, rollout
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
+from ohsn_common.progress import tracked
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
 from ohsn_common.sim.world import World
 from ohsn_common.state import RobotState
@@ -191,7 +191,7 @@ def bench_mpc(
         have_casadi = False
     rows = []
     all_times: dict[int, np.ndarray] = {}
-    for h in track(horizons, description="bench-mpc"):
+    for h in tracked(horizons, "bench-mpc"):
         mpc = MpcController(sc.robot, sc.humans.radius, cfg)
         times, n_in_qp, fails = [], [], 0
         last_ep = -1

@@ -98,8 +98,32 @@ class RecordedConfig:
     """Humans replayed from an ETH/UCY file instead of simulated by ORCA."""
 
     file: str = ""  # path, relative to the scenario file if not absolute
-    min_start_goal_dist: float = 8.0  # m, shrunk for small scenes (see recorded.py)
-    start_clearance: float = 1.0  # m between the robot start and any person at t0
+    # Seconds per unit of the frame-id column (see recorded.py): 0.04 for UCY and ETH-hotel
+    # (25 fps, rows every 10 frames = 0.4 s), 1/15 for ETH-univ (`biwi_eth`, 15 fps, every 6).
+    frame_period_s: float = 0.04
+    min_start_goal_dist: float = 8.0  # m, shrunk for small scenes (see scenarios.py)
+
+    def __post_init__(self) -> None:
+        if not (self.frame_period_s > 0 and math.isfinite(self.frame_period_s)):
+            raise ValueError("frame_period_s must be a positive number of seconds")
+
+
+@dataclass(frozen=True)
+class FairStartConfig:
+    """A start no method could survive is no test of the method (DESIGN.md §2, fair start).
+
+    The robot's start is kept only if no person, moving as they will with the
+    robot standing still (simulated: the crowd rolled forward; recorded: their
+    real future), comes within r_r + r_h + margin of it in the first `window_s`;
+    the goal only if nobody is that close to it within ±goal_window_s of the
+    expected arrival (straight-line distance at v_max). Otherwise the episode is
+    drawn again from the same seed stream.
+    """
+
+    window_s: float = 2.0
+    margin: float = 0.2  # m
+    goal_window_s: float = 1.0
+    max_draws: int = 500
 
 
 @dataclass(frozen=True)
@@ -121,6 +145,7 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     spawn: SpawnConfig = field(default_factory=SpawnConfig)
     recorded: RecordedConfig = field(default_factory=RecordedConfig)
+    fair_start: FairStartConfig = field(default_factory=FairStartConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
     def __post_init__(self) -> None:

@@ -6,6 +6,7 @@ non-cooperative one does not know the robot exists.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -109,6 +110,10 @@ class OrcaCrowd:
         self.pos = self.pos + new_vel * sc.dt
         self._step_count += 1
         self._update_goals()
+
+    def clone(self) -> OrcaCrowd:
+        """An independent copy (random streams included) to roll forward without side effects."""
+        return copy.deepcopy(self)
 
     def _update_goals(self) -> None:
         hc = self.scenario.humans

@@ -29,7 +29,9 @@ class EpisodeRecord:
     steps: int
     intrusion_steps: int  # steps ending with robot-human surface distance < discomfort
     frozen_steps: int  # steps ending with speed < frozen_speed away from the goal
-    min_separation_m: float  # smallest robot-human surface distance, swept over steps
+    # Smallest robot-human surface distance, swept over steps; None when nobody was ever in
+    # view (the number would only say how far away the crowd stayed).
+    min_separation_m: float | None
     human_collisions: int  # human-human contacts (simulator sanity)
     horizons: list[int] = field(default_factory=list)  # MPC horizon per step, if any
     solve_ms: list[float] = field(default_factory=list)  # controller time per step
@@ -38,6 +40,9 @@ class EpisodeRecord:
         default_factory=list
     )  # per step: true share of non-cooperative
     # people among those visible (NaN when nobody is), kept for methods that choose a horizon
+    crowdnav_outcome: str = ""  # the CrowdNav rule: contacts at step instants, timeout at T - 1 s
+    crowdnav_time_s: float = 0.0
+    fair_start_draws: int = 1  # draws the fair-start rule needed for this episode
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -81,12 +86,21 @@ def summarize(records: list[EpisodeRecord]) -> dict[str, Any]:
         # AIR: mean over episodes of the share of steps in discomfort.
         "air": float(np.mean([r.intrusion_steps / max(r.steps, 1) for r in records])),
         "frozen": sum(r.frozen_steps for r in records) / max(total_steps, 1),
-        "min_separation_m": {
-            "mean": float(np.mean([r.min_separation_m for r in records])),
-            "min": float(np.min([r.min_separation_m for r in records])),
-        },
+        "min_separation_m": _min_sep(records),
+        # Contacts in the first 2 s: a fair start makes these ~0 for the unmoving robot
+        # (`stay`), so for any method they are the harness's share of its collisions.
+        "cr_first_2s": sum(r.outcome == "collision" and r.time_s <= 2.0 + 1e-9 for r in records)
+        / n,
         "human_collisions_per_episode": sum(r.human_collisions for r in records) / n,
         "fallback_rate": sum(r.fallbacks for r in records) / max(total_steps, 1),
+    }
+    cn = Counter(r.crowdnav_outcome for r in records)
+    lo_c, hi_c = wilson_interval(cn["success"], n)
+    out["crowdnav"] = {
+        "sr": cn["success"] / n,
+        "cr": cn["collision"] / n,
+        "or": cn["timeout"] / n,
+        "sr_ci95": [lo_c, hi_c],
     }
     horizons = [h for r in records for h in r.horizons]
     if horizons:
@@ -104,6 +118,13 @@ def summarize(records: list[EpisodeRecord]) -> dict[str, Any]:
     return out
 
 
+def _min_sep(records: list[EpisodeRecord]) -> dict[str, Any]:
+    seps = [r.min_separation_m for r in records if r.min_separation_m is not None]
+    if not seps:
+        return {"mean": None, "min": None, "episodes": 0}
+    return {"mean": float(np.mean(seps)), "min": float(np.min(seps)), "episodes": len(seps)}
+
+
 def _pct(x: float | None) -> str:
     return "—" if x is None else f"{100 * x:.1f}"
 
@@ -115,18 +136,41 @@ def _num(x: float | None, fmt: str = "{:.2f}") -> str:
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Table I layout, one row per (method, scenario), in the paper's units."""
     head = (
-        "| method | scenario | episodes | SR % (95 % CI) | CR % | OR % | ANT s | ATL m | AIR % "
-        "| min sep m | frozen % | horizon |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| method | scenario | episodes | SR % (95 % CI) | CR % | OR % | SR / CR % CrowdNav rule "
+        "| CR ≤ 2 s % | ANT s | ATL m | AIR % | min sep m (episodes) | frozen % | horizon |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for r in rows:
         lo, hi = r["sr_ci95"]
+        cn = r.get("crowdnav", {})
+        sep = r["min_separation_m"]
         lines.append(
             f"| {r['method']} | {r['scenario']} | {r['episodes']} "
             f"| {_pct(r['sr'])} ({100 * lo:.1f}–{100 * hi:.1f}) | {_pct(r['cr'])} | {_pct(r['or'])} "
+            f"| {_pct(cn.get('sr'))} / {_pct(cn.get('cr'))} | {_pct(r.get('cr_first_2s'))} "
             f"| {_num(r['ant_s'])} | {_num(r['atl_m'])} | {_pct(r['air'])} "
-            f"| {_num(r['min_separation_m']['mean'])} | {_pct(r['frozen'])} "
+            f"| {_num(sep['mean'])} ({sep['episodes']}) | {_pct(r['frozen'])} "
             f"| {_num(r.get('horizon_mean'), '{:.1f}')} |"
         )
     return head + "\n".join(lines) + "\n"
+
+
+METRICS_FOOTNOTE = """\
+How each column is computed (per method and scenario, over its episodes; DESIGN.md §2–3):
+- **SR / CR / OR**: share of episodes that end in success (robot centre within 0.3 m of the goal),
+  collision (robot–human centre distance below r_r + r_h at any instant of a step: the swept rule,
+  primary) or timeout (t ≥ 50 s). 95 % CI: Wilson score interval.
+- **CrowdNav rule**: the same episodes scored as CrowdNav does: contact only at step instants, and
+  timeout at t ≥ 49 s (time limit − 1 s, checked first). After a swept contact that no step
+  instant saw, the episode runs on for this rule only; every other column uses the swept rule.
+- **CR ≤ 2 s**: collisions in the first 2 s. Starts are fair (nobody reaches an unmoving robot in
+  2 s), so these are ~0 for `stay`, the robot that never moves.
+- **ANT / ATL**: mean time (s) and path length (m) of the successful episodes.
+- **AIR**: mean over episodes of the share of steps ending with the robot's surface within 0.25 m
+  of a person's surface.
+- **min sep**: mean over episodes of the smallest robot–human surface distance (swept), over the
+  episodes in which someone was in view (their count in brackets).
+- **frozen**: share of all steps with |v| < 0.05 m/s more than 1 m from the goal.
+- **horizon**: mean MPC horizon chosen (MPC methods).
+"""

@@ -22,6 +22,10 @@ from ohsn_common.state import Command, Observation, RobotState
 
 @dataclass(frozen=True)
 class StepInfo:
+    """What one step did. collision / success / timeout are the primary (swept) rule's
+    events, set only at the step that decides it; crowdnav_outcome is the CrowdNav rule's
+    outcome so far (contacts at step instants only, timeout at t >= time_limit - 1)."""
+
     t: float  # s, time after the step
     collision: bool
     success: bool
@@ -30,6 +34,7 @@ class StepInfo:
         float  # m, robot surface to nearest present human surface, swept over the step
     )
     human_collisions: int  # human-human pairs that touched during the step
+    crowdnav_outcome: str = "running"
 
     @property
     def done(self) -> bool:
@@ -72,7 +77,9 @@ class World:
         self.crowd = episode.crowd
         self.t = 0.0
         self.steps = 0
-        self.done = False
+        self.done = False  # the primary (swept) rule has decided the episode
+        self.outcome = "running"  # primary rule
+        self.crowdnav_outcome = "running"
         self._robot_vel = np.zeros(2)
         self._noise = episode.noise_rng
         self._fov = math.radians(sc.sensor.fov_deg)
@@ -104,8 +111,14 @@ class World:
         return Observation(t=self.t, ids=self.crowd.ids[mask].copy(), pos=pos, vel=vel)
 
     # -- dynamics ----------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        """Both collision rules have decided. After a swept contact that no step instant saw,
+        the episode runs on (for the CrowdNav rule only) until this is true."""
+        return self.done and self.crowdnav_outcome != "running"
+
     def step(self, cmd: Command) -> StepInfo:
-        if self.done:
+        if self.finished:
             raise RuntimeError("episode is over; build a new World")
         sc = self.scenario
         rc = sc.robot
@@ -131,14 +144,31 @@ class World:
 
         swept = self._swept
         swept_min_distances(r0, r1, h0, h1, swept)
-        surface = np.where(present, swept - self.crowd.radius - rc.radius, np.inf)
+        radii = self.crowd.radius + rc.radius
+        surface = np.where(present, swept - radii, np.inf)
         min_surface = float(surface.min()) if surface.size else math.inf
-        collision = min_surface < 0.0
-        success = (not collision) and float(np.hypot(*(r1 - self.goal))) < rc.goal_tolerance
-        timeout = (not collision) and (not success) and self.steps >= sc.max_steps
+        instant = np.where(present, np.hypot(*(h1 - r1).T) - radii, np.inf)
+        touching_now = bool(instant.size and instant.min() < 0.0)
+        reached = float(np.hypot(*(r1 - self.goal))) < rc.goal_tolerance
+        open_ = not self.done
+        collision = open_ and min_surface < 0.0
+        success = open_ and not collision and reached
+        timeout = open_ and not collision and not success and self.steps >= sc.max_steps
+        if self.crowdnav_outcome == "running":
+            # CrowdNav's order: its earlier time limit first, then contact, then the goal.
+            if self.t >= sc.time_limit - 1.0 - 1e-9:
+                self.crowdnav_outcome = "timeout"
+            elif touching_now:
+                self.crowdnav_outcome = "collision"
+            elif reached:
+                self.crowdnav_outcome = "success"
         human_hits = count_swept_pair_collisions(h0, h1, self.crowd.radius, present & present0)
-        info = StepInfo(self.t, collision, success, timeout, min_surface, human_hits)
-        self.done = info.done
+        info = StepInfo(
+            self.t, collision, success, timeout, min_surface, human_hits, self.crowdnav_outcome
+        )
+        if info.done:
+            self.done = True
+            self.outcome = info.outcome
         return info
 
     def surface_distances(self) -> np.ndarray:

@@ -77,7 +77,7 @@ def wait_for_peers(rt: Runtime, services: list[str], timeout: float) -> None:
 
 
 def run_sim(rt: Runtime, args: argparse.Namespace) -> int:
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, args.frame_period)
     src = SimSource(sc, args.seed, args.first, None if args.forever else args.episodes)
     cmd_key, plan_key = tp.key(args.robot_id, tp.CMD_VEL), tp.key(args.robot_id, tp.PLAN)
     rt.bus.subscribe([cmd_key, plan_key], rt.inbox)
@@ -192,7 +192,7 @@ def main(args: argparse.Namespace) -> int:
             "--source dataset needs --scenario path/to/scene.txt (ETH/UCY) or a recorded .toml"
         )
     if args.source in ("sim", "dataset"):
-        load_scenario(args.scenario)  # a bad scenario fails here, before any Zenoh session
+        load_scenario(args.scenario, args.frame_period)  # a bad scenario fails here, before Zenoh
     rt = Runtime(NAME, args)
     try:
         if args.source in ("sim", "dataset"):
@@ -210,6 +210,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--source", choices=["sim", "dataset", "replay", "ros2"], default="sim")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--scenario", default="mid", help="sim/dataset: a name, .toml or ETH/UCY .txt")
+    p.add_argument(
+        "--frame-period", type=float, help="dataset: seconds per frame id of a .txt file"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--first", type=int, default=0, help="index of the first episode")
     p.add_argument("--episodes", type=int, default=3)

@@ -82,12 +82,14 @@ class SimSource:
         meter.before_step()
         info = w.step(cmd)
         meter.after_step(info, stats or {}, 0.0)
-        if not info.done:
+        if not w.finished:  # after a swept-only contact the CrowdNav rule still runs
             return self.perceive()
         rec = meter.record(self.method, self.episode)
         self.records.append(rec)
         metrics = {"time_s": rec.time_s, "path_length_m": rec.path_length_m, "steps": rec.steps,
-                   "min_separation_m": rec.min_separation_m, "intrusion_steps": rec.intrusion_steps}  # fmt: skip
+                   "intrusion_steps": rec.intrusion_steps}  # fmt: skip
+        if rec.min_separation_m is not None:
+            metrics["min_separation_m"] = rec.min_separation_m
         if rec.horizons:
             metrics["horizon_mean"] = float(np.mean(rec.horizons))
         out = [self._event("end", rec.outcome, metrics)]

@@ -86,11 +86,12 @@ def train(
     A resumed run keeps its folder, validation history and best policy, and its
     wall-clock budget counts the time the earlier part took.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     from ohsn_common.baselines.learned.env import NavEnv
+    from ohsn_common.progress import progress as progress_bar
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
@@ -145,7 +146,7 @@ def train(
         TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*cols) as progress:
+    with progress_bar(*cols) as progress:
         bar = progress.add_task(
             algo, total=tcfg.total_steps, completed=model.num_timesteps, info=""
         )
