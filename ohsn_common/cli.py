@@ -112,7 +112,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     rec = run_episode(policy, episode, method=args.method, trace=trace)
     title = f"{args.method} · {sc.name} · seed {args.seed} ep {args.episode}: {rec.outcome} at {rec.time_s:.2f} s"
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    render_episode(episode, trace, coop, title, args.out)
+    render_episode(episode, trace.until(rec.time_s), coop, title, args.out)
     print(f"{title}\nwrote {args.out}")
     return 0
 
@@ -217,6 +217,22 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"mean SR {b['sr_mean']:.3f} at step {b['steps']}"
         )
         return 0
+    if args.what == "predict":
+        from ohsn_common.predict.learned import WEIGHTS as PRED_WEIGHTS
+        from ohsn_common.predict.train import PredictTrainConfig
+        from ohsn_common.predict.train import train as train_predict
+
+        pcfg = PredictTrainConfig(seed=args.seed)
+        if args.episodes:
+            pcfg = dataclasses.replace(pcfg, sim_episodes=args.episodes)
+        if args.epochs:
+            pcfg = dataclasses.replace(pcfg, epochs=args.epochs)
+        out = args.out or PRED_WEIGHTS
+        info = train_predict(pcfg, out, command)
+        print(f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; "
+              f"validation ADE {info['val_ade_m']:.3f} m (constant velocity "
+              f"{info['val_cv_ade_m']:.3f} m)")  # fmt: skip
+        return 0
     if args.what in ("dsrnn", "gstrl"):
         from ohsn_common.baselines.learned.config import NavTrainConfig, env_config
         from ohsn_common.baselines.learned.network import weights_path
@@ -241,14 +257,59 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    if args.what == "predict":
+        return cmd_eval_predict(args)
+    args.scenarios = args.scenarios or "low,mid,high"
     from ohsn_common.coop.evaluate import eval_coop, format_eval
 
-    res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, args.figure)
+    fig = args.figure or Path("out/coop_reliability.png")
+    res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, fig)
     if args.json:
         print_json(res)
     else:
         print(format_eval(res))
         print(f"reliability diagram: {res.get('figure')}")
+    return 0
+
+
+def cmd_eval_predict(args: argparse.Namespace) -> int:
+    from ohsn_common.bench.methods import make_predictor
+    from ohsn_common.predict.cv import ConstantVelocity
+    from ohsn_common.predict.evaluate import eval_predict, format_predict
+
+    if not args.scenarios:
+        from ohsn_common.errors import ConfigError
+        from ohsn_common.sim.scenarios import ethucy_dir
+
+        try:
+            ethucy_dir()
+            args.scenarios = "low,mid,high,realcrowds"
+        except ConfigError:
+            note("no ETH/UCY data found: simulator scenes only")
+            args.scenarios = "low,mid,high"
+    scenarios = _scenarios(args)
+    sim = [sc for sc in scenarios if sc.humans_source != "recorded"]
+    real = [sc for sc in scenarios if sc.humans_source == "recorded"]
+    names = [p.strip() for p in (args.predictors or "cv,social,learned").split(",") if p.strip()]
+    from ohsn_common.predict.learned import WEIGHTS as PRED_WEIGHTS
+
+    if not args.predictors and not PRED_WEIGHTS.exists():
+        note(f"no {PRED_WEIGHTS.name} (train it with `ohsn train predict`): cv and social only")
+        names.remove("learned")
+    if "future" in names:
+        raise OhsnError("the `future` oracle is the truth itself; evaluate cv, social, learned")
+    ref = sim[0] if sim else real[0]
+    makers = {
+        n: (lambda n=n: ConstantVelocity(ref.dt) if n == "cv" else make_predictor(n, ref))
+        for n in names
+    }
+    fig = args.figure or Path("out/predict.png")
+    res = eval_predict(sim, real, makers, args.seed, args.episodes, args.test_share, fig)
+    if args.json:
+        print_json(res)
+    else:
+        print(format_predict(res))
+        note(f"figure: {res.get('figure')}")
     return 0
 
 
@@ -379,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=cmd_sweep_horizon)
 
     t = sub.add_parser("train", help="train a model and write its weights + model card")
-    t.add_argument("what", choices=["coop", "horizon", "dsrnn", "gstrl"])
+    t.add_argument("what", choices=["coop", "horizon", "dsrnn", "gstrl", "predict"])
     t.add_argument("--budget-min", type=float, help="wall-clock budget in minutes (dsrnn, gstrl)")
     t.add_argument(
         "--finish",
@@ -401,12 +462,22 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("eval", help="evaluate a trained model on fresh episodes")
-    e.add_argument("what", choices=["coop"])
+    e.add_argument("what", choices=["coop", "predict"])
     e.add_argument("--seed", type=int, default=2000, help="episode seed (not the training seed)")
     e.add_argument("--episodes", type=_positive_int, default=100, help="per scenario")
-    add_scenarios_arg(e)
+    add_scenarios_arg(e, default="")
+    e.add_argument(
+        "--predictors",
+        default="cv,social,learned",
+        help="predict: comma list (cv, social, learned)",
+    )
+    e.add_argument(
+        "--test-share", type=float, default=0.2, help="predict: recorded scenes' held-out last part"
+    )
     e.add_argument("--weights", type=Path)
-    e.add_argument("--figure", type=Path, default=Path("out/coop_reliability.png"))
+    e.add_argument(
+        "--figure", type=Path, help="coop: out/coop_reliability.png; predict: out/predict.png"
+    )
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_eval)
 

@@ -11,6 +11,7 @@ from ohsn_common.mpc import qp as qpmod
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import SLOT_BUCKETS, InvalidInputError, MpcController, rollout
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
+from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
 from ohsn_common.sim.world import unicycle_step
@@ -77,12 +78,11 @@ def test_cbf_condition_holds_along_planned_trajectories():
         r = mpc.solve(robot, goal, obs.pos, obs.vel, np.zeros(len(obs)), 8)
         if not r.ok or r.max_slack > 1e-6:
             continue
-        pos, vel, _ = mpc.select(
-            np.array([robot.x, robot.y, robot.theta]), obs.pos, obs.vel, np.zeros(len(obs)), 8
-        )
+        full = Prediction(constant_velocity(obs.pos, obs.vel, 8, 0.25), np.zeros((len(obs), 9)), 0.25)
+        sel, _ = mpc.select(np.array([robot.x, robot.y, robot.theta]), full, np.zeros(len(obs)), 8)
         R = RC.radius + 0.3 + CFG.d_safety(0.0)
-        for i in range(pos.shape[0]):
-            h = [math.hypot(*(r.plan[k, :2] - (pos[i] + k * 0.25 * vel[i]))) - R for k in range(9)]
+        for i in range(len(sel)):
+            h = [math.hypot(*(r.plan[k, :2] - sel.pos[i, k])) - R for k in range(9)]
             for k in range(1, 9):
                 # The tangent linearisation makes every row conservative: the
                 # unrolled DTCBF condition h_k >= (1-γ)^k h_0 holds exactly.
@@ -210,8 +210,8 @@ def test_fill_writes_exactly_the_declared_pattern(h, n_slots):
     big = 10_000
     bufs = [np.zeros(big, np.int64), np.zeros(big, np.int64), np.zeros(big)]
     args = (
-        np.zeros(3), np.zeros((h + 1, 3)), np.zeros((h, 2)), np.zeros(2), np.array([5.0, 0]),
-        np.ones((n, 2)), np.zeros((n, 2)), np.full(n, 0.9), np.zeros(n),
+        np.zeros(3), np.zeros((h + 1, 3)), np.zeros((h, 2)), np.zeros(2), np.tile([5.0, 0], (h, 1)),
+        np.ones(h), np.ones((n, h + 1, 2)), np.full((n, h + 1), 0.9), np.zeros(n),
         np.array([-0.5, 1, 2, 2]), qpmod.weights_vector(CFG),
     )  # fmt: skip
     counts = qpmod.fill_qp(

@@ -4,7 +4,7 @@ import numpy as np
 
 from ohsn_common import messages as m
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.controller import MpcController
+from ohsn_common.mpc.planner import Planner
 from ohsn_common.sim.config import RobotConfig
 from services.mpc.core import FallbackConfig, MpcNode, Stamped
 
@@ -33,7 +33,7 @@ def horizon(seq=5, h=8):
 
 
 def node():
-    return MpcNode(MpcController(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
+    return MpcNode(Planner(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
 
 
 def test_fresh_inputs_are_nominal_and_used():

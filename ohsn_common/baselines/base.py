@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,9 +22,12 @@ from ohsn_common.state import Command, Observation, RobotState
 
 @dataclass(frozen=True)
 class Truth:
-    """Hidden simulator truth: the cooperation flag of each human id."""
+    """Hidden simulator truth: the cooperation flag of each human id, and (for the oracle
+    `future` predictor) the crowd's true future given a robot plan."""
 
     cooperative_by_id: dict[int, bool]
+    # future(plan (k, 2), steps) -> (ids (N,), positions (steps+1, N, 2), present (steps+1, N))
+    future: Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def cooperative(self, ids: np.ndarray) -> np.ndarray:
         return np.array([self.cooperative_by_id.get(int(i), False) for i in ids], dtype=bool)

@@ -52,21 +52,75 @@ def _coop_source(kind: str):
     return NoCoop() if kind == "none" else OracleCoop()
 
 
+# The predictor every MPC method uses unless its name says otherwise (measured: docs/results.md).
+DEFAULT_PREDICTOR = "social"
+PREDICTORS = ("cv", "social", "learned", "future")
+
+
+def make_predictor(kind: str, sc: Scenario):
+    """`cv` keeps the paper's MPC (constant velocity inside the QP, no foresight): returns None."""
+    if kind == "cv":
+        return None
+    if kind == "social":
+        from ohsn_common.predict.social import SocialPredictor
+
+        return SocialPredictor(sc.dt, sc.humans.radius, sc.robot.radius, sc.orca)
+    if kind == "learned":
+        from ohsn_common.predict.learned import LearnedPredictor
+
+        return LearnedPredictor(sc.dt)
+    if kind == "future":
+        from ohsn_common.predict.oracle import FuturePredictor
+
+        return FuturePredictor(sc.dt)
+    raise OhsnError(f"unknown predictor {kind!r}; known: {', '.join(PREDICTORS)}")
+
+
+def mpc_policy(
+    sc: Scenario, horizon_source, coop: str, predictor: str, foresight: bool,
+    mpc_cfg=None, foresight_cfg=None,
+):  # fmt: skip
+    from ohsn_common.mpc.config import MpcConfig
+    from ohsn_common.mpc.foresight import Foresight
+    from ohsn_common.mpc.policy import MpcPolicy
+
+    pred = make_predictor(predictor, sc)
+    if pred is None and foresight:  # -cv-fs: search over constant-velocity predictions
+        from ohsn_common.predict.cv import ConstantVelocity
+
+        pred = ConstantVelocity(sc.dt)
+    fs = Foresight(sc.robot, sc.humans.radius, foresight_cfg, sc.dt) if foresight else None
+    cfg = mpc_cfg or MpcConfig(dt=sc.dt)
+    return MpcPolicy(sc, horizon_source, _coop_source(coop), cfg, pred, fs)
+
+
+def _variant(m: re.Match[str], group: int) -> tuple[str, bool]:
+    """(predictor, foresight) from the name's suffixes: -cv is today's MPC (constant velocity,
+    no search), -nofs drops the search from another predictor, -fs adds it to -cv."""
+    pred = (m.group(group) or f"-{DEFAULT_PREDICTOR}")[1:]
+    flag = m.group(group + 1) or ""
+    return pred, flag == "-fs" or (pred != "cv" and flag != "-nofs")
+
+
 def _mpc(m: re.Match[str]) -> Factory:
-    """mpc-h<k>: fixed horizon k; P(cooperative) from Stage I, none (-nocoop) or the truth (-oracle)."""
+    """mpc-h<k>: fixed horizon k; P(cooperative) from Stage I, none (-nocoop) or the truth
+    (-oracle); the default predictor with foresight, or -cv / -social / -learned / -future
+    (-future: the simulator's true future, a yardstick), -nofs: without foresight."""
     h = int(m.group(1))
     coop = {"": "stage1", "-nocoop": "none", "-oracle": "oracle"}[m.group(2) or ""]
+    predictor, foresight = _variant(m, 3)
 
     def build(sc: Scenario) -> RobotPolicy:
         from ohsn_common.mpc.config import MpcConfig
-        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy
+        from ohsn_common.mpc.policy import FixedHorizon
 
         cfg = MpcConfig(dt=sc.dt)
         if not 1 <= h <= cfg.h_max:
             raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
-        return MpcPolicy(sc, FixedHorizon(h), _coop_source(coop), cfg)
+        return mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight)
 
-    build.info = {"horizon": h, "coop_source": coop}  # type: ignore[attr-defined]
+    build.info = {"horizon": h, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
+                  "foresight": foresight}  # fmt: skip
     return build
 
 
@@ -84,10 +138,15 @@ def best_fixed_horizon() -> int:
         ) from None
 
 
-def _ours(horizon: str, coop: str) -> Factory:
+def _ours(m: re.Match[str]) -> Factory:
+    """ours (learned horizon + Stage I), -fixed-h (ablation i), -no-coop (ablation ii); each with
+    the default predictor and foresight, or -cv (the paper's constant velocity, no search) etc."""
+    horizon = "best_fixed" if m.group(1) == "-fixed-h" else "learned"
+    coop = "none" if m.group(1) == "-no-coop" else "stage1"
+    predictor, foresight = _variant(m, 2)
+
     def build(sc: Scenario) -> RobotPolicy:
-        from ohsn_common.mpc.config import MpcConfig
-        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy
+        from ohsn_common.mpc.policy import FixedHorizon
 
         if horizon == "learned":
             from ohsn_common.horizon.infer import LearnedHorizon
@@ -95,9 +154,10 @@ def _ours(horizon: str, coop: str) -> Factory:
             source = LearnedHorizon(sc.robot)
         else:
             source = FixedHorizon(best_fixed_horizon())
-        return MpcPolicy(sc, source, _coop_source(coop), MpcConfig(dt=sc.dt))
+        return mpc_policy(sc, source, coop, predictor, foresight)
 
-    build.info = {"horizon": horizon, "coop_source": coop}  # type: ignore[attr-defined]
+    build.info = {"horizon": horizon, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
+                  "foresight": foresight}  # fmt: skip
     return build
 
 
@@ -119,14 +179,13 @@ def _learned(algo: str) -> Factory:
 
 FIXED["dsrnn"] = _learned("dsrnn")
 FIXED["gstrl"] = _learned("gstrl")
-FIXED["ours"] = _ours("learned", "stage1")
-FIXED["ours-fixed-h"] = _ours("best_fixed", "stage1")
-FIXED["ours-no-coop"] = _ours("learned", "none")
 TABLE_I.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
 
 
+_PREDICTOR_SUFFIX = r"(-cv|-social|-learned|-future)?(-nofs|-fs)?"
 _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] = [
-    (re.compile(r"^mpc-h(\d+)(-nocoop|-oracle)?$"), _mpc),
+    (re.compile(r"^mpc-h(\d+)(-nocoop|-oracle)?" + _PREDICTOR_SUFFIX + "$"), _mpc),
+    (re.compile(r"^ours(-fixed-h|-no-coop)?" + _PREDICTOR_SUFFIX + "$"), _ours),
 ]
 
 

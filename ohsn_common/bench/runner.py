@@ -32,6 +32,11 @@ class Trace:
     plans: list[np.ndarray | None] = field(default_factory=list)
     horizons: list[int | None] = field(default_factory=list)
 
+    def until(self, t: float) -> Trace:
+        """The trace up to time t (an episode's end under the primary rule)."""
+        k = sum(1 for x in self.t if x <= t + 1e-9)
+        return Trace(*(getattr(self, f)[:k] for f in self.__dataclass_fields__))
+
     def add(self, world: World, plan: np.ndarray | None = None, horizon: int | None = None) -> None:
         r = world.robot
         self.t.append(world.t)
@@ -44,8 +49,14 @@ class Trace:
 
 
 def truth_of(world: World) -> Truth:
+    from ohsn_common.predict.oracle import crowd_future
+
     crowd = world.crowd
-    return Truth({int(i): bool(c) for i, c in zip(crowd.ids, crowd.cooperative)})
+    return Truth(
+        {int(i): bool(c) for i, c in zip(crowd.ids, crowd.cooperative)},
+        # world.crowd, not `crowd`: read at call time, the crowd as it is now
+        lambda plan, steps: crowd_future(world.crowd, world.scenario.dt, plan, steps),
+    )
 
 
 class EpisodeMeter:
@@ -152,6 +163,6 @@ def run_episode(
         meter.before_step()
         info = world.step(cmd)
         meter.after_step(info, stats, elapsed)
-        if trace is not None and meter.open:
+        if trace is not None:  # every step, the CrowdNav rule's run-on included
             trace.add(world, stats.get("plan"), stats.get("horizon"))
     return meter.record(method or policy.name, episode)

@@ -22,6 +22,7 @@ import numpy as np
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController, rollout
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
+from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.progress import tracked
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
 from ohsn_common.sim.world import World
@@ -67,9 +68,11 @@ class IpoptMpc:
         u = ca.SX.sym("u", 2, h)
         x = ca.SX.sym("x", 3, h)
         s = ca.SX.sym("s", h)
-        par = ca.SX.sym("p", 3 + 2 + 2 + 1 + 6 * n_peds)
-        x0, u_prev, goal, scale = par[0:3], par[3:5], par[5:7], par[7]
-        peds = ca.reshape(par[8:], n_peds, 6)  # px py vx vy R pc  (R = 0 marks an unused slot)
+        par = ca.SX.sym("p", 3 + 2 + 3 * h + 6 * n_peds)
+        x0, u_prev = par[0:3], par[3:5]
+        target = ca.reshape(par[5 : 5 + 2 * h], 2, h)  # where x_{k+1} should be (goal or plan)
+        w_target = par[5 + 2 * h : 5 + 3 * h]
+        peds = ca.reshape(par[5 + 3 * h :], n_peds, 6)  # px py vx vy R pc (R = 0: unused slot)
         dt = cfg.dt
         cost = 0
         g = []
@@ -98,8 +101,7 @@ class IpoptMpc:
                 lbg.append(-cfg.dt * accel_max)
                 ubg.append(cfg.dt * accel_max)
             p = x[0:2, k]
-            wk = cfg.q_goal * scale + (cfg.q_terminal * scale if k == h - 1 else 0)
-            cost += wk * ca.sumsqr(p - goal)
+            cost += w_target[k] * ca.sumsqr(p - target[:, k])
             for i in range(n_peds):
                 q1 = peds[i, 0:2].T + (k + 1) * dt * peds[i, 2:4].T
                 q0 = peds[i, 0:2].T + k * dt * peds[i, 2:4].T
@@ -129,13 +131,15 @@ class IpoptMpc:
         )
         self.lbg, self.ubg = lbg, ubg
 
-    def params(self, robot: RobotState, goal: np.ndarray, pos, vel, radius, coop) -> np.ndarray:
+    def params(self, robot: RobotState, target: np.ndarray, w_target: np.ndarray, pos, vel,
+               radius, coop) -> np.ndarray:  # fmt: skip
+        """target (h, 2) and w_target (h,) exactly as the QP got them (MpcController.targets)."""
         peds = np.zeros((self.n, 6))
         m = pos.shape[0]
         peds[:m, 0:2], peds[:m, 2:4], peds[:m, 4], peds[:m, 5] = pos, vel, radius, coop
-        scale = 1.0 / max(math.hypot(robot.x - goal[0], robot.y - goal[1]), 1.0)
-        head = [robot.x, robot.y, robot.theta, robot.v, robot.omega, goal[0], goal[1], scale]
-        return np.concatenate([head, peds.reshape(-1, order="F")])
+        head = [robot.x, robot.y, robot.theta, robot.v, robot.omega]
+        return np.concatenate([head, target.T.reshape(-1, order="F"), w_target,
+                               peds.reshape(-1, order="F")])  # fmt: skip
 
     def bounds(self, robot: RobotState, rc) -> tuple[np.ndarray, np.ndarray]:
         h = self.h
@@ -156,7 +160,7 @@ class IpoptMpc:
         return np.concatenate([u.reshape(-1), xs[1:].reshape(-1), np.maximum(0.0, -g.min(axis=1))])
 
     def g_rows(self, xs: np.ndarray, p: np.ndarray) -> np.ndarray:
-        peds = p[8:].reshape(6, self.n).T
+        peds = p[5 + 3 * self.h :].reshape(6, self.n).T
         rows = np.zeros((self.h, max(self.n, 1)))
         for k in range(self.h):
             for i in range(self.n):
@@ -219,49 +223,119 @@ def bench_mpc(
         if have_casadi:
             row.update(_compare_ipopt(h, states, sols, cfg, sc, ipopt_states))
         rows.append(row)
-    res: dict[str, Any] = {"filter": not no_filter, "humans": 20, "rows": rows}
+    res: dict[str, Any] = {"filter": not no_filter, "humans": 20, "rows": rows,
+                           "full_step": [bench_full_step(states, h, cfg) for h in horizons]}  # fmt: skip
     if out is not None:
         _plot(all_times, out)
         res["figure"] = str(out)
     return res
 
 
-def _compare_ipopt(h, states, sols, cfg: MpcConfig, sc, n_cmp: int) -> dict[str, Any]:
-    nlp = None
-    ratios, gaps, ip_ms = [], [], []
-    step = max(1, len(states) // n_cmp)
-    for st, r in list(zip(states, sols))[::step][:n_cmp]:
-        if not r.ok:
-            continue
-        mpc = MpcController(sc.robot, sc.humans.radius, cfg)
+def bench_full_step(states: list[State], h: int, cfg: MpcConfig) -> dict[str, Any]:
+    """The whole controller step as it runs: `social` prediction over the foresight look-ahead,
+    the foresight search, and the QP built and solved around its plan (every human visible)."""
+    from ohsn_common.mpc.foresight import Foresight
+    from ohsn_common.predict.social import SocialPredictor
+    from ohsn_common.state import Observation
+
+    sc = BUILTIN["mid"]
+    mpc = MpcController(sc.robot, sc.humans.radius, cfg)
+    fs = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt)
+    pred = SocialPredictor(cfg.dt, sc.humans.radius, sc.robot.radius, sc.orca)
+    parts: dict[str, list[float]] = {"predict": [], "foresight": [], "qp": [], "total": []}
+    last_ep = -1
+    for st in states:
+        if st.episode != last_ep:
+            mpc.reset()
+            fs.reset()
+            last_ep = st.episode
+        n = st.pos.shape[0]
+        p = np.full(n, 0.5)
+        obs = Observation(0.0, np.arange(n), st.pos, st.vel)
         x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
-        pos, vel, coop = mpc.select(x0, st.pos, st.vel, np.zeros(st.pos.shape[0]), h)
-        radius = sc.robot.radius + sc.humans.radius + cfg.d_safety(coop)
-        if nlp is None:
-            nlp = IpoptMpc(h, 20, cfg, sc.robot.accel_max)
-        p = nlp.params(st.robot, st.goal, pos, vel, radius, coop)
-        lo, hi = nlp.bounds(st.robot, sc.robot)
-        init = np.tile([st.robot.v, st.robot.omega], (h, 1))
-        z0 = nlp.pack(init, x0, p)
         t0 = time.perf_counter()
-        sol = nlp.solver(x0=z0, p=p, lbx=lo, ubx=hi, lbg=nlp.lbg, ubg=nlp.ubg)
-        t_ip = (time.perf_counter() - t0) * 1e3
-        if not nlp.solver.stats()["success"]:
-            continue
-        j_ip = float(nlp.f(sol["x"], p))
-        j_qp = float(nlp.f(nlp.pack(r.inputs, x0, p), p))
-        ip_ms.append(t_ip)
-        ratios.append(t_ip / max(r.solve_ms, 1e-6))
-        gaps.append((j_qp - j_ip) / max(abs(j_ip), 1e-9))
-    if not ratios:
-        return {"ipopt_compared": 0}
-    return {
-        "ipopt_compared": len(ratios),
-        "ipopt_median_ms": float(np.median(ip_ms)),
-        "speed_ratio_median": float(np.median(ratios)),
-        "cost_gap_median": float(np.median(gaps)),
-        "cost_gap_p90": float(np.percentile(gaps, 90)),
+        plan_pos = fs.previous_plan(fs.cfg.steps)
+        robot_plan = (
+            st.robot.position[None] if plan_pos is None else np.vstack([x0[None, :2], plan_pos])
+        )
+        prediction = pred.predict(st.robot, obs, p, robot_plan, max(h, fs.cfg.steps))
+        t1 = time.perf_counter()
+        margin = sc.robot.radius + sc.humans.radius + cfg.d_safety(p)
+        plan = fs.plan(x0, st.robot.v, st.goal, prediction, margin, None)
+        t2 = time.perf_counter()
+        mpc.solve(st.robot, st.goal, st.pos, st.vel, p, h, prediction, plan)
+        t3 = time.perf_counter()
+        for k, v in (
+            ("predict", t1 - t0),
+            ("foresight", t2 - t1),
+            ("qp", t3 - t2),
+            ("total", t3 - t0),
+        ):
+            parts[k].append(1e3 * v)
+    return {"horizon": h, "states": len(states)} | {
+        k: {"median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99))}
+        for k, v in parts.items()
     }
+
+
+def _compare_ipopt(h, states, sols, cfg: MpcConfig, sc, n_cmp: int) -> dict[str, Any]:
+    """The QP's solution against IPOPT's on the same nonlinear problem, in both modes: toward
+    the goal from the last solution (the paper's MPC) and tracking a foresight plan (ours)."""
+    from ohsn_common.mpc.foresight import Foresight
+
+    nlp = None
+    out: dict[str, Any] = {}
+    step = max(1, len(states) // n_cmp)
+    for mode in ("goal", "foresight"):
+        ratios, gaps, ip_ms = [], [], []
+        for st, r in list(zip(states, sols))[::step][:n_cmp]:
+            mpc = MpcController(sc.robot, sc.humans.radius, cfg)
+            x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
+            n = st.pos.shape[0]
+            full = Prediction(constant_velocity(st.pos, st.vel, 24, cfg.dt), np.zeros((n, 25)),
+                              cfg.dt)  # fmt: skip
+            plan = None
+            if mode == "foresight":
+                margin = sc.robot.radius + sc.humans.radius + cfg.d_safety(np.zeros(n))
+                plan = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt).plan(
+                    x0, st.robot.v, st.goal, full, margin
+                )
+                r = mpc.solve(st.robot, st.goal, st.pos, st.vel, np.zeros(n), h, full, plan)
+            if not r.ok:
+                continue
+            sel, coop = mpc.select(x0, full.head(h), np.zeros(n), h)
+            pos = sel.pos[:, 0]
+            vel = (sel.pos[:, 1] - sel.pos[:, 0]) / cfg.dt if len(sel) else np.zeros((0, 2))
+            radius = sc.robot.radius + sc.humans.radius + cfg.d_safety(coop)
+            _, target, w_target = mpc.targets(x0, st.robot, st.goal, h, plan)
+            if nlp is None:
+                nlp = IpoptMpc(h, 20, cfg, sc.robot.accel_max)
+            p = nlp.params(st.robot, target, w_target, pos, vel, radius, coop)
+            lo, hi = nlp.bounds(st.robot, sc.robot)
+            init = np.tile([st.robot.v, st.robot.omega], (h, 1))
+            z0 = nlp.pack(init, x0, p)
+            t0 = time.perf_counter()
+            sol = nlp.solver(x0=z0, p=p, lbx=lo, ubx=hi, lbg=nlp.lbg, ubg=nlp.ubg)
+            t_ip = (time.perf_counter() - t0) * 1e3
+            if not nlp.solver.stats()["success"]:
+                continue
+            j_ip = float(nlp.f(sol["x"], p))
+            j_qp = float(nlp.f(nlp.pack(r.inputs, x0, p), p))
+            ip_ms.append(t_ip)
+            ratios.append(t_ip / max(r.solve_ms, 1e-6))
+            gaps.append((j_qp - j_ip) / max(abs(j_ip), 1e-9))
+        key = "" if mode == "goal" else "fs_"
+        if not ratios:
+            out[f"{key}ipopt_compared"] = 0
+            continue
+        out |= {
+            f"{key}ipopt_compared": len(ratios),
+            f"{key}ipopt_median_ms": float(np.median(ip_ms)),
+            f"{key}speed_ratio_median": float(np.median(ratios)),
+            f"{key}cost_gap_median": float(np.median(gaps)),
+            f"{key}cost_gap_p90": float(np.percentile(gaps, 90)),
+        }
+    return out
 
 
 def _plot(times: dict[int, np.ndarray], path: Path) -> None:
@@ -287,8 +361,9 @@ def _plot(times: dict[int, np.ndarray], path: Path) -> None:
 
 
 def format_rows(res: dict[str, Any]) -> str:
-    head = "| h | median ms | p99 ms | max ms | peds in QP | failures | IPOPT ms | IPOPT/ours | cost gap (median, p90) |\n"
-    head += "|---|---|---|---|---|---|---|---|---|\n"
+    head = ("| h | median ms | p99 ms | max ms | peds in QP | failures | IPOPT ms | IPOPT/ours "
+            "| cost gap (median, p90) | with foresight plan: cost gap (median, p90) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")  # fmt: skip
     lines = []
     for r in res["rows"]:
         ip = (
@@ -297,8 +372,21 @@ def format_rows(res: dict[str, Any]) -> str:
             if r.get("ipopt_compared")
             else "— | — | —"
         )
+        ip += (
+            f" | {100 * r['fs_cost_gap_median']:+.2f} %, {100 * r['fs_cost_gap_p90']:+.2f} %"
+            if r.get("fs_ipopt_compared")
+            else " | —"
+        )
         lines.append(
             f"| {r['horizon']} | {r['median_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} "
             f"| {r['mean_peds_in_qp']:.1f} | {r['solver_failures']} | {ip} |"
         )
-    return head + "\n".join(lines) + "\n"
+    out = head + "\n".join(lines) + "\n"
+    if res.get("full_step"):
+        out += ("\nWhole step (social prediction over 6 s + foresight + QP), 20 humans:\n\n"
+                "| h | total median / p99 ms | predict | foresight | QP |\n|---|---|---|---|---|\n")  # fmt: skip
+        for r in res["full_step"]:
+            out += (f"| {r['horizon']} | {r['total']['median_ms']:.2f} / {r['total']['p99_ms']:.2f} | "
+                    + " | ".join(f"{r[k]['median_ms']:.2f} / {r[k]['p99_ms']:.2f}"
+                                 for k in ("predict", "foresight", "qp")) + " |\n")  # fmt: skip
+    return out

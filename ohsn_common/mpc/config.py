@@ -18,6 +18,9 @@ class MpcConfig:
     # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.
     q_goal: float = 1.0  # stage goal tracking, per step
     q_terminal: float = 6.0  # terminal stand-in for the remaining distance
+    # Tracking a foresight plan instead (absolute weights: the plan is already goal-directed).
+    q_track: float = 0.6  # per step, |p_k - plan_k|²
+    q_track_terminal: float = 3.0
     r_v: float = 0.02  # effort on v
     r_omega: float = 0.05  # effort on omega
     r_dv: float = 0.2  # smoothness: change of v between steps
@@ -31,6 +34,7 @@ class MpcConfig:
     d0: float = 0.05  # m, margin everyone gets
     d_coop: float = 0.0  # m, extra margin for a cooperative person
     d_noncoop: float = 0.25  # m, extra margin for a non-cooperative person
+    kappa_sigma: float = 0.0  # m of margin per m of the prediction's error std (it grows with t)
     slack_penalty: float = 200.0  # exact L1 penalty per metre of CBF violation
     slack_decay: float = 0.8  # the price of step k's slack is multiplied by slack_decay**k
     slack_quad: float = 1.0  # small quadratic on the slack keeps the QP strictly convex

@@ -15,7 +15,10 @@ import numpy as np
 
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.dynamics import rollout
+from ohsn_common.mpc.foresight import ForesightPlan
 from ohsn_common.mpc.qp import PiqpQp, weights_vector
+from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Command, RobotState
 
@@ -40,19 +43,6 @@ class MpcResult:
     iterations: int  # SQP iterations that solved
     n_peds: int  # pedestrians with CBF rows
     max_slack: float  # largest CBF relaxation used (m); 0 when every CBF holds
-
-
-def rollout(x0: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-    """Nonlinear midpoint unicycle roll-out (the world's integrator), headings unwrapped."""
-    x = np.empty((u.shape[0] + 1, 3))
-    x[0] = x0
-    for k in range(u.shape[0]):
-        v, w = u[k]
-        tm = x[k, 2] + 0.5 * w * dt
-        x[k + 1, 0] = x[k, 0] + v * dt * math.cos(tm)
-        x[k + 1, 1] = x[k, 1] + v * dt * math.sin(tm)
-        x[k + 1, 2] = x[k, 2] + w * dt
-    return x
 
 
 def _finite(name: str, a: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -117,8 +107,8 @@ class MpcController:
         return np.vstack([shifted, pad])
 
     def select(
-        self, x0: np.ndarray, ped_pos: np.ndarray, ped_vel: np.ndarray, p_coop: np.ndarray, h: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self, x0: np.ndarray, pred: Prediction, p_coop: np.ndarray, h: int
+    ) -> tuple[Prediction, np.ndarray]:
         """Pedestrians that get CBF rows and social cost, nearest first, at most 64.
 
         Someone whose predicted path stays farther from x0 than the robot can
@@ -126,20 +116,45 @@ class MpcController:
         bind within the horizon: leaving them out changes no solution and
         keeps the QP small (its size, not its data, sets PIQP's time).
         """
-        if ped_pos.shape[0] == 0:
-            return ped_pos, ped_vel, p_coop
+        if len(pred) == 0:
+            return pred, p_coop
         cfg = self.cfg
         t = cfg.dt * np.arange(h + 1)
-        pred = ped_pos[:, None, :] + t[None, :, None] * ped_vel[:, None, :]
-        dist = np.hypot(pred[..., 0] - x0[0], pred[..., 1] - x0[1])  # (n, h+1)
+        traj = pred.pos[:, : h + 1]
+        dist = np.hypot(traj[..., 0] - x0[0], traj[..., 1] - x0[1])  # (n, h+1)
         reach = self._v_reach * t
+        margin = cfg.kappa_sigma * pred.sigma[:, : h + 1]
         outer = self.robot_cfg.radius + self.human_radius + cfg.d_safety(0.0) + cfg.reach_buffer
-        gap = (dist - reach[None, :]).min(axis=1)
+        gap = (dist - reach[None, :] - margin).min(axis=1)
         d0 = dist[:, 0]
         keep = (gap < outer) & (d0 < cfg.cbf_range)
         order = np.argsort(d0, kind="stable")
         order = order[keep[order]][: SLOT_BUCKETS[-1]]
-        return ped_pos[order], ped_vel[order], p_coop[order]
+        return pred.select(order).head(h), p_coop[order]
+
+    def targets(
+        self,
+        x0: np.ndarray,
+        robot: RobotState,
+        goal: np.ndarray,
+        h: int,
+        reference: ForesightPlan | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(first linearisation inputs (h, 2), targets (h, 2), their weights (h,)).
+
+        Tracking a foresight plan: its inputs and positions, absolute weights. Otherwise the
+        goal, with the position weights divided by the distance to it (at least 1 m) so that
+        the pull is about the same from far and near, and the last solution shifted.
+        """
+        cfg = self.cfg
+        if reference is not None:
+            w_target = np.full(h, cfg.q_track)
+            w_target[-1] += cfg.q_track_terminal
+            return reference.inputs_for(h), reference.states_for(h)[1:, :2], w_target
+        scale = 1.0 / max(float(np.hypot(*(x0[:2] - goal))), 1.0)
+        w_target = np.full(h, cfg.q_goal * scale)
+        w_target[-1] += cfg.q_terminal * scale
+        return self._reference_inputs(h, robot), np.tile(goal, (h, 1)), w_target
 
     def solve(
         self,
@@ -149,7 +164,12 @@ class MpcController:
         ped_vel: np.ndarray,
         p_coop: np.ndarray,
         horizon: int,
+        prediction: Prediction | None = None,
+        reference: ForesightPlan | None = None,
     ) -> MpcResult:
+        """One MPC step. People move as `prediction` says (default: constant velocity from
+        ped_pos, ped_vel); a foresight `reference` (a plan over several seconds) is tracked
+        and linearised around instead of the goal and the previous solution."""
         t_start = time.perf_counter()
         cfg = self.cfg
         x0 = _finite("robot state", [robot.x, robot.y, robot.theta], (3,))
@@ -166,21 +186,34 @@ class MpcController:
                 f"horizon: expected an integer in 1..{cfg.h_max}, got {horizon!r}"
             )
         h = int(horizon)
+        if prediction is None:
+            prediction = Prediction(
+                constant_velocity(ped_pos, ped_vel, h, cfg.dt), np.zeros((n_all, h + 1)), cfg.dt
+            )
+        elif len(prediction) != n_all or not np.all(np.isfinite(prediction.pos)):
+            raise InvalidInputError("prediction: one finite trajectory per tracked person needed")
 
-        pos, vel, coop = self.select(x0, ped_pos, ped_vel, p_coop, h)
-        n = pos.shape[0]
+        pred, coop = self.select(x0, prediction, p_coop, h)
+        n = len(pred)
         n_slots = next(b for b in SLOT_BUCKETS if b >= n)
-        radius = self.robot_cfg.radius + self.human_radius + cfg.d_safety(coop)
+        radius = (
+            self.robot_cfg.radius
+            + self.human_radius
+            + cfg.d_safety(coop)[:, None]
+            + cfg.kappa_sigma * pred.sigma
+        )
         qp = self._qp(h, n_slots)
 
-        ref_u = self._reference_inputs(h, robot)
+        ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
         ref_x = rollout(x0, ref_u, cfg.dt)
         best_u: np.ndarray | None = None
         max_slack = 0.0
         status = "not_run"
         iters = 0
+        traj = np.ascontiguousarray(pred.pos)
         for _ in range(cfg.sqp_iters):
-            qp.fill(x0, ref_x, ref_u, u_prev, goal, pos, vel, radius, coop, self._lim, self._w)
+            qp.fill(x0, ref_x, ref_u, u_prev, target, w_target, traj, radius, coop, self._lim,
+                    self._w)  # fmt: skip
             ok, z, st = qp.solve()
             status = st.name if hasattr(st, "name") else str(st)
             if not ok:

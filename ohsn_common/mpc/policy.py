@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import math
+import time
 from typing import Any, Protocol
 
 import numpy as np
 
 from ohsn_common.baselines.base import RobotPolicy, Truth
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.controller import InvalidInputError, MpcController, MpcResult
+from ohsn_common.mpc.controller import InvalidInputError
+from ohsn_common.mpc.foresight import Foresight
+from ohsn_common.mpc.planner import Planner, Step
+from ohsn_common.predict.base import Predictor
 from ohsn_common.sim.config import Scenario
 from ohsn_common.state import Command, Observation, RobotState
 
@@ -78,50 +82,75 @@ class FixedHorizon:
 
 
 class MpcPolicy(RobotPolicy):
+    """Stage III as a robot policy: cooperation -> horizon -> prediction -> foresight -> MPC.
+
+    Without a predictor the MPC extrapolates at constant velocity inside the QP
+    (the paper's MPC); without foresight it warm-starts from its last solution.
+    """
+
     def __init__(
         self,
         scenario: Scenario,
         horizon: HorizonSource,
         coop: CoopSource,
         cfg: MpcConfig | None = None,
+        predictor: Predictor | None = None,
+        foresight: Foresight | None = None,
     ) -> None:
         self.sc = scenario
         self.cfg = cfg or MpcConfig(dt=scenario.dt)
-        self.mpc = MpcController(scenario.robot, scenario.humans.radius, self.cfg)
+        self.planner = Planner(
+            scenario.robot, scenario.humans.radius, self.cfg, predictor, foresight
+        )
         self.horizon_source = horizon
         self.coop = coop
-        self.uses_truth = coop.uses_truth
-        self._last: MpcResult | None = None
+        self.uses_truth = coop.uses_truth or self.planner.uses_truth
+        self._last: Step | None = None
         self._last_fallback = ""
+        self._t_ms = 0.0
+
+    @property
+    def mpc(self):
+        return self.planner.mpc
 
     def reset(self, truth: Truth | None = None) -> None:
-        self.mpc.reset()
         self.coop.reset(truth)
         self.horizon_source.reset()
+        self.planner.reset(truth)
         self._last = None
 
     def act(self, robot: RobotState, goal: np.ndarray, obs: Observation) -> Command:
+        t0 = time.perf_counter()
         try:
             p = self.coop.probs(robot, obs)
             h = self.horizon_source.horizon(robot, goal, obs, p)
-            self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p, h)
-            self._last_fallback = self._last.fallback
-            return self._last.command
+            t0 = time.perf_counter()
+            self._last = self.planner.step(robot, goal, obs, p, h)
+            self._last_fallback = self._last.result.fallback
+            return self._last.result.command
         except InvalidInputError:
             # Garbage in (NaN from a tracker, say): stop as fast as the robot may.
             self._last = None
+            self.planner.forget()
             self._last_fallback = "invalid_input"
             dv = self.sc.robot.accel_max * self.sc.dt
             v = robot.v if math.isfinite(robot.v) else 0.0
             return Command(math.copysign(max(abs(v) - dv, 0.0), v), 0.0)
+        finally:
+            self._t_ms = (time.perf_counter() - t0) * 1e3
 
     def step_stats(self) -> dict[str, Any]:
         if self._last is None:
             return {"fallback": self._last_fallback}
-        r = self._last
-        return {
+        r = self._last.result
+        stats = {
             "horizon": r.horizon,
-            "solve_ms": r.solve_ms,
+            # Stage III's whole step (prediction, foresight, QP), what the onboard MPC costs;
+            # r.solve_ms is the QP part alone.
+            "solve_ms": self._t_ms,
             "fallback": r.fallback,
             "plan": r.plan,
         }
+        if self._last.plan is not None:
+            stats["foresight_kind"] = self._last.plan.kind
+        return stats

@@ -61,10 +61,10 @@ def fill_qp(
     ref_x: np.ndarray,  # (h+1, 3) reference states (ref_x[0] == x0)
     ref_u: np.ndarray,  # (h, 2) reference inputs
     u_prev: np.ndarray,  # (2,) input applied last step
-    goal: np.ndarray,  # (2,)
-    ped_pos: np.ndarray,  # (n, 2) n <= n_slots, nearest first
-    ped_vel: np.ndarray,  # (n, 2)
-    ped_radius: np.ndarray,  # (n,) r_r + r_i + d_safety(c_i)
+    target: np.ndarray,  # (h, 2) where x_{k+1} should be (the goal, or a foresight plan)
+    w_target: np.ndarray,  # (h,) weight of |p_{k+1} - target_k|² (terminal weight included)
+    ped_traj: np.ndarray,  # (n, h+1, 2) predicted positions, n <= n_slots, nearest first
+    ped_radius: np.ndarray,  # (n, h+1) r_r + r_i + d_safety(c_i) (+ prediction margin) per step
     ped_coop: np.ndarray,  # (n,) P(cooperative)
     lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
     w: np.ndarray,  # cost and CBF weights, see weights_vector()
@@ -86,19 +86,16 @@ def fill_qp(
 ) -> np.ndarray:
     """Write the QP of one SQP iteration; returns the counts (nnz P, nnz A, nnz G, rows G)."""
     dt = w[0]
-    q_goal, q_term, r_v, r_w, r_dv, r_dw = w[1], w[2], w[3], w[4], w[5], w[6]
+    r_v, r_w, r_dv, r_dw = w[3], w[4], w[5], w[6]
     eta, sig_c, sig_n = w[7], w[8], w[9]
     gamma, slack_lin, slack_quad, theta_prox, trust = w[10], w[11], w[12], w[13], w[14]
     slack_decay = w[15]
-    n = ped_pos.shape[0]
+    n = ped_traj.shape[0]
     nv = 6 * h
     for i in range(nv):
         c[i] = 0.0
         x_l[i] = -INF
         x_u[i] = INF
-
-    dist0 = math.sqrt((x0[0] - goal[0]) ** 2 + (x0[1] - goal[1]) ** 2)
-    scale = 1.0 / max(dist0, 1.0)
 
     # ---- cost P (upper triangle) and c ----
     kp = 0
@@ -116,24 +113,21 @@ def fill_qp(
         if k == 0:
             c[iv] += -2.0 * r_dv * u_prev[0]
             c[iw] += -2.0 * r_dw * u_prev[1]
-        # Position block of x_{k+1}: goal tracking + convexified social cost.
+        # Position block of x_{k+1}: target tracking + convexified social cost.
         ipx = iv + 2
         ipy = iv + 3
         ith = iv + 4
-        wk = q_goal * scale
-        if k == h - 1:
-            wk += q_term * scale
+        wk = w_target[k]
         hxx = 2.0 * wk
         hxy = 0.0
         hyy = 2.0 * wk
-        cx = -2.0 * wk * goal[0]
-        cy = -2.0 * wk * goal[1]
+        cx = -2.0 * wk * target[k, 0]
+        cy = -2.0 * wk * target[k, 1]
         px = ref_x[k + 1, 0]
         py = ref_x[k + 1, 1]
-        tk = (k + 1) * dt
         for i in range(n):
-            qx = ped_pos[i, 0] + tk * ped_vel[i, 0]
-            qy = ped_pos[i, 1] + tk * ped_vel[i, 1]
+            qx = ped_traj[i, k + 1, 0]
+            qy = ped_traj[i, k + 1, 1]
             rx = px - qx
             ry = py - qy
             d2 = rx * rx + ry * ry
@@ -237,10 +231,9 @@ def fill_qp(
             # every solve about rows unbounded both ways.
             rhs = -1.0
             if active:
-                rad = ped_radius[i]
-                t1 = (k + 1) * dt
-                q1x = ped_pos[i, 0] + t1 * ped_vel[i, 0]
-                q1y = ped_pos[i, 1] + t1 * ped_vel[i, 1]
+                rad = ped_radius[i, k + 1]
+                q1x = ped_traj[i, k + 1, 0]
+                q1y = ped_traj[i, k + 1, 1]
                 dx = ref_x[k + 1, 0] - q1x
                 dy = ref_x[k + 1, 1] - q1y
                 dn = math.sqrt(dx * dx + dy * dy)
@@ -253,13 +246,15 @@ def fill_qp(
                 rhs = rad + ex * q1x + ey * q1y
                 if k == 0:
                     h0 = (
-                        math.sqrt((x0[0] - ped_pos[i, 0]) ** 2 + (x0[1] - ped_pos[i, 1]) ** 2) - rad
+                        math.sqrt(
+                            (x0[0] - ped_traj[i, 0, 0]) ** 2 + (x0[1] - ped_traj[i, 0, 1]) ** 2
+                        )
+                        - ped_radius[i, 0]
                     )
                     rhs += one_m_g * h0
                 else:
-                    t0 = k * dt
-                    q0x = ped_pos[i, 0] + t0 * ped_vel[i, 0]
-                    q0y = ped_pos[i, 1] + t0 * ped_vel[i, 1]
+                    q0x = ped_traj[i, k, 0]
+                    q0y = ped_traj[i, k, 1]
                     gx = ref_x[k, 0] - q0x
                     gy = ref_x[k, 1] - q0y
                     gn = math.sqrt(gx * gx + gy * gy)
@@ -269,7 +264,7 @@ def fill_qp(
                     nqy = gy / gn
                     fx = -one_m_g * nqx
                     fy = -one_m_g * nqy
-                    rhs -= one_m_g * (rad + nqx * q0x + nqy * q0y)
+                    rhs -= one_m_g * (ped_radius[i, k] + nqx * q0x + nqy * q0y)
             if k > 0:
                 kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k - 3, fx)
                 kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k - 2, fy)
@@ -298,11 +293,12 @@ def fill_qp(
 
 
 def weights_vector(cfg: MpcConfig) -> np.ndarray:
+    """The kernel's scalar weights; slots 1 and 2 are unused (target weights come per step)."""
     return np.array(
         [
             cfg.dt,
-            cfg.q_goal,
-            cfg.q_terminal,
+            0.0,
+            0.0,
             cfg.r_v,
             cfg.r_omega,
             cfg.r_dv,

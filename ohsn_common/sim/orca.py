@@ -5,8 +5,11 @@ static obstacles: neighbour search, one half-plane per neighbour,
 linearProgram1/2/3. No RVO2 binding installs from the registries, and a pure
 numpy version is ~50x slower than the 0.3 ms budget of a simulator step.
 
-Who sees whom is a boolean matrix `sees[i, j]` ("agent i treats agent j as
-a neighbour"): that is how a non-cooperative human ignores the robot.
+Who sees whom is a matrix `sees[i, j]` ("agent i treats agent j as a
+neighbour"): that is how a non-cooperative human ignores the robot. It may
+also be a float weight w in [0, 1], agent i's share of the avoidance being
+w/2 (RVO2's reciprocal half at w = 1, bit for bit): the `social` predictor
+lets a person make room for the robot in proportion to P(cooperative).
 """
 
 from __future__ import annotations
@@ -258,8 +261,9 @@ def agent_velocity(
             dirs[m, 1] = -ux_
             s = comb_r * inv_dt - w_len
             ux, uy = s * ux_, s * uy_
-        pts[m, 0] = vix + 0.5 * ux
-        pts[m, 1] = viy + 0.5 * uy
+        share = 0.5 * sees_row[j]  # RVO2's reciprocal half; a weight below 1 takes less
+        pts[m, 0] = vix + share * ux
+        pts[m, 1] = viy + share * uy
 
     fail = _lp2(pts, dirs, count, max_speed, pref_x, pref_y, False, out)
     if fail < count:

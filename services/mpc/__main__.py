@@ -7,8 +7,10 @@ import time
 
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
+from ohsn_common.bench.methods import DEFAULT_PREDICTOR, PREDICTORS
+from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.controller import MpcController
+from ohsn_common.mpc.planner import Planner
 from ohsn_common.sim.config import RobotConfig
 from services.common import Runtime, add_common_args, run_main
 from services.mpc.core import FallbackConfig, MpcNode, Stamped
@@ -20,11 +22,7 @@ def main(args: argparse.Namespace) -> int:
     rt = Runtime(NAME, args)
     rid = args.robot_id
     mpc_cfg = MpcConfig()
-    node = MpcNode(
-        MpcController(RobotConfig(), args.human_radius, mpc_cfg),
-        mpc_cfg.h_default,
-        FallbackConfig(),
-    )
+    node = MpcNode(make_planner(args, mpc_cfg), mpc_cfg.h_default, FallbackConfig())
     keys = {tp.key(rid, t): t for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON)}
     beats = {tp.health_key(rid, peer): peer for peer in node.alive}
     rt.bus.subscribe([*keys, *beats], rt.inbox)
@@ -94,7 +92,7 @@ def main(args: argparse.Namespace) -> int:
             if (
                 tr.msg["t"] < last_t
             ):  # time ran backwards: a new episode, no plan to warm-start from
-                node.mpc.reset()
+                node.planner.forget()
             last_t = tr.msg["t"]
             goal = latest.get(tp.GOAL.topic)
             d = node.decide(
@@ -131,10 +129,31 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def make_planner(args: argparse.Namespace, cfg: MpcConfig) -> Planner:
+    """The Stage III of the in-process methods: the same predictor and foresight by default."""
+    from ohsn_common.bench.methods import make_predictor
+    from ohsn_common.mpc.foresight import Foresight
+    from ohsn_common.sim.config import Scenario
+
+    sc = Scenario()  # the protocol's robot, crowd model and time step
+    robot = RobotConfig()
+    if args.predictor == "future":
+        raise OhsnError("--predictor future needs the simulator's truth; use it in `ohsn bench`")
+    pred = make_predictor(args.predictor, sc)
+    fs = Foresight(robot, args.human_radius, dt=cfg.dt) if pred is not None else None
+    return Planner(robot, args.human_radius, cfg, pred, fs)
+
+
 def parser() -> argparse.ArgumentParser:
     p = add_common_args(argparse.ArgumentParser(prog="python -m services.mpc", description=__doc__))
     p.add_argument("--lockstep", action="store_true", help="pair inputs by Tracks seq (simulation)")
     p.add_argument("--human-radius", type=float, default=0.3)
+    p.add_argument(
+        "--predictor",
+        default=DEFAULT_PREDICTOR,
+        choices=[x for x in PREDICTORS if x != "future"],
+        help="how people are predicted (cv: the paper's MPC, no foresight)",
+    )
     return p
 
 

@@ -16,7 +16,8 @@ import numpy as np
 
 from ohsn_common import wire
 from ohsn_common.messages import Message
-from ohsn_common.mpc.controller import InvalidInputError, MpcController
+from ohsn_common.mpc.controller import InvalidInputError
+from ohsn_common.mpc.planner import Planner
 
 
 @dataclass(frozen=True)
@@ -48,10 +49,9 @@ class Decision:
 
 
 class MpcNode:
-    def __init__(
-        self, controller: MpcController, h_default: int, cfg: FallbackConfig | None = None
-    ) -> None:
-        self.mpc = controller
+    def __init__(self, planner: Planner, h_default: int, cfg: FallbackConfig | None = None) -> None:
+        self.planner = planner
+        self.mpc = planner.mpc
         self.h_default = h_default
         self.cfg = cfg or FallbackConfig()
         self.alive = {
@@ -108,7 +108,7 @@ class MpcNode:
         h = min(max(h, 1), self.mpc.cfg.h_max)
         mode = self._mode(coop_ok, horizon_ok)
         try:
-            r = self.mpc.solve(wire.robot_of(odom), wire.goal_of(goal), obs.pos, obs.vel, p, h)
+            r = self.planner.step(wire.robot_of(odom), wire.goal_of(goal), obs, p, h).result
         except InvalidInputError:
             return self.stop(t, seq, "invalid_input")
         if not r.ok:
@@ -119,7 +119,7 @@ class MpcNode:
         return Decision(cmd, plan)
 
     def stop(self, t: float, seq: int, why: str = "stale_inputs") -> Decision:
-        self.mpc.reset()
+        self.planner.forget()
         fallback = "invalid_input" if why == "invalid_input" else "stale_inputs"
         cmd = {"t": t, "tracks_seq": seq, "v": 0.0, "omega": 0.0, "mode": "stopped"}
         plan = {"t": t, "tracks_seq": seq, "plan": np.zeros((1, 3)), "h": 0, "solve_ms": 0.0, "ok": False,

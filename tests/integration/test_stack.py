@@ -60,14 +60,18 @@ def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
     got = np.array([[o["x"], o["y"]] for o in odom])
     assert got.shape[0] == len(poses) - 2  # the final pose of each episode is not published
     expected = np.array([p for ep_poses in _split(poses, distributed) for p in ep_poses[:-1]])
+    assert expected.shape == got.shape
     np.testing.assert_allclose(got, expected, atol=1e-6, rtol=0)
 
 
 def _split(poses, episodes):
+    """Per episode its poses: every step until both collision rules are done (the CrowdNav rule
+    may run on after a swept contact)."""
     out, k = [], 0
     for e in episodes:
-        out.append(poses[k : k + e["steps"] + 1])
-        k += e["steps"] + 1
+        steps = round(e["crowdnav_time_s"] / 0.25)
+        out.append(poses[k : k + steps + 1])
+        k += steps + 1
     return out
 
 

@@ -1,0 +1,254 @@
+"""Long-range foresight: candidate plans of different topology, scored against the predicted crowd.
+
+A single SQP warm-started from its last plan stays on one side of each
+person and cannot decide to wait; with a 2 s horizon it also sees a crowd
+converging too late. Foresight looks `steps` ahead (6 s by default) and
+searches: it rolls out a fixed family of candidate manoeuvres with the
+robot's own limits (head off the goal line left or right at several
+angles and speeds for a while, then for the goal; stop and wait, then go;
+back off, then go; and the previous plan, kept for continuity), scores each
+against the predicted positions of the people (penetration of their margins,
+earlier conflicts dearer, the prediction's error growth widening the
+margins), adds the distance still to go (averaged over the look-ahead, so sooner is
+better), and hands the best to the MPC as
+its reference: the SQP linearises around it and tracks it, and the
+short-horizon DTCBF keeps the final say on safety.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ohsn_common.mpc.dynamics import rollout
+from ohsn_common.predict.base import Prediction
+from ohsn_common.sim.config import RobotConfig
+
+# Candidate kinds
+DETOUR, WAIT, BACKOFF, PREVIOUS = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class ForesightConfig:
+    steps: int = 24  # look-ahead in control steps (6 s at 0.25 s)
+    headings_deg: tuple[float, ...] = (0.0, 15.0, -15.0, 30.0, -30.0, 50.0, -50.0, 75.0, -75.0,
+                                       100.0, -100.0)  # fmt: skip
+    speeds: tuple[float, ...] = (1.0, 0.6, 0.3)  # fractions of v_max
+    hold_s: tuple[float, ...] = (1.0, 2.5)  # how long a detour heading is held
+    waits_s: tuple[float, ...] = (1.0, 2.0, 3.0)
+    backoffs_s: tuple[float, ...] = (0.75, 1.5)
+    clearance: float = 0.1  # m beyond r_r + r_i + d_safety(c_i)
+    kappa_sigma: float = 1.0  # m of extra margin per m of prediction error std
+    w_conflict: float = 40.0  # per m of margin penetration (summed over steps and people)
+    decay: float = 0.9  # the weight of step k's conflicts is decay**k
+    w_goal: float = 1.0  # per m still to go, averaged over the look-ahead
+    w_switch: float = 0.5  # per m of mean distance from the previous plan over its first 2 s
+
+
+@dataclass(frozen=True)
+class ForesightPlan:
+    """The chosen candidate: inputs (T, 2) and states (T+1, 3) with states[0] = now."""
+
+    inputs: np.ndarray
+    states: np.ndarray
+    kind: int
+    cost: float
+    conflict_step: int  # first step with a margin violation (T + 1: none)
+
+    def inputs_for(self, h: int) -> np.ndarray:
+        if h <= self.inputs.shape[0]:
+            return self.inputs[:h].copy()
+        pad = np.tile(self.inputs[-1], (h - self.inputs.shape[0], 1))
+        return np.vstack([self.inputs, pad])
+
+    def states_for(self, h: int) -> np.ndarray:
+        if h + 1 <= self.states.shape[0]:
+            return self.states[: h + 1]
+        pad = np.repeat(self.states[-1:], h + 1 - self.states.shape[0], axis=0)
+        return np.vstack([self.states, pad])
+
+
+@njit(cache=True)
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def rollout_candidates(
+    x0: np.ndarray,  # (3,)
+    v0: float,
+    goal: np.ndarray,  # (2,)
+    specs: np.ndarray,  # (K, 4): kind, heading offset (rad), speed (m/s), hold (steps)
+    steps: int,
+    dt: float,
+    lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
+    tol: float,  # goal tolerance: arrive and stop
+) -> tuple[np.ndarray, np.ndarray]:
+    """States (K, steps+1, 3) and inputs (K, steps, 2) of every candidate manoeuvre."""
+    k_n = specs.shape[0]
+    xs = np.empty((k_n, steps + 1, 3))
+    us = np.empty((k_n, steps, 2))
+    v_min, v_max, w_max, acc = lim[0], lim[1], lim[2], lim[3]
+    dv = acc * dt
+    line = math.atan2(goal[1] - x0[1], goal[0] - x0[0])
+    for c in range(k_n):
+        kind = int(specs[c, 0])
+        off, speed, hold = specs[c, 1], specs[c, 2], int(specs[c, 3])
+        x, y, th, v = x0[0], x0[1], x0[2], v0
+        xs[c, 0, 0], xs[c, 0, 1], xs[c, 0, 2] = x, y, th
+        for k in range(steps):
+            gx, gy = goal[0] - x, goal[1] - y
+            dist = math.sqrt(gx * gx + gy * gy)
+            to_goal = math.atan2(gy, gx)
+            if kind == DETOUR and k < hold:
+                target, v_t = line + off, speed
+            elif kind == WAIT and k < hold:
+                target, v_t = to_goal, 0.0
+            elif kind == BACKOFF and k < hold:
+                target, v_t = th, v_min
+            else:
+                target, v_t = to_goal, v_max
+            err = _wrap(target - th)
+            w = min(max(err / dt, -w_max), w_max)
+            if v_t > 0.0:
+                v_t = v_t * max(0.0, math.cos(err))
+                v_t = min(v_t, dist / dt)  # do not overshoot the goal
+            if dist < tol:
+                v_t = 0.0
+            v = min(max(v_t, v - dv), v + dv)
+            v = min(max(v, v_min), v_max)
+            tm = th + 0.5 * w * dt
+            x += v * dt * math.cos(tm)
+            y += v * dt * math.sin(tm)
+            th += w * dt
+            us[c, k, 0], us[c, k, 1] = v, w
+            xs[c, k + 1, 0], xs[c, k + 1, 1], xs[c, k + 1, 2] = x, y, th
+    return xs, us
+
+
+@njit(cache=True)
+def score_candidates(
+    xs: np.ndarray,  # (K, T+1, 3)
+    peds: np.ndarray,  # (n, T+1, 2)
+    need: np.ndarray,  # (n, T+1) required centre distance (radii, margins, uncertainty)
+    goal: np.ndarray,
+    prev: np.ndarray,  # (m, 2) previous plan positions from now (m may be 0)
+    w_conflict: float,
+    decay: float,
+    w_goal: float,
+    w_switch: float,
+    switch_steps: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cost (K,) and first conflict step (K,) of each candidate."""
+    k_n, t1 = xs.shape[0], xs.shape[1]
+    n = peds.shape[0]
+    cost = np.zeros(k_n)
+    first = np.full(k_n, t1, dtype=np.int64)
+    for c in range(k_n):
+        pen = 0.0
+        wk = 1.0
+        for k in range(1, t1):
+            wk *= decay
+            rx, ry = xs[c, k, 0], xs[c, k, 1]
+            for i in range(n):
+                dx = rx - peds[i, k, 0]
+                dy = ry - peds[i, k, 1]
+                gap = need[i, k] - math.sqrt(dx * dx + dy * dy)
+                if gap > 0.0:
+                    pen += wk * gap
+                    if first[c] == t1:
+                        first[c] = k
+        togo = 0.0  # mean distance still to go over the look-ahead: sooner is better
+        for k in range(1, t1):
+            gx = xs[c, k, 0] - goal[0]
+            gy = xs[c, k, 1] - goal[1]
+            togo += math.sqrt(gx * gx + gy * gy)
+        togo /= t1 - 1
+        dev = 0.0
+        m = min(prev.shape[0], switch_steps + 1, t1)
+        for k in range(1, m):
+            ex = xs[c, k, 0] - prev[k, 0]
+            ey = xs[c, k, 1] - prev[k, 1]
+            dev += math.sqrt(ex * ex + ey * ey)
+        if m > 1:
+            dev /= m - 1
+        cost[c] = w_conflict * pen + w_goal * togo + w_switch * dev
+    return cost, first
+
+
+class Foresight:
+    """Chooses the reference plan each step; keeps the last choice for continuity."""
+
+    def __init__(self, robot: RobotConfig, human_radius: float, cfg: ForesightConfig | None = None,
+                 dt: float = 0.25) -> None:  # fmt: skip
+        self.cfg = cfg or ForesightConfig()
+        self.robot = robot
+        self.human_radius = human_radius
+        self.dt = dt
+        self._lim = np.array([robot.v_min, robot.v_max, robot.omega_max, robot.accel_max])
+        self._specs = self._candidate_specs()
+        self.reset()
+
+    def reset(self) -> None:
+        self.last: ForesightPlan | None = None
+
+    def _candidate_specs(self) -> np.ndarray:
+        c, rc = self.cfg, self.robot
+        hold = [max(1, round(s / self.dt)) for s in c.hold_s]
+        specs = [
+            (DETOUR, math.radians(a), f * rc.v_max, hk)
+            for a in c.headings_deg
+            for f in c.speeds
+            for hk in hold
+        ]
+        specs += [(WAIT, 0.0, 0.0, max(1, round(s / self.dt))) for s in c.waits_s]
+        specs += [(BACKOFF, 0.0, rc.v_min, max(1, round(s / self.dt))) for s in c.backoffs_s]
+        return np.array(specs, dtype=float)
+
+    def previous_plan(self, steps: int) -> np.ndarray | None:
+        """The last chosen plan's positions from the next step on (what the robot intends)."""
+        if self.last is None:
+            return None
+        pos = self.last.states[1:, :2]
+        if pos.shape[0] < steps + 1:
+            pos = np.vstack([pos, np.repeat(pos[-1:], steps + 1 - pos.shape[0], axis=0)])
+        return pos[: steps + 1]
+
+    def plan(
+        self,
+        x0: np.ndarray,
+        v0: float,
+        goal: np.ndarray,
+        pred: Prediction,
+        margin: np.ndarray,  # (n,) r_r + r_i + d_safety(c_i)
+        shifted_inputs: np.ndarray | None = None,  # the MPC's last solution, shifted (keep going)
+    ) -> ForesightPlan:
+        c = self.cfg
+        steps = c.steps
+        xs, us = rollout_candidates(
+            x0, v0, goal, self._specs, steps, self.dt, self._lim, self.robot.goal_tolerance
+        )
+        kinds = self._specs[:, 0].astype(np.int64)
+        if shifted_inputs is not None and shifted_inputs.shape[0] >= 1:
+            u = np.vstack(
+                [shifted_inputs, np.tile(shifted_inputs[-1], (steps - len(shifted_inputs), 1))]
+            )[:steps]
+            xs = np.concatenate([xs, rollout(x0, u, self.dt)[None]])
+            us = np.concatenate([us, u[None]])
+            kinds = np.append(kinds, PREVIOUS)
+        p = pred.head(steps)
+        need = margin[:, None] + c.clearance + c.kappa_sigma * p.sigma
+        prev = self.previous_plan(steps)
+        prev_arr = np.zeros((0, 2)) if prev is None else np.vstack([x0[None, :2], prev])
+        cost, first = score_candidates(
+            xs, np.ascontiguousarray(p.pos), need, goal, prev_arr,
+            c.w_conflict, c.decay, c.w_goal, c.w_switch, round(2.0 / self.dt),
+        )  # fmt: skip
+        best = int(np.argmin(cost))
+        chosen = ForesightPlan(us[best], xs[best], int(kinds[best]), float(cost[best]),
+                               int(first[best]))  # fmt: skip
+        self.last = chosen
+        return chosen

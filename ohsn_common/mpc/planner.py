@@ -1,0 +1,94 @@
+"""Stage III in one step: prediction -> foresight -> MPC, the same in-process and in the service.
+
+The in-process policy (`MpcPolicy`) and the onboard MPC service both hold a
+`Planner`; given the robot, its goal, the tracked people, P(cooperative)
+and a horizon, it predicts the people over the foresight look-ahead, picks
+the foresight plan and solves the MPC around it. Without a predictor it is
+the paper's MPC (constant velocity inside the QP, warm start from the last
+solution).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.controller import MpcController, MpcResult
+from ohsn_common.mpc.foresight import Foresight, ForesightPlan
+from ohsn_common.predict.base import Predictor
+from ohsn_common.sim.config import RobotConfig
+from ohsn_common.state import Observation, RobotState
+
+
+@dataclass(frozen=True)
+class Step:
+    result: MpcResult
+    plan: ForesightPlan | None
+
+
+class Planner:
+    def __init__(
+        self,
+        robot: RobotConfig,
+        human_radius: float,
+        cfg: MpcConfig,
+        predictor: Predictor | None = None,
+        foresight: Foresight | None = None,
+    ) -> None:
+        if foresight is not None and predictor is None:
+            raise ValueError("foresight needs a predictor")
+        self.robot_cfg = robot
+        self.human_radius = human_radius
+        self.cfg = cfg
+        self.mpc = MpcController(robot, human_radius, cfg)
+        self.predictor = predictor
+        self.foresight = foresight
+        self._last: MpcResult | None = None
+
+    @property
+    def uses_truth(self) -> bool:
+        return bool(self.predictor and self.predictor.uses_truth)
+
+    def reset(self, truth=None) -> None:
+        self.mpc.reset()
+        if self.predictor is not None:
+            self.predictor.reset(truth)
+        if self.foresight is not None:
+            self.foresight.reset()
+        self._last = None
+
+    def robot_plan(self, robot: RobotState) -> np.ndarray:
+        """Where the robot intends to go (for people who make room for it): its last plan."""
+        if self.foresight is not None and self.foresight.last is not None:
+            ahead = self.foresight.previous_plan(self.foresight.cfg.steps)
+            assert ahead is not None
+            return np.vstack([robot.position[None], ahead])
+        if self._last is not None and self._last.plan.shape[0] > 2:
+            return np.vstack([robot.position[None], self._last.plan[2:, :2]])
+        return robot.position[None] + np.outer(self.cfg.dt * np.arange(2), robot.velocity)
+
+    def step(
+        self, robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray, h: int
+    ) -> Step:
+        """One control step; raises InvalidInputError (from the MPC) on non-finite input."""
+        pred = plan = None
+        if self.predictor is not None:
+            steps = max(h, self.foresight.cfg.steps if self.foresight else h)
+            pred = self.predictor.predict(robot, obs, p_coop, self.robot_plan(robot), steps)
+        if self.foresight is not None:
+            assert pred is not None
+            margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)
+            shifted = self._last.inputs[1:] if self._last is not None and self._last.ok else None
+            x0 = np.array([robot.x, robot.y, robot.theta])
+            plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted)
+        self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan)
+        return Step(self._last, plan)
+
+    def forget(self) -> None:
+        """After a stop or bad input: no plan to continue from."""
+        self.mpc.reset()
+        if self.foresight is not None:
+            self.foresight.reset()
+        self._last = None

@@ -1,0 +1,77 @@
+"""The predictor interface: observations in, each visible person's future positions out.
+
+A `Prediction` holds positions over `steps` future control steps, (n, steps+1, 2)
+with row 0 the observed position now, and a standard deviation of the
+position error per person and step that grows with time (the MPC widens its
+margins by it). Predictors read observations only (positions and velocities
+of tracked people, their recent history, P(cooperative) from Stage I, the
+robot's own plan): never the simulator's hidden state. The one exception is
+the oracle `future`, which says so (`uses_truth`) and is a yardstick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ohsn_common.state import Observation, RobotState
+
+
+@dataclass(frozen=True)
+class Prediction:
+    pos: np.ndarray  # (n, steps + 1, 2) m, world frame; pos[:, 0] is now
+    sigma: np.ndarray  # (n, steps + 1) m, std of the position error; sigma[:, 0] ~ sensor noise
+    dt: float  # s between steps
+
+    @property
+    def steps(self) -> int:
+        return int(self.pos.shape[1]) - 1
+
+    def __len__(self) -> int:
+        return int(self.pos.shape[0])
+
+    def head(self, steps: int) -> Prediction:
+        """The first `steps` steps (repeating the last one if this prediction is shorter)."""
+        if steps <= self.steps:
+            return Prediction(self.pos[:, : steps + 1], self.sigma[:, : steps + 1], self.dt)
+        pad = steps - self.steps
+        pos = np.concatenate([self.pos, np.repeat(self.pos[:, -1:], pad, axis=1)], axis=1)
+        sig = np.concatenate([self.sigma, np.repeat(self.sigma[:, -1:], pad, axis=1)], axis=1)
+        return Prediction(pos, sig, self.dt)
+
+    def select(self, rows: np.ndarray) -> Prediction:
+        return Prediction(self.pos[rows], self.sigma[rows], self.dt)
+
+
+def constant_velocity(pos: np.ndarray, vel: np.ndarray, steps: int, dt: float) -> np.ndarray:
+    """(n, steps + 1, 2): each person keeps today's velocity (the paper's projection)."""
+    t = dt * np.arange(steps + 1)
+    return pos[:, None, :] + t[None, :, None] * vel[:, None, :]
+
+
+def growing_sigma(n: int, steps: int, dt: float, sigma0: float, rate: float) -> np.ndarray:
+    """(n, steps + 1): sigma0 + rate * t, the error growth a predictor measured on data."""
+    t = dt * np.arange(steps + 1)
+    return np.broadcast_to(sigma0 + rate * t, (n, steps + 1)).copy()
+
+
+class Predictor(Protocol):
+    name: str
+    uses_truth: bool
+
+    def reset(self, truth=None) -> None:
+        """Start of an episode (forget histories); the oracle takes the episode's truth."""
+
+    def predict(
+        self,
+        robot: RobotState,
+        obs: Observation,
+        p_coop: np.ndarray,
+        robot_plan: np.ndarray | None,
+        steps: int,
+    ) -> Prediction:
+        """`robot_plan`: (k, 2) positions the robot intends to visit, k >= 1 (row 0 is now),
+        or None; cooperative people are predicted to make room for it."""
+        ...

@@ -1,0 +1,63 @@
+"""`future`: the simulator's true future of the people the robot sees. A yardstick, never a method.
+
+It rolls a copy of the world's crowd forward with the robot moving along its
+plan, so cooperative people yield to the planned path as they will. It reads
+the simulator's hidden state (goals, flags, random streams), which is why it
+says `uses_truth` and only runs where the harness offers the episode's truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ohsn_common.predict.base import Prediction
+from ohsn_common.state import Observation, RobotState
+
+GONE_M = 1e4  # people who leave a recorded scene are put this far away (no threat, no row)
+
+
+class FuturePredictor:
+    name = "future"
+    uses_truth = True
+
+    def __init__(self, dt: float = 0.25) -> None:
+        self.dt = dt
+        self._truth = None
+
+    def reset(self, truth=None) -> None:
+        if truth is None or truth.future is None:
+            raise RuntimeError("the `future` predictor needs the simulator (an -oracle yardstick)")
+        self._truth = truth
+
+    def predict(
+        self,
+        robot: RobotState,
+        obs: Observation,
+        p_coop: np.ndarray,
+        robot_plan: np.ndarray | None,
+        steps: int,
+    ) -> Prediction:
+        assert self._truth is not None, "reset() first"
+        plan = robot_plan if robot_plan is not None else robot.position[None]
+        ids, pos, present = self._truth.future(plan, steps)  # (steps+1, N, 2), (steps+1, N)
+        col = {int(i): j for j, i in enumerate(ids)}
+        rows = np.array([col[int(i)] for i in obs.ids], dtype=np.int64)
+        out = np.transpose(pos[:, rows], (1, 0, 2)).copy()
+        out[~present[:, rows].T] = GONE_M
+        out[:, 0] = obs.pos  # now is what the sensor says (noise included)
+        return Prediction(out, np.zeros(out.shape[:2]), self.dt)
+
+
+def crowd_future(crowd, dt: float, plan: np.ndarray, steps: int):
+    """Roll a copy of `crowd` forward `steps` steps with the robot visiting `plan` (k, 2)."""
+    sim = crowd.clone()
+    pos = np.empty((steps + 1, sim.n, 2))
+    present = np.empty((steps + 1, sim.n), dtype=bool)
+    pos[0], present[0] = sim.pos, sim.present
+    last = plan.shape[0] - 1
+    for k in range(steps):
+        here = plan[min(k, last)]
+        before = plan[min(k - 1, last)] if k > 0 else here
+        sim.step(here, (here - before) / dt)
+        pos[k + 1], present[k + 1] = sim.pos, sim.present
+    return sim.ids, pos, present

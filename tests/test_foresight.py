@@ -1,0 +1,59 @@
+"""Foresight: it searches (detour / wait) where going straight collides, and the MPC follows it."""
+
+import math
+
+import numpy as np
+
+from ohsn_common.bench import methods
+from ohsn_common.bench.runner import run_episode
+from ohsn_common.mpc.foresight import DETOUR, Foresight, ForesightConfig, rollout_candidates
+from ohsn_common.predict.base import Prediction, constant_velocity
+from ohsn_common.sim.config import RobotConfig, Scenario
+from tests.helpers import hand_episode
+
+RC = RobotConfig()
+
+
+def crossing_column(n=6, x=3.0, speed=1.0, y0=-5.0, gap=0.8):
+    """A column of people walking north across the robot's straight line y = 0 at x = 3."""
+    pos = np.array([[x, y0 - gap * i] for i in range(n)])
+    vel = np.tile([0.0, speed], (n, 1))
+    return pos, vel
+
+
+def test_straight_would_collide_and_foresight_goes_around_or_waits():
+    pos, vel = crossing_column(y0=-2.0)
+    pred = Prediction(constant_velocity(pos, vel, 24, 0.25), np.zeros((len(pos), 25)), 0.25)
+    margin = np.full(len(pos), 0.6 + 0.3)
+    fs = Foresight(RC, 0.3)
+    x0, goal = np.array([0.0, 0.0, 0.0]), np.array([8.0, 0.0])
+    plan = fs.plan(x0, 1.0, goal, pred, margin)
+    straight, _ = rollout_candidates(x0, 1.0, goal, np.array([[DETOUR, 0.0, 1.0, 4]]), 24, 0.25,
+                                     fs._lim, RC.goal_tolerance)  # fmt: skip
+    gaps = lambda xs: np.hypot(*(xs[:, None, :2] - pred.pos.transpose(1, 0, 2)).transpose(2, 0, 1))  # noqa: E731
+    assert gaps(straight[0]).min() < 0.6  # straight on runs into the column
+    assert gaps(plan.states).min() > 0.6  # the chosen plan does not
+    assert plan.conflict_step > 24
+    # It still heads for the goal: the plan ends closer than it started.
+    assert np.hypot(*(plan.states[-1, :2] - goal)) < 8.0 - 2.0
+
+
+def test_candidates_respect_the_robots_limits():
+    fs = Foresight(RC, 0.3, ForesightConfig())
+    _, us = rollout_candidates(np.zeros(3), 0.3, np.array([5.0, 5.0]), fs._specs, 24, 0.25,
+                                fs._lim, RC.goal_tolerance)  # fmt: skip
+    assert us[..., 0].min() >= RC.v_min - 1e-12 and us[..., 0].max() <= RC.v_max + 1e-12
+    assert np.abs(us[..., 1]).max() <= RC.omega_max + 1e-12
+    dv = np.abs(np.diff(np.concatenate([np.full((len(us), 1), 0.3), us[..., 0]], 1), axis=1))
+    assert dv.max() <= RC.accel_max * 0.25 + 1e-9
+
+
+def test_closed_loop_crossing_column_is_passed_without_contact():
+    pos, _ = crossing_column(y0=-2.5)
+    goals = [(p[0], 20.0) for p in pos]
+    ep = hand_episode((0.0, 0.0, 0.0), (8.0, 0.0), [tuple(p) for p in pos], goals,
+                      scenario=Scenario(name="hand"))  # fmt: skip
+    rec = run_episode(methods.build("mpc-h6-nocoop-cv-fs", ep.scenario), ep)
+    assert rec.outcome == "success"
+    assert rec.min_separation_m is not None and rec.min_separation_m > 0.0
+    assert math.isfinite(rec.time_s)
