@@ -163,6 +163,17 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep_mpc(args: argparse.Namespace) -> int:
+    from ohsn_common.bench.tune import format_sweep_mpc, parse_settings, sweep_mpc
+
+    settings = parse_settings(args.set or [])
+    res = sweep_mpc(args.base, settings, _scenarios(args), args.episodes, args.seed, args.workers,
+                    args.out)  # fmt: skip
+    print_json(res) if args.json else print(format_sweep_mpc(res))
+    note(f"wrote {args.out}/sweep_mpc.json")
+    return 0
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -438,6 +449,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--ship", action="store_true", help="record the best single horizon for ours-fixed-h"
     )
     w.set_defaults(func=cmd_sweep_horizon)
+
+    sm = sub.add_parser("sweep-mpc", help="success against Stage III settings (dev seeds)")
+    sm.add_argument("--base", default="mpc-h8", help="the MPC method whose settings vary")
+    sm.add_argument("--set", action="append", metavar="SECTION.NAME=V1,V2",
+                    help="mpc.* or foresight.* number, values to try (repeatable)")  # fmt: skip
+    add_scenarios_arg(sm)
+    sm.add_argument("--episodes", type=_positive_int, default=40)
+    sm.add_argument("--seed", type=int, default=4000)
+    sm.add_argument("--workers", type=_positive_int, default=2)
+    sm.add_argument("--out", type=Path, default=Path("out/sweep_mpc"))
+    sm.add_argument("--json", action="store_true")
+    sm.set_defaults(func=cmd_sweep_mpc)
 
     t = sub.add_parser("train", help="train a model and write its weights + model card")
     t.add_argument("what", choices=["coop", "horizon", "dsrnn", "gstrl", "predict"])

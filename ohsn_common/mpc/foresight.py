@@ -41,7 +41,7 @@ class ForesightConfig:
     waits_s: tuple[float, ...] = (1.0, 2.0, 3.0)
     backoffs_s: tuple[float, ...] = (0.75, 1.5)
     clearance: float = 0.1  # m beyond r_r + r_i + d_safety(c_i)
-    kappa_sigma: float = 1.0  # m of extra margin per m of prediction error std
+    kappa_sigma: float = 0.0  # m of extra margin per m of prediction error std (measured: 0 best)
     w_conflict: float = 40.0  # per m of margin penetration (summed over steps and people)
     decay: float = 0.9  # the weight of step k's conflicts is decay**k
     w_goal: float = 1.0  # per m still to go, averaged over the look-ahead

@@ -95,7 +95,9 @@ class SocialPredictor:
         human_radius: float = 0.3,
         robot_radius: float = 0.3,
         orca: OrcaConfig | None = None,
+        among_people: bool = True,
     ) -> None:
+        self.among_people = among_people  # False: people only make room for the robot
         self.dt = dt
         self.orca = orca or OrcaConfig()
         self.human_radius = human_radius
@@ -123,7 +125,7 @@ class SocialPredictor:
         oc = self.orca
         radius = np.full(n + 1, self.human_radius + oc.safety_space)
         radius[n] = self.robot_radius + oc.safety_space
-        share = np.ones((n + 1, n + 1))
+        share = np.ones((n + 1, n + 1)) if self.among_people else np.zeros((n + 1, n + 1))
         share[:n, n] = np.clip(p_coop, 0.0, 1.0)
         vmax = np.hypot(*vel.T) + 1e-6
         pos = orca_rollout(
