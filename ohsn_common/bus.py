@@ -34,9 +34,16 @@ class Received:
 
 
 def zenoh_config(
-    profile_or_path: str, connect: list[str] | None = None, listen: list[str] | None = None
+    profile_or_path: str,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    settings: dict[str, Any] | None = None,
 ):
-    """A Zenoh config from deploy/zenoh/<profile>.json5 (or a path), endpoints overridable."""
+    """A Zenoh config from deploy/zenoh/<profile>.json5 (or a path), endpoints overridable.
+
+    `settings` (config path -> value) adds what a file cannot know, e.g. the TLS files and
+    the access control of ohsn_common.security.zenoh_settings.
+    """
     path = Path(profile_or_path)
     if not path.suffix:
         path = DEPLOY_DIR / "zenoh" / f"{profile_or_path}.json5"
@@ -48,6 +55,11 @@ def zenoh_config(
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if listen is not None:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
+    for path_, value in (settings or {}).items():
+        try:
+            conf.insert_json5(path_, json.dumps(value))
+        except Exception as exc:  # a bad value is ours, but say which one
+            raise ConfigError(f"Zenoh config {path_}: {exc}") from None
     return conf
 
 
@@ -91,8 +103,9 @@ class Bus:
         self.robot_id = topics.check_robot_id(robot_id)
         try:
             self.session = zenoh.open(conf)
-        except Exception as exc:
-            raise ConfigError(f"cannot open Zenoh session ({exc})") from None
+        except Exception as exc:  # zenoh appends its source location: not for a user
+            reason = str(exc).split(" at /")[0].strip()
+            raise ConfigError(f"cannot open Zenoh session ({reason})") from None
         self._pubs: dict[str, Any] = {}
         self._seq: dict[str, int] = {}
         self._subs: list[Any] = []

@@ -210,29 +210,86 @@ def cmd_up(args: argparse.Namespace) -> int:
     opts = {
         "robot_id": args.robot_id, "port": args.port, "connect": args.connect, "clock": args.clock,
         "episodes": args.episodes, "forever": args.forever, "scenario": args.scenario, "seed": args.seed,
-        "first": args.first, "fixed_horizon": args.fixed_horizon,
+        "first": args.first, "fixed_horizon": args.fixed_horizon, "secure": args.secure,
+        "offboard_listen": args.offboard_listen,
     }  # fmt: skip
     return up(args.profile, opts)
 
 
 def cmd_bench_stack(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ohsn_common import security
     from services.launcher import bench_stack
 
     opts = {
         "robot_id": "bench", "port": args.port, "connect": None, "episodes": args.episodes, "forever": False,
         "scenario": args.scenario, "seed": args.seed, "first": None, "fixed_horizon": args.fixed_horizon,
+        "secure": args.secure,
     }  # fmt: skip
-    res = bench_stack(opts)
+    with tempfile.TemporaryDirectory(prefix="ohsn-bench-certs-") as tmp:
+        if args.secure == "generate":  # throwaway certificates, gone with the directory
+            security.init_certs(Path(tmp), "bench", [])
+            opts["secure"] = tmp
+        res = bench_stack(opts)
     lat = res["latency"]
+    link = "mTLS, inference as workstation clients" if args.secure else "plain text, loopback"
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         print(
-            f"tracks -> cmd_vel over Zenoh, 4 processes, realtime: p50 {lat['p50_ms']:.2f} ms, "
+            f"tracks -> cmd_vel over Zenoh ({link}), 4 processes, realtime: p50 {lat['p50_ms']:.2f} ms, "
             f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; {lat['answered']} of "
             f"{lat['tracks_sent']} tracks answered (loss {100 * lat['loss']:.2f} %); "
             "targets p50 <= 5 ms, p99 <= 15 ms"
         )
+    return 0
+
+
+def cmd_certs(args: argparse.Namespace) -> int:
+    from ohsn_common import security
+
+    written = security.init_certs(args.dir, args.robot_id, args.host, args.days, args.force)
+    hosts = ", ".join(dict.fromkeys([*security.DEFAULT_HOSTS, *args.host]))
+    print(f"wrote {len(written)} files to {args.dir}: a CA and certificates for robot "
+          f"{args.robot_id!r}, valid {args.days} days; the robot's names: {hosts}")  # fmt: skip
+    d, tls = args.dir, "--connect tls/ROBOT:7448"
+    for role, use in (
+        ("robot", f"ohsn up robot --secure {d}"),
+        ("workstation", f"ohsn up workstation --secure {d} {tls}"),
+        ("operator", f"ohsn goal X Y --secure {d} {tls}"),
+    ):
+        print(f"  {role:<11}  copy ca.pem {role}.pem {role}.key  ->  {use}")
+    print("  ca.key signs certificates: keep it off the robot and the workstation")
+    return 0
+
+
+def cmd_goal(args: argparse.Namespace) -> int:
+    """The operator's goal: a client of the robot's router (with --secure: the operator's
+    certificate, the only off-board identity the router accepts goals from)."""
+    import time
+
+    from ohsn_common import messages as m
+    from ohsn_common import security
+    from ohsn_common import topics as tp
+    from ohsn_common.bus import Bus, zenoh_config
+    from services.links import plan
+
+    link = plan(False, True, None, {"connect": args.connect, "secure": args.secure, "port": 1})
+    settings = None
+    if args.secure:
+        certs = security.CertDir(args.secure)
+        settings = security.zenoh_settings(certs, "operator", args.robot_id, listener=False)
+    bus = Bus("operator", args.robot_id, zenoh_config("workstation", [args.connect], [], settings))
+    try:
+        for i in range(args.count):  # a few times: a put before the route exists is lost
+            bus.publish(tp.GOAL, m.GOAL, {"x": args.x, "y": args.y})
+            if i + 1 < args.count:
+                time.sleep(1.0 / args.rate)
+    finally:
+        bus.close()
+    print(f"sent goal ({args.x}, {args.y}) to robot {args.robot_id} {args.count} times via "
+          f"{link.offboard}")  # fmt: skip
     return 0
 
 
@@ -375,7 +432,44 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--seed", type=int)
     u.add_argument("--first", type=int, help="index of the first episode")
     u.add_argument("--fixed-horizon", type=int, help="run the horizon service with a fixed horizon")
+    u.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="mTLS + ACL with the certificates of `ohsn certs init`",
+    )
+    u.add_argument(
+        "--offboard-listen",
+        metavar="ENDPOINT",
+        help="with --secure: the router's mTLS endpoint (default: the profile's, tls/0.0.0.0:7448)",
+    )
     u.set_defaults(func=cmd_up)
+
+    c = sub.add_parser("certs", help="certificates for the authenticated off-board link")
+    c.add_argument("action", choices=["init"])
+    c.add_argument("dir", type=Path, help="where to write ca.pem, robot.pem, workstation.pem, ...")
+    c.add_argument("--robot-id", required=True, help="the robot these certificates are for")
+    c.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        help="an address or DNS name the workstation dials the robot by (repeatable)",
+    )
+    c.add_argument("--days", type=_positive_int, default=825, help="validity")
+    c.add_argument("--force", action="store_true", help="overwrite certificates in DIR")
+    c.set_defaults(func=cmd_certs)
+
+    g = sub.add_parser("goal", help="send a navigation goal as the operator")
+    g.add_argument("x", type=float)
+    g.add_argument("y", type=float)
+    g.add_argument("--robot-id", default="robot1")
+    g.add_argument(
+        "--connect", default="tcp/127.0.0.1:7447", help="the robot's router (tls/ROBOT:7448)"
+    )
+    g.add_argument("--secure", type=Path, metavar="DIR", help="the operator's certificates")
+    g.add_argument("--count", type=_positive_int, default=4, help="how many times to send it")
+    g.add_argument("--rate", type=float, default=2.0, help="sends per second")
+    g.set_defaults(func=cmd_goal)
 
     for name, what in (("bench-coop", "Stage I"), ("bench-horizon", "Stage II")):
         bi = sub.add_parser(name, help=f"{what} inference time per step (one thread)")
@@ -393,6 +487,13 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--seed", type=int, default=0)
     bs.add_argument("--port", type=int, default=7457)
     bs.add_argument("--fixed-horizon", type=int, help="fixed horizon instead of the learned policy")
+    bs.add_argument(
+        "--secure",
+        nargs="?",
+        const="generate",
+        metavar="DIR",
+        help="inference as workstation clients over mTLS + ACL (no DIR: throwaway certificates)",
+    )
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=cmd_bench_stack)
 

@@ -6,6 +6,7 @@ import re
 from dataclasses import dataclass
 
 from ohsn_common import messages as m
+from ohsn_common.errors import ConfigError
 
 ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
@@ -35,9 +36,13 @@ TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, HEAL
 BY_TOPIC = {t.topic: t for t in TOPICS}
 
 
+class RobotIdError(ConfigError, ValueError):
+    """A user's mistake (one line, exit 2) that code calling with a bad id may catch as ValueError."""
+
+
 def check_robot_id(robot_id: str) -> str:
     if not ROBOT_ID.match(robot_id):
-        raise ValueError(f"robot id {robot_id!r} must match [A-Za-z0-9_-]{{1,32}}")
+        raise RobotIdError(f"robot id {robot_id!r} must match [A-Za-z0-9_-]{{1,32}}")
     return robot_id
 
 

@@ -12,9 +12,11 @@ import time
 import traceback
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from ohsn_common import messages as m
+from ohsn_common import security
 from ohsn_common.bus import Bus, Inbox, Received, zenoh_config
 from ohsn_common.errors import OhsnError
 
@@ -30,8 +32,25 @@ def add_common_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="mutual TLS with the certificates of `ohsn certs init DIR` (the router: + the ACL)",
+    )
     p.add_argument("--log-level", default="INFO")
     return p
+
+
+def secure_settings(name: str, args: argparse.Namespace) -> dict[str, Any] | None:
+    """With --secure: the router listens with the robot's certificate and enforces the ACL;
+    any other service is an off-board client with the workstation's certificate."""
+    if args.secure is None:
+        return None
+    role = "robot" if name == "router" else "workstation"
+    return security.zenoh_settings(
+        security.CertDir(args.secure), role, args.robot_id, listener=name == "router"
+    )
 
 
 class Runtime:
@@ -50,7 +69,7 @@ class Runtime:
         signal.signal(signal.SIGINT, lambda *_: self.stop.set())
         self.counters: Counter[str] = Counter()
         self.inbox = Inbox(inbox_depth)
-        conf = zenoh_config(args.zenoh, args.connect, args.listen)
+        conf = zenoh_config(args.zenoh, args.connect, args.listen, secure_settings(name, args))
         self.bus = Bus(name, args.robot_id, conf)
         self.robot_id = args.robot_id
         self._next_beat = 0.0

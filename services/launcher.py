@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,6 +22,8 @@ from typing import Any
 from ohsn_common.bus import DEPLOY_DIR
 from ohsn_common.dataconf import load_toml
 from ohsn_common.errors import ConfigError, OhsnError
+from ohsn_common.topics import check_robot_id
+from services import links
 
 SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
@@ -35,6 +36,7 @@ class ServiceSpec:
     name: str
     args: list[str]
     main: bool = False
+    offboard: bool = False  # runs as a workstation's service does: a client of the off-board link
 
 
 @dataclass
@@ -43,6 +45,10 @@ class Profile:
     zenoh: str
     clock: str
     services: list[ServiceSpec]
+    offboard_listen: str | None = None  # with --secure: the router's mTLS endpoint for other hosts
+
+    def has(self, name: str) -> bool:
+        return any(s.name == name for s in self.services)
 
 
 def load_profile(spec: str) -> Profile:
@@ -55,7 +61,7 @@ def load_profile(spec: str) -> Profile:
             f"no deploy profile {spec!r} (known: {', '.join(known)}; or a path to a .toml)"
         )
     data = load_toml(path)
-    unknown = set(data) - {"zenoh", "clock", "service"}
+    unknown = set(data) - {"zenoh", "clock", "service", "offboard_listen"}
     if unknown:
         raise ConfigError(f"{path}: unknown field {sorted(unknown)[0]!r}")
     services = []
@@ -65,11 +71,21 @@ def load_profile(spec: str) -> Profile:
         args = s.get("args", [])
         if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
             raise ConfigError(f"{path}: service[{i}].args must be a list of strings")
-        services.append(ServiceSpec(s["name"], list(args), bool(s.get("main", False))))
+        if s["name"] == "router" and "--listen" in args:
+            raise ConfigError(
+                f"{path}: service[{i}]: the router's endpoints come from --port and "
+                "offboard_listen, not --listen"
+            )
+        main, offboard = bool(s.get("main", False)), bool(s.get("offboard", False))
+        services.append(ServiceSpec(s["name"], list(args), main, offboard))
     clock = data.get("clock", "realtime")
     if clock not in ("lockstep", "realtime"):
         raise ConfigError(f"{path}: clock must be lockstep or realtime")
-    return Profile(path.stem, str(data.get("zenoh", "local")), clock, services)
+    offboard_listen = data.get("offboard_listen")
+    if offboard_listen is not None:
+        links.parse_endpoint(str(offboard_listen), f"{path}: offboard_listen")
+    zenoh = str(data.get("zenoh", "local"))
+    return Profile(path.stem, zenoh, clock, services, offboard_listen)
 
 
 @dataclass
@@ -94,34 +110,40 @@ class Proc:
         return self.popen is not None and self.popen.poll() is None
 
 
-def wait_port(host: str, port: int, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return True
-        except OSError:
-            time.sleep(0.05)
-    return False
-
-
 def say(text: str) -> None:
     print(f"[ohsn up] {text}", flush=True)
 
 
-def build_commands(profile: Profile, opts: dict[str, Any], run_dir: Path) -> list[Proc]:
-    port = opts["port"]
+def plan_links(profile: Profile, opts: dict[str, Any]) -> links.Links:
+    check_robot_id(opts["robot_id"])
+    offboard = any(s.offboard for s in profile.services) or not profile.has("router")
+    return links.plan(profile.has("router"), offboard, profile.offboard_listen, opts)
+
+
+def link_args(spec: ServiceSpec, profile: Profile, plan: links.Links) -> list[str]:
+    """--zenoh / --listen / --connect / --secure of one service (see services/links.py)."""
+    if spec.name == "router":
+        out = ["--zenoh", "router"]
+        for ep in plan.router_listen:
+            out += ["--listen", str(ep)]
+        return out + (["--secure", str(plan.secure)] if plan.secure else [])
+    if spec.offboard or not profile.has("router"):  # a client of the robot's router
+        zenoh = "workstation" if spec.offboard else profile.zenoh
+        out = ["--zenoh", zenoh, "--connect", str(plan.offboard)]
+        return out + (["--secure", str(plan.secure)] if plan.secure else [])
+    return ["--zenoh", profile.zenoh, "--connect", str(plan.onboard)]
+
+
+def build_commands(
+    profile: Profile, opts: dict[str, Any], run_dir: Path, plan: links.Links | None = None
+) -> list[Proc]:
+    plan = plan or plan_links(profile, opts)
     procs = []
     for spec in profile.services:
+        if spec.name == "router" and not plan.start_router:
+            continue  # joining a router on purpose (--connect)
         cmd = [sys.executable, "-m", f"services.{spec.name}", "--robot-id", opts["robot_id"]]
-        if spec.name == "router":
-            cmd += ["--zenoh", "router", *spec.args]
-            if "--listen" not in spec.args:
-                cmd += ["--listen", f"tcp/127.0.0.1:{port}"]
-        else:
-            cmd += ["--zenoh", profile.zenoh]
-            cmd += ["--connect", opts["connect"] or f"tcp/127.0.0.1:{port}"]
-            cmd += spec.args
+        cmd += link_args(spec, profile, plan) + spec.args
         if spec.name in LOCKSTEP_AWARE and opts["clock"] == "lockstep":
             cmd.append("--lockstep")
         if spec.name == "horizon_policy" and opts.get("fixed_horizon"):
@@ -163,18 +185,25 @@ def up(profile_spec: str, opts: dict[str, Any]) -> int:
 
 
 def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
-    """`ohsn bench-stack`: the four processes of DESIGN.md §6 (+ router) in realtime; latency."""
-    profile = Profile("bench-stack", "local", "realtime", [
-        ServiceSpec("router", []), ServiceSpec("coop_inference", []), ServiceSpec("horizon_policy", []),
-        ServiceSpec("mpc", []), ServiceSpec("perception", ["--source", "sim"], main=True),
-    ])  # fmt: skip
+    """`ohsn bench-stack`: the four processes of DESIGN.md §6 (+ router) in realtime; latency.
+
+    With opts["secure"] (a certificate directory) the split deployment on one host: the
+    inference services are workstation clients over mTLS through the router's ACL.
+    """
+    secure = bool(opts.get("secure"))
+    profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", "realtime", [
+        ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
+        ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", []),
+        ServiceSpec("perception", ["--source", "sim"], main=True),
+    ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
     opts["clock"] = "realtime"
     code, run_dir = run_profile(profile, opts, record=False)
     results = run_dir / "results.json"
     if code != 0 or not results.exists():
         raise OhsnError(f"bench-stack failed (exit {code}); see the logs in {run_dir}")
     res = json.loads(results.read_text())
-    return {"latency": res["latency"], "summary": res["summary"], "run_dir": str(run_dir)}
+    return {"latency": res["latency"], "summary": res["summary"], "run_dir": str(run_dir),
+            "link": "mtls" if secure else "plain"}  # fmt: skip
 
 
 def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> tuple[int, Path]:
@@ -184,15 +213,22 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
             profile.zenoh,
             profile.clock,
             [s for s in profile.services if s.name != "recorder"],
+            profile.offboard_listen,
         )
     opts.setdefault("clock", profile.clock)
     opts["clock"] = opts["clock"] or profile.clock
+    plan = plan_links(profile, opts)  # a user's mistake stops us here, before anything starts
+    if plan.start_router:
+        links.check_ports_free(plan)
+    else:
+        ours = [s.name for s in profile.services if s.name != "router"]
+        links.check_no_twin(plan, opts["robot_id"], ours)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run = f"{stamp}-{profile.name}-{opts['robot_id']}"
     run_dir = Path("runs") / "up" / run
     run_dir.mkdir(parents=True, exist_ok=True)
     opts["recording"] = Path("recordings") / f"{run}.rrd"
-    procs = build_commands(profile, opts, run_dir)
+    procs = build_commands(profile, opts, run_dir, plan)
     main = next((p for p in procs if p.spec.main), None)
     interrupted = False
 
@@ -205,12 +241,13 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
     say(
         f"profile {profile.name} ({opts['clock']} clock), robot {opts['robot_id']}; logs in {run_dir}/"
     )
+    say(plan.banner())
     try:
         for p in procs:
             p.start()
             say(f"started {p.spec.name} (pid {p.popen.pid})")
-            if p.spec.name == "router" and not wait_port("127.0.0.1", opts["port"], 10.0):
-                raise OhsnError(f"router did not open port {opts['port']} (see {p.log_path})")
+            if p.spec.name == "router":
+                links.wait_router(p, plan, 15.0)
         code = supervise(procs, main, lambda: interrupted)
     finally:
         stop_all(procs)

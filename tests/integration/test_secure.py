@@ -1,0 +1,190 @@
+"""The authenticated off-board link on loopback, with real certificates made in a temp dir.
+
+Who may connect (mTLS: no certificate, a foreign CA's or plain TCP are refused), what each
+certificate may do (the deny-by-default ACL of ohsn_common.security), and the split
+deployment end to end: `ohsn up robot --secure` + `ohsn up workstation --secure --connect`.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ohsn_common import messages as m
+from ohsn_common import security
+from ohsn_common import topics as tp
+from ohsn_common.bus import Inbox
+from ohsn_common.cli import main as ohsn
+from ohsn_common.errors import ConfigError
+from tests.integration.secure import (
+    Launch,
+    client_bus,
+    onboard_bus,
+    robot_sim_profile,
+    wait_mode,
+)
+from tests.integration.stack import ROOT, free_port, wait_alive
+
+RID = "sec"
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("certs")
+    security.init_certs(base / "ours", RID, [])
+    security.init_certs(base / "foreign", RID, [])  # same names, another CA
+    return base
+
+
+@pytest.fixture
+def router(certs, tmp_path):
+    """The robot's router alone: loopback listener for onboard services + mTLS with the ACL."""
+    port, tls_port = free_port(), free_port()
+    cmd = [sys.executable, "-m", "services.router", "--robot-id", RID, "--zenoh", "router",
+           "--listen", f"tcp/127.0.0.1:{port}", "--listen", f"tls/127.0.0.1:{tls_port}",
+           "--secure", str(certs / "ours")]  # fmt: skip
+    log = open(tmp_path / "router.log", "wb")  # noqa: SIM115 - the child owns it
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    log.close()
+    deadline = time.monotonic() + 20
+    while "listening on" not in (tmp_path / "router.log").read_text():
+        assert p.poll() is None and time.monotonic() < deadline, (
+            tmp_path / "router.log"
+        ).read_text()
+        time.sleep(0.05)
+    yield port, f"tls/127.0.0.1:{tls_port}"
+    p.send_signal(signal.SIGTERM)
+    try:
+        p.wait(5)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+
+
+def test_only_certificates_of_our_ca_may_connect(router, certs):
+    _, tls = router
+    ok = client_bus(tls, RID, certs / "ours", "workstation", "ws")
+    ok.close()
+    refused = {
+        "no certificate": lambda: client_bus(tls, RID, None, "workstation", "x"),
+        "foreign CA": lambda: client_bus(tls, RID, certs / "foreign", "workstation", "x"),
+        "plain TCP": lambda: client_bus(tls.replace("tls/", "tcp/"), RID, None, "workstation", "x"),
+    }
+    for what, connect in refused.items():
+        with pytest.raises(ConfigError, match="cannot open Zenoh session"):
+            connect()
+            pytest.fail(f"{what}: connected")
+
+
+def test_each_certificate_may_do_only_its_part(router, certs):
+    port, tls = router
+    onboard, inbox = onboard_bus(port, RID)
+    onboard.subscribe([tp.all_keys(RID)], inbox)
+    seen_alive: set[str] = set()
+    onboard.watch_alive(["coop_inference", "mpc"], lambda s, up: up and seen_alive.add(s))
+    ws = client_bus(tls, RID, certs / "ours", "workstation", "coop_inference")
+    op = client_bus(tls, RID, certs / "ours", "operator", "operator")
+    ws_inbox = Inbox(1000)
+    try:
+        ws.subscribe([tp.key(RID, t) for t in (tp.TRACKS, tp.CMD_VEL, tp.PLAN)], ws_inbox)
+        ws.announce()  # alive/coop_inference: allowed
+        ws.session.liveliness().declare_token(tp.alive_key(RID, "mpc"))  # not its name: denied
+        time.sleep(1.0)  # declarations travel
+        everything = ["perception/tracks", "state/odom", "control/cmd_vel", "goal", "coop/probs",
+                      "horizon/h", "mpc/plan", "health/coop_inference", "health/mpc"]  # fmt: skip
+        for _ in range(5):  # session.put: sent whether or not the sender knows of a subscriber
+            for topic in everything:
+                for bus, tag in (
+                    (ws, b"from-workstation"),
+                    (op, b"from-operator"),
+                    (onboard, b"from-onboard"),
+                ):
+                    bus.session.put(tp.key(RID, topic), tag)
+            time.sleep(0.1)
+        time.sleep(1.0)
+        got: dict[str, set[str]] = {}
+        for r in inbox.pop_all():
+            if r.payload.startswith(b"from-"):  # not the router's own heartbeats
+                got.setdefault(r.payload.decode(), set()).add(r.key.removeprefix(f"ohsn/{RID}/"))
+        assert got["from-onboard"] == set(everything)  # the probe hears everything onboard
+        assert got["from-workstation"] == {"coop/probs", "horizon/h", "health/coop_inference"}
+        assert got["from-operator"] == {"goal"}
+        ws_got = {r.key.removeprefix(f"ohsn/{RID}/") for r in ws_inbox.pop_all()
+                  if r.payload == b"from-onboard"}  # fmt: skip
+        assert ws_got == {"perception/tracks"}  # it asked for cmd_vel and the plan too: denied
+        assert seen_alive == {"coop_inference"}
+    finally:
+        for b in (ws, op, onboard):
+            b.close()
+
+
+def test_operator_sends_goals_with_its_certificate(router, certs, capsys):
+    port, tls = router
+    onboard, inbox = onboard_bus(port, RID)
+    onboard.subscribe([tp.key(RID, tp.GOAL)], inbox)
+    time.sleep(0.3)
+    try:
+        args = ["goal", "3.5", "-2", "--robot-id", RID, "--connect", tls, "--rate", "20"]
+        assert ohsn([*args, "--secure", str(certs / "ours")]) == 0
+        time.sleep(0.5)
+        goals = [m.decode(r.payload, m.GOAL) for r in inbox.pop_all()]
+        assert goals and all((g["x"], g["y"]) == (3.5, -2.0) for g in goals)
+        assert goals[0].header.source == "operator"
+        # The workstation's certificate cannot send one; no certificate cannot connect.
+        ws = client_bus(tls, RID, certs / "ours", "workstation", "ws")
+        for _ in range(5):
+            ws.publish(tp.GOAL, m.GOAL, {"x": 9.0, "y": 9.0})
+            time.sleep(0.05)
+        ws.close()
+        assert ohsn(args) == 2  # tls/ without --secure: one line, exit 2
+        assert "needs --secure" in capsys.readouterr().err
+        time.sleep(0.5)
+        assert inbox.pop_all() == []
+    finally:
+        onboard.close()
+
+
+def test_robot_and_workstation_over_mtls_end_to_end(certs, tmp_path):
+    port, tls_port = free_port(), free_port()
+    profile = robot_sim_profile(tmp_path, f"tls/127.0.0.1:{tls_port}")
+    ours = str(certs / "ours")
+    robot = Launch(tmp_path, "robot", [str(profile), "--secure", ours, "--robot-id", RID,
+                                       "--port", str(port), "--scenario", "high", "--forever"])  # fmt: skip
+    ws = None
+    probe = None
+    try:
+        deadline = time.monotonic() + 60
+        while "started mpc" not in robot.output():
+            assert robot.popen.poll() is None and time.monotonic() < deadline, robot.output()
+            time.sleep(0.1)
+        assert "mTLS off-board endpoint" in robot.output()
+        probe, inbox = onboard_bus(port, RID)
+        probe.subscribe([tp.key(RID, tp.CMD_VEL)], inbox)
+        ws = Launch(tmp_path, "workstation", ["workstation", "--secure", ours, "--robot-id", RID,
+                                              "--connect", f"tls/127.0.0.1:{tls_port}",
+                                              "--fixed-horizon", "6"])  # fmt: skip
+        stages = ["coop_inference", "horizon_policy"]
+        assert wait_alive(probe, stages, 90) >= set(stages), ws.output() + ws.service_logs()
+        key = tp.key(RID, tp.CMD_VEL)
+        nominal = wait_mode(inbox, key, lambda c: c["mode"] == "nominal", 60)
+        assert nominal is not None, robot.service_logs() + ws.service_logs()
+        # A second workstation for the same robot is refused before it starts anything.
+        twin = Launch(tmp_path, "twin", ["workstation", "--secure", ours, "--robot-id", RID,
+                                         "--connect", f"tls/127.0.0.1:{tls_port}"])  # fmt: skip
+        assert twin.popen.wait(30) == 2 and "already running" in twin.output(), twin.output()
+        # The workstation goes away: its liveliness tokens vanish across the link, the MPC
+        # falls back at once and keeps driving.
+        t_stop = time.monotonic()
+        assert ws.stop() == 130
+        stale = wait_mode(inbox, key, lambda c: c["mode"] == "coop_and_horizon_stale", 10)
+        assert stale is not None and stale[0] - t_stop < 5.0
+    finally:
+        if probe is not None:
+            probe.close()
+        if ws is not None:
+            ws.stop()
+        robot.stop()
