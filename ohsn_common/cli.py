@@ -225,7 +225,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     opts = {
         "robot_id": "bench", "port": args.port, "connect": None, "episodes": args.episodes, "forever": False,
         "scenario": args.scenario, "seed": args.seed, "first": None, "fixed_horizon": args.fixed_horizon,
-        "secure": args.secure,
+        "secure": args.secure, "clock": args.clock,
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="ohsn-bench-certs-") as tmp:
         if args.secure == "generate":  # throwaway certificates, gone with the directory
@@ -238,7 +238,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
         print(json.dumps(res, indent=2))
     else:
         print(
-            f"tracks -> cmd_vel over Zenoh ({link}), 4 processes, realtime: p50 {lat['p50_ms']:.2f} ms, "
+            f"tracks -> cmd_vel over Zenoh ({link}), 4 processes, {args.clock}: p50 {lat['p50_ms']:.2f} ms, "
             f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; {lat['answered']} of "
             f"{lat['tracks_sent']} tracks answered (loss {100 * lat['loss']:.2f} %); "
             "targets p50 <= 5 ms, p99 <= 15 ms"
@@ -487,6 +487,12 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--seed", type=int, default=0)
     bs.add_argument("--port", type=int, default=7457)
     bs.add_argument("--fixed-horizon", type=int, help="fixed horizon instead of the learned policy")
+    bs.add_argument(
+        "--clock",
+        choices=["realtime", "lockstep"],
+        default="realtime",
+        help="lockstep: each command waits for the stage outputs of its own Tracks message",
+    )
     bs.add_argument(
         "--secure",
         nargs="?",

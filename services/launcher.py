@@ -185,18 +185,21 @@ def up(profile_spec: str, opts: dict[str, Any]) -> int:
 
 
 def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
-    """`ohsn bench-stack`: the four processes of DESIGN.md §6 (+ router) in realtime; latency.
+    """`ohsn bench-stack`: the four processes of DESIGN.md §6 (+ router); tracks -> cmd_vel.
 
+    Realtime (the default) the MPC answers each Tracks message with the freshest stage
+    outputs it has; lockstep it waits for the outputs answering that very message, so the
+    latency spans the whole chain (Stage I, Stage II, MPC) and every hop between them.
     With opts["secure"] (a certificate directory) the split deployment on one host: the
     inference services are workstation clients over mTLS through the router's ACL.
     """
     secure = bool(opts.get("secure"))
-    profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", "realtime", [
+    opts["clock"] = opts.get("clock") or "realtime"
+    profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", opts["clock"], [
         ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
         ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", []),
         ServiceSpec("perception", ["--source", "sim"], main=True),
     ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
-    opts["clock"] = "realtime"
     code, run_dir = run_profile(profile, opts, record=False)
     results = run_dir / "results.json"
     if code != 0 or not results.exists():

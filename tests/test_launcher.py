@@ -54,3 +54,85 @@ def test_user_error_stops_the_profile(tmp_path, capsys):
     assert supervise([bad, main], main, lambda: False) == 2
     assert "refused to start" in capsys.readouterr().out
     launcher.stop_all([bad, main])
+
+
+def opts(**kw):
+    base = {"robot_id": "robot1", "port": 7447, "connect": None, "clock": "realtime",
+            "secure": None, "offboard_listen": None, "recording": "x.rrd"}  # fmt: skip
+    return base | kw
+
+
+def commands(profile, tmp_path, **kw):
+    procs = launcher.build_commands(load_profile(profile), opts(**kw), tmp_path)
+    return {p.spec.name: p.cmd for p in procs}
+
+
+def flag(cmd, name):
+    return [cmd[i + 1] for i, a in enumerate(cmd) if a == name]
+
+
+def test_plain_text_stays_on_loopback(tmp_path):
+    cmds = commands("robot", tmp_path)
+    assert flag(cmds["router"], "--listen") == ["tcp/127.0.0.1:7447"]
+    assert flag(cmds["mpc"], "--connect") == ["tcp/127.0.0.1:7447"]
+    assert not any("--secure" in c for c in cmds.values())
+    with pytest.raises(ConfigError, match="plain text is for loopback only"):
+        commands("workstation", tmp_path, connect="tcp/192.168.1.10:7447")
+    with pytest.raises(ConfigError, match="needs --secure"):
+        commands("workstation", tmp_path, connect="tls/192.168.1.10:7448")
+    with pytest.raises(ConfigError, match="starts no router"):
+        commands("workstation", tmp_path)
+    with pytest.raises(ConfigError, match="expected tcp/HOST:PORT"):
+        commands("workstation", tmp_path, connect="192.168.1.10")
+
+
+def test_secure_robot_and_workstation_commands(tmp_path):
+    from ohsn_common.security import init_certs
+
+    certs = tmp_path / "certs"
+    init_certs(certs, "robot1", ["10.0.0.5"])
+    cmds = commands("robot", tmp_path, secure=certs)
+    assert flag(cmds["router"], "--listen") == ["tcp/127.0.0.1:7447", "tls/0.0.0.0:7448"]
+    assert flag(cmds["router"], "--secure") == [str(certs)]
+    # Onboard services keep to the loopback listener: no TLS, no certificate needed.
+    assert (
+        flag(cmds["mpc"], "--connect") == ["tcp/127.0.0.1:7447"] and "--secure" not in cmds["mpc"]
+    )
+    ws = commands("workstation", tmp_path, secure=certs, connect="tls/10.0.0.5:7448")
+    for name in ("coop_inference", "horizon_policy"):
+        assert flag(ws[name], "--connect") == ["tls/10.0.0.5:7448"]
+        assert flag(ws[name], "--secure") == [str(certs)]
+    with pytest.raises(ConfigError, match="must be tls/"):
+        commands("workstation", tmp_path, secure=certs, connect="tcp/10.0.0.5:7448")
+    with pytest.raises(
+        ConfigError, match=r"is for 'robot\.robot1\.ohsn', not 'robot\.other\.ohsn'"
+    ):
+        commands("robot", tmp_path, secure=certs, robot_id="other")
+    with pytest.raises(ConfigError, match="missing"):
+        commands("robot", tmp_path, secure=tmp_path / "nowhere")
+    with pytest.raises(ConfigError, match="no off-board endpoint"):
+        commands("local", tmp_path, secure=certs)
+    with pytest.raises(ConfigError, match="robot id"):
+        commands("local", tmp_path, robot_id="a/b")
+
+
+def test_joining_on_purpose_starts_no_router(tmp_path):
+    cmds = commands("local", tmp_path, connect="tcp/127.0.0.1:7500")
+    assert "router" not in cmds
+    assert all(flag(c, "--connect") == ["tcp/127.0.0.1:7500"] for c in cmds.values())
+
+
+def test_a_taken_port_is_named_and_nothing_starts(tmp_path, capsys):
+    import socket
+
+    from ohsn_common.cli import main
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        args = ["up", "local", "--port", str(port), "--episodes", "1"]
+        assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"port {port} is taken" in err and f"--connect tcp/127.0.0.1:{port}" in err
+    assert len(err.strip().splitlines()) == 1
