@@ -127,11 +127,12 @@ def link_args(spec: ServiceSpec, profile: Profile, plan: links.Links) -> list[st
         for ep in plan.router_listen:
             out += ["--listen", str(ep)]
         return out + (["--secure", str(plan.secure)] if plan.secure else [])
-    if spec.offboard or not profile.has("router"):  # a client of the robot's router
-        zenoh = "workstation" if spec.offboard else profile.zenoh
-        out = ["--zenoh", zenoh, "--connect", str(plan.offboard)]
-        return out + (["--secure", str(plan.secure)] if plan.secure else [])
-    return ["--zenoh", profile.zenoh, "--connect", str(plan.onboard)]
+    if not (spec.offboard or not plan.start_router):  # onboard: the router's loopback listener
+        return ["--zenoh", profile.zenoh, "--connect", str(plan.onboard)]
+    # An off-board service, or any service joining a router it did not start (--connect).
+    zenoh = "workstation" if spec.offboard else profile.zenoh
+    out = ["--zenoh", zenoh, "--connect", str(plan.offboard)]
+    return out + (["--secure", str(plan.secure)] if plan.secure else [])
 
 
 def build_commands(

@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -32,6 +33,8 @@ def run(*cmd: str) -> subprocess.CompletedProcess:
 
 def netns_unavailable() -> str | None:
     """Why namespaces cannot be made here (a reason to skip), or None."""
+    if shutil.which("ip") is None:
+        return "no `ip` command (iproute2) on this machine"
     name = f"ohsn-probe-{os.getpid()}"
     r = run("ip", "netns", "add", name)
     if r.returncode != 0:

@@ -40,12 +40,22 @@ def onboard_bus(port: int, robot_id: str, name: str = "probe") -> tuple[Bus, Inb
     return bus, Inbox(depth=10_000)
 
 
-def client_bus(endpoint: str, robot_id: str, certs: Path | None, role: str, name: str) -> Bus:
-    """An off-board client with `role`'s certificate from `certs` (None: no TLS settings)."""
-    settings = None
+def client_bus(
+    endpoint: str,
+    robot_id: str,
+    certs: Path | None,
+    role: str,
+    name: str,
+    trust: Path | None = None,
+) -> Bus:
+    """An off-board client presenting `role`'s certificate from `certs` (None: none at all)
+    and trusting the CA in `trust` (default: the one in `certs`)."""
+    tls: dict = {}
     if certs is not None:
-        cd = security.CertDir(certs)
-        settings = {"transport/link/tls": security.tls_settings(cd, role, listener=False)}
+        tls = security.tls_settings(security.CertDir(certs), role, listener=False)
+    if trust is not None:
+        tls["root_ca_certificate"] = str(security.CertDir(trust).ca)
+    settings = {"transport/link/tls": tls} if tls else None
     return Bus(name, robot_id, zenoh_config("workstation", [endpoint], [], settings))
 
 

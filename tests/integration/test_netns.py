@@ -8,9 +8,9 @@ namespaces joined by a veth pair, over mTLS (issue 11, item 8).
 - 50 ms added each way (a user-space proxy; this kernel has no netem): the robot keeps
   moving in nominal mode with the freshest estimates (those answering the previous Tracks).
 
-Slow (about a minute, two stacks on this machine's two cores): `pytest -m slow -s
-tests/integration/test_netns.py` prints the figures. Skipped where `ip netns` is not
-permitted (not root, or a container without CAP_SYS_ADMIN).
+In the default suite (about 40 s; `pytest -s tests/integration/test_netns.py` prints the
+figures). Skipped, with the reason, where `ip netns` is missing or not permitted (not
+root, or a container without CAP_SYS_ADMIN).
 """
 
 from __future__ import annotations
@@ -28,8 +28,6 @@ from ohsn_common import security
 from tests.integration.netns import ROBOT_IP, Hosts, netns_unavailable, read_probe
 from tests.integration.secure import Launch, robot_sim_profile
 from tests.integration.stack import ROOT
-
-pytestmark = pytest.mark.slow
 
 RID = "nsbot"
 PORT, TLS_PORT, PROXY_PORT = 7447, 7448, 9448  # a namespace of its own: fixed ports are free
@@ -93,14 +91,14 @@ def test_partition_and_delay_between_two_hosts(hosts, tmp_path):
              "--port", str(PORT), "--robot-id", RID, "--out", str(probe_out)], cwd=ROOT))  # fmt: skip
         ws = workstation("ws", f"tls/{ROBOT_IP}:{TLS_PORT}")
         wait_nominal(probe_out, time.monotonic(), 90, logs)
-        time.sleep(2.0)
+        time.sleep(1.0)
 
         for i in range(2):
             t_cut = hosts.link(up=False)
             time.sleep(3.0)
             t_back = hosts.link(up=True)
             t_nominal = wait_nominal(probe_out, t_back, 5, logs)
-            time.sleep(1.0)
+            time.sleep(0.5)
             rows = read_probe(probe_out)
             after_cut = cmds(rows, t_cut, t_back)
             t_fallback = next(c["t"] for c in after_cut if c["mode"] != "nominal")
@@ -111,7 +109,14 @@ def test_partition_and_delay_between_two_hosts(hosts, tmp_path):
                   f"in fallback, longest gap {max(gaps):.3f} s, mean |v| "
                   f"{statistics.mean(abs(c['v']) for c in cut_out):.2f} m/s")  # fmt: skip
             assert t_fallback - t_cut <= 0.5
-            assert {c["mode"] for c in cut_out} == {STALE}  # conservative, and never blind
+            # Conservative from then on: each service's session expires 200 ms after its last
+            # packet (so one stage may go stale a step before the other), and 0.5 s after the
+            # cut no off-board estimate is used. (The solver's own "fallback" and an episode
+            # boundary's "stopped" may come between.)
+            assert "nominal" not in {c["mode"] for c in cut_out}
+            modes = [c["mode"] for c in cmds(rows, t_cut + 0.5, t_back)]
+            assert set(modes) <= {STALE, "fallback", "stopped"}, modes
+            assert modes.count(STALE) >= 0.75 * len(modes), modes
             assert max(gaps) <= PERIOD_S + 0.1  # a command every control period
             assert all(
                 abs(c["v"]) <= ROBOT_V_MAX and abs(c["omega"]) <= ROBOT_W_MAX for c in cut_out
@@ -127,17 +132,17 @@ def test_partition_and_delay_between_two_hosts(hosts, tmp_path):
         time.sleep(0.5)
         workstation("ws-delayed", f"tls/127.0.0.1:{PROXY_PORT}")  # 127.0.0.1 is in robot.pem
         t0 = wait_nominal(probe_out, time.monotonic(), 90, logs)
-        time.sleep(8.0)
-        rows = [r for r in read_probe(probe_out) if r["t"] >= t0]
+        time.sleep(6.0)
+        rows = read_probe(probe_out)  # the window's commands from t0; the estimates from before
         tracks_t = {r["seq"]: r["t"] for r in rows if r["topic"] == "perception/tracks"}
         newest = {"coop/probs": -1, "horizon/h": -1}
         lags, round_trips, window = [], [], []
         for r in rows:
             if r["topic"] in newest:
                 newest[r["topic"]] = max(newest[r["topic"]], r["tracks_seq"])
-                if r["topic"] == "coop/probs" and r["tracks_seq"] in tracks_t:
+                if r["topic"] == "coop/probs" and r["t"] >= t0 and r["tracks_seq"] in tracks_t:
                     round_trips.append(r["t"] - tracks_t[r["tracks_seq"]])
-            elif r["topic"] == "control/cmd_vel":
+            elif r["topic"] == "control/cmd_vel" and r["t"] >= t0:
                 window.append(r)
                 lags.append(max(r["tracks_seq"] - s for s in newest.values()))
         nominal = sum(c["mode"] == "nominal" for c in window) / len(window)

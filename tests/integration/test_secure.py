@@ -67,11 +67,12 @@ def router(certs, tmp_path):
 
 def test_only_certificates_of_our_ca_may_connect(router, certs):
     _, tls = router
-    ok = client_bus(tls, RID, certs / "ours", "workstation", "ws")
-    ok.close()
+    ours, foreign = certs / "ours", certs / "foreign"
+    client_bus(tls, RID, ours, "workstation", "ws").close()
+    # Each refused client trusts the robot's CA, so the refusal is the robot's, not its own.
     refused = {
-        "no certificate": lambda: client_bus(tls, RID, None, "workstation", "x"),
-        "foreign CA": lambda: client_bus(tls, RID, certs / "foreign", "workstation", "x"),
+        "no certificate": lambda: client_bus(tls, RID, None, "workstation", "x", trust=ours),
+        "foreign CA": lambda: client_bus(tls, RID, foreign, "workstation", "x", trust=ours),
         "plain TCP": lambda: client_bus(tls.replace("tls/", "tcp/"), RID, None, "workstation", "x"),
     }
     for what, connect in refused.items():
@@ -88,6 +89,8 @@ def test_each_certificate_may_do_only_its_part(router, certs):
     onboard.watch_alive(["coop_inference", "mpc"], lambda s, up: up and seen_alive.add(s))
     ws = client_bus(tls, RID, certs / "ours", "workstation", "coop_inference")
     op = client_bus(tls, RID, certs / "ours", "operator", "operator")
+    # A valid certificate of our CA whose name no ACL subject holds: it connects, does nothing.
+    other = client_bus(tls, RID, certs / "ours", "robot", "stranger")
     ws_inbox = Inbox(1000)
     try:
         ws.subscribe([tp.key(RID, t) for t in (tp.TRACKS, tp.CMD_VEL, tp.PLAN)], ws_inbox)
@@ -101,6 +104,7 @@ def test_each_certificate_may_do_only_its_part(router, certs):
                 for bus, tag in (
                     (ws, b"from-workstation"),
                     (op, b"from-operator"),
+                    (other, b"from-stranger"),
                     (onboard, b"from-onboard"),
                 ):
                     bus.session.put(tp.key(RID, topic), tag)
@@ -113,12 +117,13 @@ def test_each_certificate_may_do_only_its_part(router, certs):
         assert got["from-onboard"] == set(everything)  # the probe hears everything onboard
         assert got["from-workstation"] == {"coop/probs", "horizon/h", "health/coop_inference"}
         assert got["from-operator"] == {"goal"}
+        assert "from-stranger" not in got
         ws_got = {r.key.removeprefix(f"ohsn/{RID}/") for r in ws_inbox.pop_all()
                   if r.payload == b"from-onboard"}  # fmt: skip
         assert ws_got == {"perception/tracks"}  # it asked for cmd_vel and the plan too: denied
         assert seen_alive == {"coop_inference"}
     finally:
-        for b in (ws, op, onboard):
+        for b in (ws, op, other, onboard):
             b.close()
 
 
