@@ -29,7 +29,7 @@ from ohsn_common.errors import ConfigError, OhsnError
 
 ROLES = ("robot", "workstation", "operator")
 CA = "ca"
-VALID_DAYS = 825  # the longest validity Apple and browsers accept for a leaf; renew with init
+VALID_DAYS = 825  # about two years: `ohsn certs init` again renews (and revokes) the whole set
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")  # the robot's router is always reachable as these
 
 # What each off-board role may do on the robot's router (topics of ohsn_common.topics).
@@ -83,6 +83,12 @@ class CertDir:
             raise ConfigError(
                 f"{self.cert(role)} is for {got!r}, not {want!r} (wrong --robot-id or directory?)"
             )
+        from cryptography.exceptions import InvalidSignature
+
+        try:  # files of two different `certs init` runs would fail the handshake, obscurely
+            cert.verify_directly_issued_by(x509.load_pem_x509_certificate(self.ca.read_bytes()))
+        except (ValueError, TypeError, InvalidSignature):
+            raise ConfigError(f"{self.cert(role)} was not issued by {self.ca}") from None
         if cert.not_valid_after_utc < dt.datetime.now(dt.UTC):
             raise ConfigError(f"{self.cert(role)} expired on {cert.not_valid_after_utc:%Y-%m-%d}")
 

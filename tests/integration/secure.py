@@ -91,13 +91,18 @@ class Launch:
             return None
 
 
-def wait_mode(inbox: Inbox, key: str, want, timeout: float) -> tuple[float, dict] | None:
-    """The arrival time and body of the first VelocityCmd on `key` for which want(cmd)."""
+def wait_mode(
+    inbox: Inbox, key: str, want, timeout: float, beats: set[str] | None = None
+) -> tuple[float, dict] | None:
+    """The arrival time and body of the first VelocityCmd on `key` for which want(cmd); the
+    services whose heartbeats came meanwhile are added to `beats`."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         inbox.wait(0.05)
         for r in inbox.pop_all():
-            if r.key == key:
+            if "/health/" in r.key and beats is not None:
+                beats.add(m.decode(r.payload, m.HEARTBEAT)["service"])
+            elif r.key == key:
                 cmd = m.decode(r.payload, m.VELOCITY_CMD)
                 if want(cmd):
                     return r.t_recv, cmd

@@ -168,15 +168,19 @@ def test_robot_and_workstation_over_mtls_end_to_end(certs, tmp_path):
             time.sleep(0.1)
         assert "mTLS off-board endpoint" in robot.output()
         probe, inbox = onboard_bus(port, RID)
-        probe.subscribe([tp.key(RID, tp.CMD_VEL)], inbox)
+        probe.subscribe([tp.key(RID, tp.CMD_VEL), tp.health_key(RID, "*")], inbox)
         ws = Launch(tmp_path, "workstation", ["workstation", "--secure", ours, "--robot-id", RID,
                                               "--connect", f"tls/127.0.0.1:{tls_port}",
                                               "--fixed-horizon", "6"])  # fmt: skip
         stages = ["coop_inference", "horizon_policy"]
         assert wait_alive(probe, stages, 90) >= set(stages), ws.output() + ws.service_logs()
         key = tp.key(RID, tp.CMD_VEL)
-        nominal = wait_mode(inbox, key, lambda c: c["mode"] == "nominal", 60)
+        beats: set[str] = set()
+        nominal = wait_mode(inbox, key, lambda c: c["mode"] == "nominal", 60, beats)
         assert nominal is not None, robot.service_logs() + ws.service_logs()
+        time.sleep(1.0)  # two heartbeat periods
+        wait_mode(inbox, key, lambda c: False, 0.1, beats)
+        assert {"coop_inference", "horizon_policy"} <= beats  # heartbeats cross the link too
         # A second workstation for the same robot is refused before it starts anything.
         twin = Launch(tmp_path, "twin", ["workstation", "--secure", ours, "--robot-id", RID,
                                          "--connect", f"tls/127.0.0.1:{tls_port}"])  # fmt: skip
