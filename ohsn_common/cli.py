@@ -217,6 +217,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_stack(args: argparse.Namespace) -> int:
+    import statistics
     import tempfile
 
     from ohsn_common import security
@@ -225,25 +226,46 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     opts = {
         "robot_id": "bench", "port": args.port, "connect": None, "episodes": args.episodes, "forever": False,
         "scenario": args.scenario, "seed": args.seed, "first": None, "fixed_horizon": args.fixed_horizon,
-        "secure": args.secure, "clock": args.clock,
+        "clock": args.clock,
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="ohsn-bench-certs-") as tmp:
-        if args.secure == "generate":  # throwaway certificates, gone with the directory
+        secure = args.secure
+        if secure == "generate" or args.compare:  # throwaway certificates, gone with the directory
             security.init_certs(Path(tmp), "bench", [])
-            opts["secure"] = tmp
-        res = bench_stack(opts)
+            secure = tmp if secure in (None, "generate") else secure
+        if not args.compare:
+            res = bench_stack(opts | {"secure": secure if args.secure else None})
+            _print_bench_stack(res, args)
+            return 0
+        # A shared machine's load drifts: alternate the two links, compare medians of medians.
+        runs: dict[str, list[float]] = {"plain": [], "mtls": []}
+        for _ in range(args.compare):
+            for link in runs:
+                res = bench_stack(opts | {"secure": secure if link == "mtls" else None})
+                _print_bench_stack(res, args)
+                runs[link].append(res["latency"]["p50_ms"])
+    plain, mtls = (statistics.median(runs[k]) for k in ("plain", "mtls"))
+    print(f"{args.compare} alternating runs ({args.clock}): median p50 plain text {plain:.2f} ms, "
+          f"mTLS {mtls:.2f} ms, difference {mtls - plain:+.2f} ms")  # fmt: skip
+    return 0
+
+
+def _print_bench_stack(res: dict, args: argparse.Namespace) -> None:
     lat = res["latency"]
-    link = "mTLS, inference as workstation clients" if args.secure else "plain text, loopback"
     if args.json:
         print(json.dumps(res, indent=2))
-    else:
-        print(
-            f"tracks -> cmd_vel over Zenoh ({link}), 4 processes, {args.clock}: p50 {lat['p50_ms']:.2f} ms, "
-            f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; {lat['answered']} of "
-            f"{lat['tracks_sent']} tracks answered (loss {100 * lat['loss']:.2f} %); "
-            "targets p50 <= 5 ms, p99 <= 15 ms"
-        )
-    return 0
+        return
+    link = (
+        "mTLS, inference as workstation clients"
+        if res["link"] == "mtls"
+        else "plain text, loopback"
+    )
+    print(
+        f"tracks -> cmd_vel over Zenoh ({link}), 4 processes, {args.clock}: p50 {lat['p50_ms']:.2f} ms, "
+        f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; {lat['answered']} of "
+        f"{lat['tracks_sent']} tracks answered (loss {100 * lat['loss']:.2f} %); "
+        "targets p50 <= 5 ms, p99 <= 15 ms"
+    )
 
 
 def cmd_certs(args: argparse.Namespace) -> int:
@@ -499,6 +521,12 @@ def build_parser() -> argparse.ArgumentParser:
         const="generate",
         metavar="DIR",
         help="inference as workstation clients over mTLS + ACL (no DIR: throwaway certificates)",
+    )
+    bs.add_argument(
+        "--compare",
+        type=_positive_int,
+        metavar="N",
+        help="N rounds alternating plain text and mTLS; prints both medians",
     )
     bs.add_argument("--json", action="store_true")
     bs.set_defaults(func=cmd_bench_stack)
