@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import errno
 import re
 import socket
 import time
@@ -138,6 +139,7 @@ def check_ports_free(links: Links) -> None:
 
 
 def port_free(host: str, port: int) -> bool:
+    """False if something listens there; one line if we could not listen there at all."""
     host = host.strip("[]")
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
@@ -145,8 +147,11 @@ def port_free(host: str, port: int) -> bool:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
-        except OSError:
-            return False
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return False
+            reason = exc.strerror or str(exc)
+            raise ConfigError(f"cannot listen on {host}:{port}: {reason}") from None
     return True
 
 
