@@ -130,9 +130,10 @@ def router_acl(robot_id: str) -> dict[str, Any]:
     ws_alive = [topics.alive_key(robot_id, s) for s in WORKSTATION_SERVICES]
     alive_any = [topics.alive_key(robot_id, "*")]
     onboard_rules = [
-        # Onboard services (plain TCP on loopback): the robot's own keys, every operation.
-        rule("onboard_in", "ingress", ALL_MESSAGES, [topics.all_keys(robot_id)]),
-        rule("onboard_out", "egress", ALL_MESSAGES, [topics.all_keys(robot_id)]),
+        # Onboard services (plain TCP on loopback): every key, every operation; the host is
+        # trusted, and zenoh-bridge-ros2dds's keys (people, odom, cmd_vel) are not ours.
+        rule("onboard_in", "ingress", ALL_MESSAGES, ["**"]),
+        rule("onboard_out", "egress", ALL_MESSAGES, ["**"]),
     ]
     ws_rules = [
         # The workstation: its outputs, heartbeats and liveliness tokens in; inference inputs

@@ -46,10 +46,11 @@ def test_a_wrong_directory_is_one_line(tmp_path):
         security.CertDir(tmp_path / "a").check("robot", "r1")
 
 
-def test_acl_denies_by_default_and_stays_within_the_robot(tmp_path):
+def test_acl_denies_by_default_and_off_board_stays_within_the_robot(tmp_path):
     acl = security.router_acl("r1")
     assert acl["enabled"] and acl["default_permission"] == "deny"
-    assert all(k.startswith("ohsn/r1/") for r in acl["rules"] for k in r["key_exprs"])
+    off_board = [r for r in acl["rules"] if not r["id"].startswith("onboard")]
+    assert all(k.startswith("ohsn/r1/") for r in off_board for k in r["key_exprs"])
     assert all(r["permission"] == "allow" for r in acl["rules"])
     rules = {r["id"]: r for r in acl["rules"]}
     ws = next(p for p in acl["policies"] if p["id"] == "workstation")

@@ -17,7 +17,7 @@ import pytest
 from ohsn_common import messages as m
 from ohsn_common import security
 from ohsn_common import topics as tp
-from ohsn_common.bus import Inbox
+from ohsn_common.bus import Bus, Inbox, zenoh_config
 from ohsn_common.cli import main as ohsn
 from ohsn_common.errors import ConfigError
 from tests.integration.secure import (
@@ -91,9 +91,13 @@ def test_each_certificate_may_do_only_its_part(router, certs):
     op = client_bus(tls, RID, certs / "ours", "operator", "operator")
     # A valid certificate of our CA whose name no ACL subject holds: it connects, does nothing.
     other = client_bus(tls, RID, certs / "ours", "robot", "stranger")
+    # A ROS 2 bridge on the robot, in client mode (all through the router), with its own keys.
+    bridge = Bus("bridge", RID, zenoh_config("workstation", [f"tcp/127.0.0.1:{port}"], []))
+    onboard.subscribe(["robotA/**"], inbox)
     ws_inbox = Inbox(1000)
     try:
         ws.subscribe([tp.key(RID, t) for t in (tp.TRACKS, tp.CMD_VEL, tp.PLAN)], ws_inbox)
+        ws.subscribe(["robotA/**"], ws_inbox)
         ws.announce()  # alive/coop_inference: allowed
         ws.session.liveliness().declare_token(tp.alive_key(RID, "mpc"))  # not its name: denied
         time.sleep(1.0)  # declarations travel
@@ -108,6 +112,7 @@ def test_each_certificate_may_do_only_its_part(router, certs):
                     (onboard, b"from-onboard"),
                 ):
                     bus.session.put(tp.key(RID, topic), tag)
+            bridge.session.put("robotA/people", b"from-bridge")
             time.sleep(0.1)
         time.sleep(1.0)
         got: dict[str, set[str]] = {}
@@ -118,12 +123,13 @@ def test_each_certificate_may_do_only_its_part(router, certs):
         assert got["from-workstation"] == {"coop/probs", "horizon/h", "health/coop_inference"}
         assert got["from-operator"] == {"goal"}
         assert "from-stranger" not in got
+        assert got["from-bridge"] == {"robotA/people"}
         ws_got = {r.key.removeprefix(f"ohsn/{RID}/") for r in ws_inbox.pop_all()
-                  if r.payload == b"from-onboard"}  # fmt: skip
-        assert ws_got == {"perception/tracks"}  # it asked for cmd_vel and the plan too: denied
+                  if r.payload in (b"from-onboard", b"from-bridge")}  # fmt: skip
+        assert ws_got == {"perception/tracks"}  # it asked for cmd_vel, the plan, robotA/**
         assert seen_alive == {"coop_inference"}
     finally:
-        for b in (ws, op, other, onboard):
+        for b in (ws, op, other, bridge, onboard):
             b.close()
 
 
