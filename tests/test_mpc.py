@@ -78,7 +78,9 @@ def test_cbf_condition_holds_along_planned_trajectories():
         r = mpc.solve(robot, goal, obs.pos, obs.vel, np.zeros(len(obs)), 8)
         if not r.ok or r.max_slack > 1e-6:
             continue
-        full = Prediction(constant_velocity(obs.pos, obs.vel, 8, 0.25), np.zeros((len(obs), 9)), 0.25)
+        full = Prediction(
+            constant_velocity(obs.pos, obs.vel, 8, 0.25), np.zeros((len(obs), 9)), 0.25
+        )
         sel, _ = mpc.select(np.array([robot.x, robot.y, robot.theta]), full, np.zeros(len(obs)), 8)
         R = RC.radius + 0.3 + CFG.d_safety(0.0)
         for i in range(len(sel)):
