@@ -150,6 +150,10 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print_json(res) if args.json else print(format_sweep(res))
     note(f"wrote {args.out}/sweep.json and sweep.png")
+    if args.docs:
+        from ohsn_common.bench.sweep import write_sweep_md
+
+        note(f"wrote {write_sweep_md(res, args.out, args.docs)}")
     if args.ship:
         from ohsn_common.bench.methods import FIXED_HORIZON_FILE
 
@@ -274,7 +278,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from ohsn_common.coop.evaluate import eval_coop, format_eval
 
     fig = args.figure or Path("out/coop_reliability.png")
-    res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, fig)
+    res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, fig,
+                    detector=args.detector)  # fmt: skip
     if args.json:
         print_json(res)
     else:
@@ -284,9 +289,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_predict(args: argparse.Namespace) -> int:
-    from ohsn_common.bench.methods import make_predictor
-    from ohsn_common.predict.cv import ConstantVelocity
     from ohsn_common.predict.evaluate import eval_predict, format_predict
+    from ohsn_common.predict.registry import make_predictor
 
     if not args.scenarios:
         from ohsn_common.errors import ConfigError
@@ -310,12 +314,14 @@ def cmd_eval_predict(args: argparse.Namespace) -> int:
     if "future" in names:
         raise OhsnError("the `future` oracle is the truth itself; evaluate cv, social, learned")
     ref = sim[0] if sim else real[0]
-    makers = {
-        n: (lambda n=n: ConstantVelocity(ref.dt) if n == "cv" else make_predictor(n, ref))
-        for n in names
-    }
+    makers = {n: (lambda n=n: make_predictor(n, ref)) for n in names}
     fig = args.figure or Path("out/predict.png")
     res = eval_predict(sim, real, makers, args.seed, args.episodes, args.test_share, fig)
+    if args.docs:
+        from ohsn_common.bench.harness import machine_info
+        from ohsn_common.predict.evaluate import write_prediction_md
+
+        note(f"wrote {write_prediction_md(res, machine_info()['command'], args.docs)}")
     if args.json:
         print_json(res)
     else:
@@ -527,6 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--seed", type=int, default=0)
     w.add_argument("--workers", type=_positive_int, default=2)
     w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
+    w.add_argument("--docs", type=Path, help="also write DOCS/horizon_sweep.md + figure")
     w.add_argument("--out", type=Path, default=Path("out/sweep"))
     w.add_argument("--json", action="store_true")
     w.add_argument(
@@ -573,11 +580,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=2000, help="episode seed (not the training seed)")
     e.add_argument("--episodes", type=_positive_int, default=100, help="per scenario")
     add_scenarios_arg(e, default="")
-    e.add_argument(
-        "--predictors",
-        default="cv,social,learned",
-        help="predict: comma list (cv, social, learned)",
-    )
+    e.add_argument("--predictors", help="predict: comma list (default cv,social,learned)")
+    e.add_argument("--docs", type=Path, help="predict: also write DOCS/prediction.md + figure")
+    e.add_argument("--detector", action="store_true",
+                   help="coop: also score the model-based detector on the same windows")  # fmt: skip
     e.add_argument(
         "--test-share", type=float, default=0.2, help="predict: recorded scenes' held-out last part"
     )

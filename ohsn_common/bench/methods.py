@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.errors import OhsnError
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR
 from ohsn_common.sim.config import Scenario
 
 Factory = Callable[[Scenario], RobotPolicy]
@@ -52,52 +53,24 @@ def _coop_source(kind: str):
     return NoCoop() if kind == "none" else OracleCoop()
 
 
-# The predictor every MPC method uses unless its name says otherwise (measured: docs/results.md).
-DEFAULT_PREDICTOR = "social"
-PREDICTORS = ("cv", "social", "learned", "future")
-
-
-def make_predictor(kind: str, sc: Scenario):
-    """`cv` keeps the paper's MPC (constant velocity inside the QP, no foresight): returns None."""
-    if kind == "cv":
-        return None
-    if kind == "social":
-        from ohsn_common.predict.social import SocialPredictor
-
-        return SocialPredictor(sc.dt, sc.humans.radius, sc.robot.radius, sc.orca)
-    if kind == "learned":
-        from ohsn_common.predict.learned import LearnedPredictor
-
-        return LearnedPredictor(sc.dt)
-    if kind == "future":
-        from ohsn_common.predict.oracle import FuturePredictor
-
-        return FuturePredictor(sc.dt)
-    raise OhsnError(f"unknown predictor {kind!r}; known: {', '.join(PREDICTORS)}")
-
-
 def mpc_policy(
     sc: Scenario, horizon_source, coop: str, predictor: str, foresight: bool,
     mpc_cfg=None, foresight_cfg=None,
 ):  # fmt: skip
-    from ohsn_common.mpc.config import MpcConfig
-    from ohsn_common.mpc.foresight import Foresight
+    from ohsn_common.mpc.planner import make_planner
     from ohsn_common.mpc.policy import MpcPolicy
 
-    pred = make_predictor(predictor, sc)
-    if pred is None and foresight:  # -cv-fs: search over constant-velocity predictions
-        from ohsn_common.predict.cv import ConstantVelocity
-
-        pred = ConstantVelocity(sc.dt)
-    fs = Foresight(sc.robot, sc.humans.radius, foresight_cfg, sc.dt) if foresight else None
-    cfg = mpc_cfg or MpcConfig(dt=sc.dt)
-    return MpcPolicy(sc, horizon_source, _coop_source(coop), cfg, pred, fs)
+    planner = make_planner(sc, predictor, foresight, mpc_cfg, foresight_cfg)
+    return MpcPolicy(sc, horizon_source, _coop_source(coop), planner=planner)
 
 
 def _variant(m: re.Match[str], group: int) -> tuple[str, bool]:
-    """(predictor, foresight) from the name's suffixes: -cv is today's MPC (constant velocity,
-    no search), -nofs drops the search from another predictor, -fs adds it to -cv."""
-    pred = (m.group(group) or f"-{DEFAULT_PREDICTOR}")[1:]
+    """(predictor, foresight) from the name's suffixes. No suffix: the default predictor with
+    foresight. -cv alone is today's MPC (constant velocity, no search); -cv-fs is constant
+    velocity with search; -nofs drops the search from any other predictor."""
+    if not m.group(group):
+        return DEFAULT_PREDICTOR, m.group(group + 1) != "-nofs"
+    pred = m.group(group)[1:]
     flag = m.group(group + 1) or ""
     return pred, flag == "-fs" or (pred != "cv" and flag != "-nofs")
 

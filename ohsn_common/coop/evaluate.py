@@ -10,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig
@@ -26,6 +27,7 @@ def eval_coop(
     weights: Path | None,
     figure: Path | None,
     workers: int = 2,
+    detector: bool = False,
 ) -> dict[str, Any]:
     net = coop_model.load(weights)
     if seed == CoopDataConfig().seed:
@@ -35,13 +37,33 @@ def eval_coop(
         CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=names
     )
     scenes = generate(dcfg, net.cfg, workers, label="fresh episodes", scenarios=scenarios)
-    res = evaluate(scenes, predict(net, scenes), names)
+    probs = predict(net, scenes)
+    res = evaluate(scenes, probs, names)
+    if detector:
+        res["detector_vs_stage1"] = detector_comparison(scenes, probs)
     res["seed"] = seed
     res["episodes_per_scenario"] = episodes
     if figure is not None:
         reliability_figure(res, figure)
         res["figure"] = str(figure)
     return res
+
+
+def detector_comparison(scenes, probs: np.ndarray) -> dict[str, Any]:
+    """ROC-AUC of Stage I and of the model-based detector on the same windows, by distance."""
+    from ohsn_common.coop.detector import detector_scores
+    from ohsn_common.coop.metrics import roc_auc
+    from ohsn_common.coop.train import DIST_BINS
+
+    score = detector_scores(scenes.feats, scenes.mask)
+    valid = scenes.labels >= 0
+    y, p, d, q = scenes.labels[valid], probs[valid], scenes.min_dist[valid], score[valid]
+    out: dict[str, Any] = {}
+    for name, lo, hi in (("all", 0.0, np.inf), *DIST_BINS):
+        sel = (d >= lo) & (d < hi)
+        out[name] = {"n": int(sel.sum()), "stage1_auc": roc_auc(y[sel], p[sel]),
+                     "detector_auc": roc_auc(y[sel], q[sel])}  # fmt: skip
+    return out
 
 
 def reliability_figure(res: dict[str, Any], path: Path) -> None:
@@ -86,4 +108,9 @@ def format_eval(res: dict[str, Any]) -> str:
             f"| {name} | {m['n']} | {f(m['coop_share'])} | {f(m['accuracy'])} | {f(m['balanced_accuracy'])} "
             f"| {f(m['roc_auc'])} | {f(m['f1'])} | {f(m['ece'])} | {c['tp']}/{c['fp']}/{c['tn']}/{c['fn']} |"
         )
+    if "detector_vs_stage1" in res:
+        lines += ["", "| distance | windows | Stage I ROC-AUC | model-based detector ROC-AUC |",
+                  "|---|---|---|---|"]  # fmt: skip
+        for name, m in res["detector_vs_stage1"].items():
+            lines.append(f"| {name} | {m['n']} | {f(m['stage1_auc'])} | {f(m['detector_auc'])} |")
     return "\n".join(lines) + "\n"

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR
+
 
 @dataclass(frozen=True)
 class GraphConfig:
@@ -39,6 +41,8 @@ class RewardConfig:
 class HorizonEnvConfig:
     scenarios: tuple[str, ...] = ("low", "mid", "high")
     coop: str = "stage1"  # where c comes from: stage1 | oracle | none
+    predictor: str = DEFAULT_PREDICTOR  # Stage III as `ours` runs it
+    foresight: bool = True
     graph: GraphConfig = field(default_factory=GraphConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
 

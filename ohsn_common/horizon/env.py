@@ -18,7 +18,7 @@ from ohsn_common.horizon.config import HorizonEnvConfig
 from ohsn_common.horizon.observation import ROBOT_FEATURES, GraphObservation, ped_features
 from ohsn_common.horizon.reward import step_reward
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.controller import MpcController
+from ohsn_common.mpc.planner import make_planner
 from ohsn_common.mpc.policy import CoopSource, NoCoop, OracleCoop
 from ohsn_common.sim.scenarios import BUILTIN, load_scenario, make_episode
 from ohsn_common.sim.world import World
@@ -51,7 +51,8 @@ class HorizonEnv(gym.Env):
         self.mpc_cfg = mpc_cfg or MpcConfig()
         self.scenarios = [BUILTIN.get(s) or load_scenario(s) for s in self.cfg.scenarios]
         sc0 = self.scenarios[0]
-        self.mpc = MpcController(sc0.robot, sc0.humans.radius, self.mpc_cfg)
+        # The Stage III that `ours` runs: the default predictor and foresight.
+        self.planner = make_planner(sc0, self.cfg.predictor, self.cfg.foresight, self.mpc_cfg)
         self.coop = coop or make_coop(self.cfg.coop)
         self.graph = GraphObservation(self.cfg.graph, sc0.robot, self.mpc_cfg.h_max)
         self.episode_seed = episode_seed
@@ -86,7 +87,7 @@ class HorizonEnv(gym.Env):
         index = int(opts.get("episode", self._episode_counter))
         self._episode_counter += 1
         self.world = World(make_episode(sc, self.episode_seed, index))
-        self.mpc.reset()
+        self.planner.reset()
         self.coop.reset(truth_of(self.world) if self.coop.uses_truth else None)
         self.graph.reset()
         self.outcome = "running"
@@ -96,7 +97,7 @@ class HorizonEnv(gym.Env):
         assert self.world is not None, "call reset() first"
         w = self.world
         h = int(action) + 1
-        res = self.mpc.solve(w.robot, w.goal, self._obs.pos, self._obs.vel, self._p, h)
+        res = self.planner.step(w.robot, w.goal, self._obs, self._p, h).result
         d0 = float(np.hypot(*(w.robot.position - w.goal)))
         p_seen = self._p
         info = w.step(res.command)

@@ -14,6 +14,11 @@ class MpcConfig:
     dt: float = 0.25  # s, prediction step = control step
     h_max: int = 10  # longest horizon the policy may pick
     h_default: int = 6  # horizon when no (fresh) horizon decision is available
+    # The horizon sets how far the robot plans: the QP's h steps of DTCBF, and foresight's
+    # search over k*h steps (h = 8: 6 s). 0: foresight looks ForesightConfig.steps ahead
+    # whatever h. Measured (seed 4100, 100 episodes per crowd): success rises with the
+    # look-ahead in `low` up to h = 10 (7.5 s), peaks at h = 6 in `high` (docs/stage3.md).
+    lookahead_per_step: int = 3
     # Cost (eq 14). Position terms are divided by the current distance to the
     # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.
     q_goal: float = 1.0  # stage goal tracking, per step

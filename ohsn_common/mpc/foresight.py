@@ -225,17 +225,17 @@ class Foresight:
         pred: Prediction,
         margin: np.ndarray,  # (n,) r_r + r_i + d_safety(c_i)
         shifted_inputs: np.ndarray | None = None,  # the MPC's last solution, shifted (keep going)
+        steps: int | None = None,  # look-ahead of this step (default: cfg.steps)
     ) -> ForesightPlan:
         c = self.cfg
-        steps = c.steps
+        steps = steps or c.steps
         xs, us = rollout_candidates(
             x0, v0, goal, self._specs, steps, self.dt, self._lim, self.robot.goal_tolerance
         )
         kinds = self._specs[:, 0].astype(np.int64)
         if shifted_inputs is not None and shifted_inputs.shape[0] >= 1:
-            u = np.vstack(
-                [shifted_inputs, np.tile(shifted_inputs[-1], (steps - len(shifted_inputs), 1))]
-            )[:steps]
+            pad = max(steps - len(shifted_inputs), 0)
+            u = np.vstack([shifted_inputs, np.tile(shifted_inputs[-1], (pad, 1))])[:steps]
             xs = np.concatenate([xs, rollout(x0, u, self.dt)[None]])
             us = np.concatenate([us, u[None]])
             kinds = np.append(kinds, PREVIOUS)

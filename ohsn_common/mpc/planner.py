@@ -16,9 +16,10 @@ import numpy as np
 
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController, MpcResult
-from ohsn_common.mpc.foresight import Foresight, ForesightPlan
+from ohsn_common.mpc.foresight import Foresight, ForesightConfig, ForesightPlan
 from ohsn_common.predict.base import Predictor
-from ohsn_common.sim.config import RobotConfig
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR, make_predictor
+from ohsn_common.sim.config import RobotConfig, Scenario
 from ohsn_common.state import Observation, RobotState
 
 
@@ -69,20 +70,29 @@ class Planner:
             return np.vstack([robot.position[None], self._last.plan[2:, :2]])
         return robot.position[None] + np.outer(self.cfg.dt * np.arange(2), robot.velocity)
 
+    def lookahead(self, h: int) -> int:
+        """Foresight steps: fixed (cfg.steps), or a multiple of the horizon h when
+        MpcConfig.lookahead_per_step is set (the horizon then sets how far the robot plans)."""
+        if self.foresight is None:
+            return h
+        k = self.cfg.lookahead_per_step
+        return k * h if k > 0 else self.foresight.cfg.steps
+
     def step(
         self, robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray, h: int
     ) -> Step:
         """One control step; raises InvalidInputError (from the MPC) on non-finite input."""
         pred = plan = None
+        look = self.lookahead(h)
         if self.predictor is not None:
-            steps = max(h, self.foresight.cfg.steps if self.foresight else h)
+            steps = max(h, look)
             pred = self.predictor.predict(robot, obs, p_coop, self.robot_plan(robot), steps)
         if self.foresight is not None:
             assert pred is not None
             margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)
             shifted = self._last.inputs[1:] if self._last is not None and self._last.ok else None
             x0 = np.array([robot.x, robot.y, robot.theta])
-            plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted)
+            plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted, look)
         self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan)
         return Step(self._last, plan)
 
@@ -92,3 +102,18 @@ class Planner:
         if self.foresight is not None:
             self.foresight.reset()
         self._last = None
+
+
+def make_planner(
+    sc: Scenario,
+    predictor: str = DEFAULT_PREDICTOR,
+    foresight: bool = True,
+    cfg: MpcConfig | None = None,
+    foresight_cfg: ForesightConfig | None = None,
+) -> Planner:
+    """Stage III for a scenario's robot and crowd: the methods, the horizon env and the service
+    build it here, so that they plan alike."""
+    cfg = cfg or MpcConfig(dt=sc.dt)
+    pred = make_predictor(predictor, sc)
+    fs = Foresight(sc.robot, sc.humans.radius, foresight_cfg, sc.dt) if foresight else None
+    return Planner(sc.robot, sc.humans.radius, cfg, pred, fs)

@@ -96,12 +96,14 @@ class MpcPolicy(RobotPolicy):
         cfg: MpcConfig | None = None,
         predictor: Predictor | None = None,
         foresight: Foresight | None = None,
+        planner: Planner | None = None,
     ) -> None:
         self.sc = scenario
-        self.cfg = cfg or MpcConfig(dt=scenario.dt)
-        self.planner = Planner(
-            scenario.robot, scenario.humans.radius, self.cfg, predictor, foresight
-        )
+        if planner is None:
+            cfg = cfg or MpcConfig(dt=scenario.dt)
+            planner = Planner(scenario.robot, scenario.humans.radius, cfg, predictor, foresight)
+        self.planner = planner
+        self.cfg = planner.cfg
         self.horizon_source = horizon
         self.coop = coop
         self.uses_truth = coop.uses_truth or self.planner.uses_truth

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common.bench.methods import DEFAULT_PREDICTOR, PREDICTORS
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.planner import Planner
-from ohsn_common.sim.config import RobotConfig
+from ohsn_common.mpc.planner import Planner, make_planner
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR, PREDICTORS
 from services.common import Runtime, add_common_args, run_main
 from services.mpc.core import FallbackConfig, MpcNode, Stamped
 
@@ -22,7 +22,7 @@ def main(args: argparse.Namespace) -> int:
     rt = Runtime(NAME, args)
     rid = args.robot_id
     mpc_cfg = MpcConfig()
-    node = MpcNode(make_planner(args, mpc_cfg), mpc_cfg.h_default, FallbackConfig())
+    node = MpcNode(planner_of(args, mpc_cfg), mpc_cfg.h_default, FallbackConfig())
     keys = {tp.key(rid, t): t for t in (tp.TRACKS, tp.ODOM, tp.GOAL, tp.COOP, tp.HORIZON)}
     beats = {tp.health_key(rid, peer): peer for peer in node.alive}
     rt.bus.subscribe([*keys, *beats], rt.inbox)
@@ -129,19 +129,15 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def make_planner(args: argparse.Namespace, cfg: MpcConfig) -> Planner:
+def planner_of(args: argparse.Namespace, cfg: MpcConfig) -> Planner:
     """The Stage III of the in-process methods: the same predictor and foresight by default."""
-    from ohsn_common.bench.methods import make_predictor
-    from ohsn_common.mpc.foresight import Foresight
     from ohsn_common.sim.config import Scenario
 
-    sc = Scenario()  # the protocol's robot, crowd model and time step
-    robot = RobotConfig()
     if args.predictor == "future":
         raise OhsnError("--predictor future needs the simulator's truth; use it in `ohsn bench`")
-    pred = make_predictor(args.predictor, sc)
-    fs = Foresight(robot, args.human_radius, dt=cfg.dt) if pred is not None else None
-    return Planner(robot, args.human_radius, cfg, pred, fs)
+    sc = Scenario()  # the protocol's robot, crowd model and time step
+    sc = dataclasses.replace(sc, humans=dataclasses.replace(sc.humans, radius=args.human_radius))
+    return make_planner(sc, args.predictor, not args.no_foresight, cfg)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -152,7 +148,10 @@ def parser() -> argparse.ArgumentParser:
         "--predictor",
         default=DEFAULT_PREDICTOR,
         choices=[x for x in PREDICTORS if x != "future"],
-        help="how people are predicted (cv: the paper's MPC, no foresight)",
+        help="how people are predicted (default: as the in-process methods)",
+    )
+    p.add_argument(
+        "--no-foresight", action="store_true", help="no search: the paper's MPC with --predictor cv"
     )
     return p
 
