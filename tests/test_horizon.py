@@ -50,8 +50,10 @@ def test_social_reward_branches_on_the_noncooperative_share():
     rho = R.noncoop_share(np.array([1.0, 1.0, 0.0]))
     assert R.social(RC, 4, rho) == pytest.approx(RC.low_scale * 4**RC.low_exponent * (2 / 3))
     assert R.social(RC, 4, R.noncoop_share(np.zeros(0))) == 0.0  # nobody in view
-    # With the default signs a long horizon is discouraged among non-cooperative people.
-    assert R.social(RC, 10, 1.0) < R.social(RC, 2, 1.0) <= 0
+    # With the measured signs a long horizon pays among non-cooperative people and costs
+    # among cooperative ones.
+    assert R.social(RC, 10, 1.0) > R.social(RC, 2, 1.0) >= 0
+    assert R.social(RC, 10, 0.0) < R.social(RC, 2, 0.0) <= 0
 
 
 def test_total_is_the_sum_of_terms():

@@ -10,7 +10,7 @@ from typing import Any
 class CoopModelConfig:
     window: int = 8  # L: observed steps per window (2 s at 0.25 s)
     dt: float = 0.25  # s between window steps
-    n_features: int = 16  # see features.FEATURES
+    n_features: int = 17  # see features.FEATURES
     d_model: int = 48
     heads: int = 4
     layers: int = 2  # each layer = spatial InterAttention block + temporal attention block
@@ -30,6 +30,12 @@ class CoopDataConfig:
 
     scenarios: tuple[str, ...] = ("low", "mid", "high")
     episodes_per_scenario: int = 600
+    # Recorded people (all non-cooperative: they ignore the robot) so that Stage I is calibrated
+    # on people unlike the simulated crowd; episodes start in the first `recorded_span` of each
+    # scene (the rest is left for evaluation). "" for none (or when the data is absent).
+    recorded: str = "realcrowds"
+    recorded_episodes: int = 150  # per recorded scene
+    recorded_span: tuple[float, float] = (0.0, 0.7)
     behaviours: tuple[str, ...] = ("orca", "sf", "mpc", "wander")
     seed: int = 1000  # episode seeds; benchmarks use 0 and development 100, never this
     stride: int = 2  # keep every stride-th step of an episode as a scene

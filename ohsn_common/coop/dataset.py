@@ -136,12 +136,15 @@ def generate(
     label: str = "episodes",
     scenarios: list[Scenario] | None = None,
 ) -> Scenes:
-    """Scenes of `scenarios` (default: dcfg.scenarios, by name), indexed in that order."""
+    """Scenes of `scenarios` (default: dcfg's, see scenario_list), indexed in that order."""
     if scenarios is None:
-        scenarios = [load_scenario(name) for name in dcfg.scenarios]
+        scenarios = scenario_list(dcfg)
     jobs = []
     for si, sc in enumerate(scenarios):
-        for index in range(dcfg.episodes_per_scenario):
+        n_eps = (
+            dcfg.recorded_episodes if sc.humans_source == "recorded" else dcfg.episodes_per_scenario
+        )
+        for index in range(n_eps):
             # The behaviour is a function of (seed, index) too: reproducible from the config.
             b = dcfg.behaviours[
                 int(np.random.default_rng([dcfg.seed, si, index]).integers(len(dcfg.behaviours)))
@@ -155,10 +158,31 @@ def generate(
         bar = progress.add_task(f"simulating {label}", total=len(jobs))
         for si, index, arrays in pool.map(_episode_job, jobs, chunksize=4):
             n = arrays[0].shape[0]
-            episode = si * dcfg.episodes_per_scenario + index
+            episode = si * 100_000 + index
             parts.append((*arrays, np.full(n, episode, np.int32), np.full(n, si, np.int8)))
             progress.advance(bar)
     return Scenes(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
+
+
+def scenario_list(dcfg: CoopDataConfig) -> list[Scenario]:
+    """The simulated crowds by name, then the recorded scenes (restricted to their training
+    span); without the ETH/UCY data the recorded part is left out, with a note."""
+    import dataclasses
+    import sys
+
+    from ohsn_common.errors import ConfigError
+    from ohsn_common.sim.scenarios import load_scenarios
+
+    out = [load_scenario(name) for name in dcfg.scenarios]
+    if dcfg.recorded:
+        try:
+            rec = load_scenarios(dcfg.recorded)
+        except ConfigError as exc:
+            print(f"note: no recorded people in the Stage I data ({exc})", file=sys.stderr)
+            rec = []
+        out += [dataclasses.replace(sc, recorded=dataclasses.replace(sc.recorded,
+                span=dcfg.recorded_span)) for sc in rec]  # fmt: skip
+    return out
 
 
 def cache_key(dcfg: CoopDataConfig, mcfg: CoopModelConfig) -> str:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ohsn_common.coop.features import POS_SCALE
 from ohsn_common.sim.config import OrcaConfig
 from ohsn_common.sim.orca import agent_velocity
 
@@ -72,9 +71,49 @@ def _scores(
     return out
 
 
+@njit(cache=True)
+def step_evidence(
+    pos: np.ndarray,  # (m, 2) agents observed at the previous step; row m-1 the robot if `robot`
+    vel: np.ndarray,  # (m, 2)
+    robot: bool,
+    nxt: np.ndarray,  # (m, 2) each person's velocity now
+    has_next: np.ndarray,  # (m,) seen now
+    radius: float,
+    neighbor_dist: float,
+    max_neighbors: int,
+    time_horizon: float,
+    dt: float,
+) -> np.ndarray:
+    """Per agent: how much better ORCA *with* the robot explains their velocity now than ORCA
+    without it (m/s; > 0: they moved as if they yield). 0 for the robot and the unseen."""
+    m = pos.shape[0]
+    out = np.zeros(m)
+    rad = np.full(m, radius)
+    with_robot = np.ones(m, dtype=np.bool_)
+    without = np.ones(m, dtype=np.bool_)
+    if robot:
+        without[m - 1] = False
+    tmp = np.empty(2)
+    for q in range(m - 1 if robot else m):
+        if not has_next[q]:
+            continue
+        speed = max(np.sqrt(vel[q, 0] ** 2 + vel[q, 1] ** 2), 1e-3)
+        cap = min(max(speed * 1.5, 0.5), 2.0)
+        agent_velocity(q, pos, vel, rad, vel[q, 0], vel[q, 1], cap, with_robot, neighbor_dist,
+                       max_neighbors, time_horizon, dt, tmp)  # fmt: skip
+        ra = np.sqrt((nxt[q, 0] - tmp[0]) ** 2 + (nxt[q, 1] - tmp[1]) ** 2)
+        agent_velocity(q, pos, vel, rad, vel[q, 0], vel[q, 1], cap, without, neighbor_dist,
+                       max_neighbors, time_horizon, dt, tmp)  # fmt: skip
+        rb = np.sqrt((nxt[q, 0] - tmp[0]) ** 2 + (nxt[q, 1] - tmp[1]) ** 2)
+        out[q] = rb - ra
+    return out
+
+
 def detector_scores(feats: np.ndarray, mask: np.ndarray, human_radius: float = 0.3,
                     dt: float = 0.25) -> np.ndarray:  # fmt: skip
     """(S, A-1) scores (higher: more cooperative) from Stage I's windows (their features)."""
+    from ohsn_common.coop.features import POS_SCALE
+
     oc = OrcaConfig()
     f = feats.astype(np.float64)
     pos = np.ascontiguousarray(f[..., 0:2] * POS_SCALE)

@@ -32,10 +32,19 @@ def eval_coop(
     net = coop_model.load(weights)
     if seed == CoopDataConfig().seed:
         raise OhsnError(f"seed {seed} is the training data seed; evaluate on a fresh one")
+    # Recorded scenes: only the end of each scene's time, which Stage I never trained on.
+    held_out = (CoopDataConfig().recorded_span[1] + 0.1, 1.0)
+    scenarios = [
+        dataclasses.replace(sc, recorded=dataclasses.replace(sc.recorded, span=held_out))
+        if sc.humans_source == "recorded"
+        else sc
+        for sc in scenarios
+    ]
     names = tuple(sc.name for sc in scenarios)
     dcfg = dataclasses.replace(
-        CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=names
-    )
+        CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=names,
+        recorded_episodes=episodes,
+    )  # fmt: skip
     scenes = generate(dcfg, net.cfg, workers, label="fresh episodes", scenarios=scenarios)
     probs = predict(net, scenes)
     res = evaluate(scenes, probs, names)

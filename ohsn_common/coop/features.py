@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ohsn_common.coop.config import CoopModelConfig
+from ohsn_common.coop.detector import step_evidence
+from ohsn_common.sim.config import OrcaConfig
 from ohsn_common.state import Observation, RobotState
 
 FEATURES = (
@@ -42,7 +44,11 @@ FEATURES = (
     "ux",  # the velocity change that would avoid the robot (velocity-obstacle projection, m/s)
     "uy",
     "on_course",  # 1 when the closest approach is within 5 s and 0.9 m: a yielder must react
+    "orca_evidence",  # m/s: how much better ORCA with the robot explains this step (detector.py)
 )
+EVIDENCE_CAP = 2.0  # m/s
+ORCA = OrcaConfig()  # the crowd model the evidence replays (the simulator's settings)
+HUMAN_RADIUS = 0.3  # m
 POS_SCALE = 5.0
 VO_HORIZON_S = 5.0  # look-ahead of the velocity-obstacle features
 VO_RADIUS_M = 0.9  # combined radius of the velocity-obstacle features
@@ -65,8 +71,34 @@ class TrackHistory:
     def reset(self) -> None:
         L = self.cfg.window
         self._robot: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=L)
-        self._tracks: dict[int, deque[tuple[int, np.ndarray, np.ndarray]]] = {}
+        # Per track: (step, position, velocity, ORCA evidence of yielding at that step).
+        self._tracks: dict[int, deque[tuple[int, np.ndarray, np.ndarray, float]]] = {}
+        self._prev: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.step = -1
+
+    def _evidence(self, k: int, robot: RobotState, obs: Observation) -> np.ndarray:
+        """Per person now, how much better ORCA with the robot explains their new velocity
+        than ORCA without it, from what was observed one step ago (0 if not seen then)."""
+        prev = self._prev
+        if prev is None or prev[0] != k - 1 or len(obs) == 0:
+            return np.zeros(len(obs))
+        _, ids0, pos0, vel0 = prev
+        col = {int(i): j for j, i in enumerate(ids0)}
+        pos = np.vstack([pos0, self._robot[-2][1][None]]) if len(self._robot) > 1 else pos0
+        vel = np.vstack([vel0, self._robot[-2][2][None]]) if len(self._robot) > 1 else vel0
+        has_robot = len(self._robot) > 1
+        nxt = np.zeros((pos.shape[0], 2))
+        seen = np.zeros(pos.shape[0], dtype=np.bool_)
+        for i, v in zip(obs.ids.tolist(), obs.vel):
+            j = col.get(int(i))
+            if j is not None:
+                nxt[j], seen[j] = v, True
+        oc = ORCA
+        ev = step_evidence(np.ascontiguousarray(pos, dtype=float),
+                           np.ascontiguousarray(vel, dtype=float), has_robot, nxt, seen,
+                           HUMAN_RADIUS + oc.safety_space, oc.neighbor_dist, oc.max_neighbors,
+                           oc.time_horizon, self.cfg.dt)  # fmt: skip
+        return np.array([ev[col[i]] if i in col else 0.0 for i in obs.ids.tolist()])
 
     def update(self, robot: RobotState, obs: Observation) -> None:
         k = round(obs.t / self.cfg.dt)
@@ -74,11 +106,14 @@ class TrackHistory:
             k = self.step + 1  # a repeated or non-increasing stamp still advances one step
         self.step = k
         self._robot.append((k, robot.position, robot.velocity))
-        for i, p, v in zip(obs.ids, obs.pos, obs.vel):
+        evidence = self._evidence(k, robot, obs)
+        for i, p, v, e in zip(obs.ids, obs.pos, obs.vel, evidence):
             q = self._tracks.get(int(i))
             if q is None:
                 q = self._tracks[int(i)] = deque(maxlen=self.cfg.window)
-            q.append((k, np.asarray(p, float), np.asarray(v, float)))
+            q.append((k, np.asarray(p, float), np.asarray(v, float), float(e)))
+        self._prev = (k, np.asarray(obs.ids), np.asarray(obs.pos, float),
+                      np.asarray(obs.vel, float))  # fmt: skip
         oldest = k - self.cfg.window + 1
         for i in [i for i, q in self._tracks.items() if q[-1][0] < oldest]:
             del self._tracks[i]
@@ -91,18 +126,26 @@ class TrackHistory:
         first = self.step - L + 1
         pos = np.zeros((L, n, 2))
         vel = np.zeros((L, n, 2))
+        evid = np.zeros((L, n))
         mask = np.zeros((L, n), dtype=bool)
         for k, p, v in self._robot:
             if k >= first:
                 pos[k - first, 0], vel[k - first, 0], mask[k - first, 0] = p, v, True
         for a, i in enumerate(ids, start=1):
-            for k, p, v in self._tracks.get(int(i), ()):
+            for k, p, v, e in self._tracks.get(int(i), ()):
                 if k >= first:
                     pos[k - first, a], vel[k - first, a], mask[k - first, a] = p, v, True
-        return Window(np.asarray(ids), encode(pos, vel, mask, robot), mask)
+                    evid[k - first, a] = e
+        return Window(np.asarray(ids), encode(pos, vel, mask, robot, evid), mask)
 
 
-def encode(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, robot: RobotState) -> np.ndarray:
+def encode(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    mask: np.ndarray,
+    robot: RobotState,
+    evidence: np.ndarray | None = None,
+) -> np.ndarray:
     """Raw world-frame histories -> features in the robot's current frame."""
     L, n, _ = pos.shape
     c, s = math.cos(-robot.theta), math.sin(-robot.theta)
@@ -128,6 +171,8 @@ def encode(pos: np.ndarray, vel: np.ndarray, mask: np.ndarray, robot: RobotState
     feats[..., 12] = d_ca / POS_SCALE
     feats[..., 13:15] = vo_projection(-rel_p, rel_v) @ rot.T
     feats[..., 15] = ((t_ca > 0) & (t_ca < VO_HORIZON_S) & (d_ca < VO_RADIUS_M)).astype(np.float32)
+    if evidence is not None:
+        feats[..., 16] = np.clip(evidence, -EVIDENCE_CAP, EVIDENCE_CAP)
     feats[:, 0, 9:] = 0.0
     feats[~mask] = 0.0
     return feats

@@ -19,7 +19,7 @@ from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
-from ohsn_common.coop.dataset import CACHE_DIR, Scenes, load_or_generate, split
+from ohsn_common.coop.dataset import CACHE_DIR, Scenes, load_or_generate, scenario_list, split
 from ohsn_common.coop.metrics import classifier_metrics
 from ohsn_common.progress import progress as progress_bar
 
@@ -147,7 +147,8 @@ def train(
                 break
 
     net = coop_model.load(ckpt)
-    test = evaluate(test_set, predict(net, test_set), dcfg.scenarios)
+    names = tuple(sc.name for sc in scenario_list(dcfg))
+    test = evaluate(test_set, predict(net, test_set), names)
     wall = time.perf_counter() - t_start
     info = {
         "command": command,

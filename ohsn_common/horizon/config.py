@@ -18,6 +18,11 @@ class GraphConfig:
     frames: int = 2  # temporal edges: each node carries this many frames (now, previous, ...)
     pos_scale: float = 5.0  # m
     goal_scale: float = 10.0  # m
+    # Context next to the paper's graph (Stage II only; the learned baselines keep the paper's
+    # node): how many people are in view, crowding within 2 m, density ahead towards the goal,
+    # the soonest predicted conflict at constant velocity, the share of people Stage I does not
+    # trust to be cooperative, and how fast the crowd moves (observation.py).
+    context: bool = False
 
 
 @dataclass(frozen=True)
@@ -27,10 +32,14 @@ class RewardConfig:
     potential: float = 1.0  # lambda_pot (eq 11), per metre of progress
     turn: float = 0.01  # lambda_r (eq 12), per (rad/s)^2
     backward: float = 0.1  # lambda_v (eq 12), per m/s of reversing
-    horizon: float = 0.002  # lambda_h (eq 8), per step of horizon below h_max
-    high_scale: float = -0.002  # lambda_high (eq 9): mostly non-cooperative -> long horizons cost
+    horizon: float = 0.001  # lambda_h (eq 8), per step of horizon below h_max
+    # Eq 9's signs are the paper's idea (long horizons cost among non-cooperative people); with
+    # foresight we measured the opposite (docs/horizon_sweep.md): among non-cooperative crowds
+    # success rises with the look-ahead, among cooperative ones long horizons only slow the
+    # robot (navigation time +15 % from h = 6 to 10 at the same success). The signs follow that.
+    high_scale: float = 0.002  # lambda_high (eq 9): mostly non-cooperative -> long horizons pay
     high_exponent: float = 1.0  # eta_high
-    low_scale: float = 0.002  # lambda_low (eq 9): mostly cooperative -> long horizons pay
+    low_scale: float = -0.002  # lambda_low (eq 9): mostly cooperative -> long horizons cost
     low_exponent: float = 0.5  # eta_low
 
     def to_dict(self) -> dict[str, Any]:
@@ -41,9 +50,9 @@ class RewardConfig:
 class HorizonEnvConfig:
     scenarios: tuple[str, ...] = ("low", "mid", "high")
     coop: str = "stage1"  # where c comes from: stage1 | oracle | none
+    graph: GraphConfig = field(default_factory=lambda: GraphConfig(context=True))
     predictor: str = DEFAULT_PREDICTOR  # Stage III as `ours` runs it
     foresight: bool = True
-    graph: GraphConfig = field(default_factory=GraphConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
 
 

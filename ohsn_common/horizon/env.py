@@ -15,7 +15,7 @@ from gymnasium import spaces
 
 from ohsn_common.bench.runner import truth_of
 from ohsn_common.horizon.config import HorizonEnvConfig
-from ohsn_common.horizon.observation import ROBOT_FEATURES, GraphObservation, ped_features
+from ohsn_common.horizon.observation import GraphObservation, ped_features, robot_features
 from ohsn_common.horizon.reward import step_reward
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.planner import make_planner
@@ -60,7 +60,7 @@ class HorizonEnv(gym.Env):
         n = self.cfg.graph.max_peds
         self.observation_space = spaces.Dict(
             {
-                "robot": spaces.Box(-np.inf, np.inf, (ROBOT_FEATURES,), np.float32),
+                "robot": spaces.Box(-np.inf, np.inf, (robot_features(self.cfg.graph),), np.float32),
                 "peds": spaces.Box(-np.inf, np.inf, (n, ped_features(self.cfg.graph)), np.float32),
                 "mask": spaces.Box(0.0, 1.0, (n,), np.float32),
             }

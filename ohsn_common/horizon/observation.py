@@ -18,8 +18,43 @@ from ohsn_common.horizon.config import GraphConfig
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
 
-ROBOT_FEATURES = 10
+ROBOT_FEATURES = 10  # the paper's robot node (eq 5) as we encode it
+CONTEXT_FEATURES = 6
 PED_FRAME_FEATURES = 5  # dx, dy, dvx, dvy, c
+
+
+def robot_features(cfg: GraphConfig) -> int:
+    return ROBOT_FEATURES + (CONTEXT_FEATURES if cfg.context else 0)
+
+
+def context_features(
+    robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray, n_max: int
+) -> np.ndarray:
+    """What tells situations apart for the horizon choice (all from observations)."""
+    n = len(obs)
+    if n == 0:
+        return np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0], dtype=np.float32)
+    rel = obs.pos - robot.position
+    dist = np.hypot(*rel.T)
+    to_goal = goal - robot.position
+    heading = to_goal / max(float(np.hypot(*to_goal)), 1e-6)
+    ahead = (dist < 4.0) & ((rel @ heading) > np.cos(np.pi / 4) * dist)
+    rv = obs.vel - robot.velocity
+    vv = np.maximum((rv**2).sum(1), 1e-9)
+    t_ca = np.clip(-(rel * rv).sum(1) / vv, 0.0, 5.0)
+    d_ca = np.hypot(*(rel + rv * t_ca[:, None]).T)
+    conflict = np.where(d_ca < 1.0, t_ca, 5.0).min()
+    return np.array(
+        [
+            n / n_max,
+            float((dist < 2.0).sum()) / 5.0,
+            float(ahead.sum()) / 5.0,
+            conflict / 5.0,
+            float(np.mean(1.0 - p_coop)),
+            float(np.mean(np.hypot(*obs.vel.T))),
+        ],
+        dtype=np.float32,
+    )
 
 
 def ped_features(cfg: GraphConfig) -> int:
@@ -60,6 +95,9 @@ class GraphObservation:
             ],
             dtype=np.float32,
         )
+        if cfg.context:
+            ctx = context_features(robot, goal, obs, np.asarray(p_coop, float), cfg.max_peds)
+            robot_node = np.concatenate([robot_node, ctx])
         n_max = cfg.max_peds
         peds = np.zeros((n_max, ped_features(cfg)), np.float32)
         mask = np.zeros(n_max, np.float32)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class MpcConfig:
@@ -40,6 +42,10 @@ class MpcConfig:
     d_coop: float = 0.0  # m, extra margin for a cooperative person
     d_noncoop: float = 0.25  # m, extra margin for a non-cooperative person
     kappa_sigma: float = 0.0  # m of margin per m of the prediction's error std (it grows with t)
+    # Trust in Stage I: the MPC uses c' = clip((p - t) / (1 - t), 0, 1) with t this threshold,
+    # so that an uncertain estimate (p <= t) costs nothing: margins, social cost and predicted
+    # yielding are those of a non-cooperative person until Stage I is confident. 0: use p as is.
+    coop_confidence: float = 0.5
     slack_penalty: float = 200.0  # exact L1 penalty per metre of CBF violation
     slack_decay: float = 0.8  # the price of step k's slack is multiplied by slack_decay**k
     slack_quad: float = 1.0  # small quadratic on the slack keeps the QP strictly convex
@@ -64,6 +70,8 @@ class MpcConfig:
     preconditioner_iter: int = 0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.coop_confidence < 1.0:
+            raise ValueError("coop_confidence must be in [0, 1)")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError("gamma must be in (0, 1]")
         if self.h_max < 1 or not 1 <= self.h_default <= self.h_max:
@@ -72,6 +80,11 @@ class MpcConfig:
             raise ValueError("sqp_iters must be >= 1")
         if min(self.sigma_coop, self.sigma_noncoop, self.dt) <= 0:
             raise ValueError("sigmas and dt must be positive")
+
+    def trusted(self, p_coop):
+        """The cooperation the MPC acts on: only confident estimates count (coop_confidence)."""
+        t = self.coop_confidence
+        return np.clip((np.asarray(p_coop, dtype=float) - t) / (1.0 - t), 0.0, 1.0)
 
     def d_safety(self, p_coop):
         """Expected safety margin: linear in c, so the expectation is the same formula in P(c)."""

@@ -82,6 +82,9 @@ class Planner:
         self, robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray, h: int
     ) -> Step:
         """One control step; raises InvalidInputError (from the MPC) on non-finite input."""
+        p_coop = np.asarray(p_coop, dtype=float)
+        if np.all((p_coop >= 0.0) & (p_coop <= 1.0)):  # the MPC rejects the rest, clearly
+            p_coop = self.cfg.trusted(p_coop)
         pred = plan = None
         look = self.lookahead(h)
         if self.predictor is not None:

@@ -102,10 +102,15 @@ class RecordedConfig:
     # (25 fps, rows every 10 frames = 0.4 s), 1/15 for ETH-univ (`biwi_eth`, 15 fps, every 6).
     frame_period_s: float = 0.04
     min_start_goal_dist: float = 8.0  # m, shrunk for small scenes (see scenarios.py)
+    # Episodes start within this share of the recording's time: training on its start and
+    # evaluating on its end keeps the two apart (e.g. [0, 0.7] and [0.8, 1]).
+    span: tuple[float, float] = (0.0, 1.0)
 
     def __post_init__(self) -> None:
         if not (self.frame_period_s > 0 and math.isfinite(self.frame_period_s)):
             raise ValueError("frame_period_s must be a positive number of seconds")
+        if len(self.span) != 2 or not 0.0 <= self.span[0] < self.span[1] <= 1.0:
+            raise ValueError("span must be [start, end] with 0 <= start < end <= 1")
 
 
 @dataclass(frozen=True)

@@ -359,13 +359,14 @@ def _recorded_draw(
     rec = recording_of(scenario)
     rc = scenario.recorded
     horizon = min(scenario.max_steps, max(rec.n_steps - 1, 1))
-    last_start = max(rec.n_steps - horizon, 1)
+    first = int(rc.span[0] * rec.n_steps)
+    last_start = max(min(rec.n_steps - horizon, int(rc.span[1] * rec.n_steps)), first + 1)
     occupied = rec.pos[rec.present]
     span = occupied.max(axis=0) - occupied.min(axis=0)
     # Small scenes (ETH hotel is ~7 m wide) cannot fit an 8 m trip: use 60 % of the diagonal.
     min_dist = min(rc.min_start_goal_dist, 0.6 * float(np.hypot(*span)))
     for _ in range(10_000):
-        k0 = int(rng.integers(0, last_start))
+        k0 = int(rng.integers(first, last_start))
         window_present = rec.present[k0 : k0 + horizon]
         pts = rec.pos[k0 : k0 + horizon][window_present]
         if pts.shape[0] < 2:
