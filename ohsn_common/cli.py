@@ -1,4 +1,4 @@
-"""The `ohsn` command line (DESIGN.md §5). Each subcommand imports its module lazily."""
+"""The `ohsn` command line (docs/design.md §5). Each subcommand imports its module lazily."""
 
 from __future__ import annotations
 
@@ -176,6 +176,15 @@ def cmd_sweep_mpc(args: argparse.Namespace) -> int:
     print_json(res) if args.json else print(format_sweep_mpc(res))
     note(f"wrote {args.out}/sweep_mpc.json")
     return 0
+
+
+def cmd_imports(args: argparse.Namespace) -> int:
+    from ohsn_common.import_graph import report
+
+    root = Path(__file__).resolve().parents[1]
+    text, clean = report(root)
+    print(text, end="")
+    return 0 if clean else 1
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -552,6 +561,9 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--out", type=Path, default=Path("out/sweep_mpc"))
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_sweep_mpc)
+
+    im = sub.add_parser("imports", help="the package import graph and its cycles (must be none)")
+    im.set_defaults(func=cmd_imports)
 
     t = sub.add_parser("train", help="train a model and write its weights + model card")
     t.add_argument("what", choices=["coop", "horizon", "dsrnn", "gstrl", "predict"])

@@ -187,7 +187,7 @@ def up(profile_spec: str, opts: dict[str, Any]) -> int:
 
 
 def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
-    """`ohsn bench-stack`: the four processes of DESIGN.md §6 (+ router); tracks -> cmd_vel.
+    """`ohsn bench-stack`: the four processes of docs/design.md §6 (+ router); tracks -> cmd_vel.
 
     Realtime (the default) the MPC answers each Tracks message with the freshest stage
     outputs it has; lockstep it waits for the outputs answering that very message, so the

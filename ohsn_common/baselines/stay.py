@@ -1,6 +1,6 @@
 """`stay`: a robot that never moves, the yardstick of fair starts.
 
-With fair starts (DESIGN.md §2) nobody reaches an unmoving robot within the
+With fair starts (docs/design.md §2) nobody reaches an unmoving robot within the
 first 2 s, so this method's early collisions measure the harness, not a
 method: any that remain are starts no method could survive.
 """

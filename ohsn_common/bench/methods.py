@@ -1,4 +1,4 @@
-"""Method names of `ohsn bench` (DESIGN.md §5) and how each policy is built.
+"""Method names of `ohsn bench` (docs/design.md §5) and how each policy is built.
 
 One registry: a name maps to a factory taking the scenario. Parametrised
 names (`mpc-h<k>`, `mpc-h<k>-nocoop`) are parsed here too.

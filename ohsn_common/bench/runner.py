@@ -60,7 +60,7 @@ def truth_of(world: World) -> Truth:
 
 
 class EpisodeMeter:
-    """Accumulates the metrics of DESIGN.md §3 step by step."""
+    """Accumulates the metrics of docs/design.md §3 step by step."""
 
     def __init__(self, world: World) -> None:
         self.world = world

@@ -201,6 +201,9 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         f"- training seed: {info['train']['seed']}; data seed: {info['data']['seed']} "
         f"(benchmarks use seed 0, development 100)",
         f"- data: {info['data']['episodes_per_scenario']} episodes × {', '.join(info['data']['scenarios'])}, "
+        f"and {info['data']['recorded_episodes']} episodes in each recorded scene of "
+        f"`{info['data']['recorded'] or 'none'}` (everyone non-cooperative; episodes start in the first "
+        f"{100 * info['data']['recorded_span'][1]:.0f} % of a scene's time), "
         f"robot behaviours {', '.join(info['data']['behaviours'])}, every {info['data']['stride']}nd step; "
         f"{info['sizes']['scenes']} scenes ({info['sizes']['train']} train / {info['sizes']['val']} val / "
         f"{info['sizes']['test']} test, split by episode), "

@@ -32,7 +32,7 @@ from ohsn_common.state import Observation, RobotState
 # Error growth of this predictor, measured by `ohsn eval predict` on fresh simulator episodes.
 SIGMA0_M = 0.05
 SIGMA_RATE_M_PER_S = 0.3
-MAX_TURN_DEG = 45.0  # per 0.25 s step, the crowd's curvature limit (DESIGN.md §2)
+MAX_TURN_DEG = 45.0  # per 0.25 s step, the crowd's curvature limit (docs/design.md §2)
 
 
 @njit(cache=True)

@@ -1,4 +1,4 @@
-"""Every parameter of the simulated world, with the DESIGN.md §2 defaults.
+"""Every parameter of the simulated world, with the docs/design.md §2 defaults.
 
 A `Scenario` is the whole protocol of one crowd: the built-in `low`, `mid`,
 `high`, or a TOML file with the same fields (see `scenarios.py`).
@@ -115,7 +115,7 @@ class RecordedConfig:
 
 @dataclass(frozen=True)
 class FairStartConfig:
-    """A start no method could survive is no test of the method (DESIGN.md §2, fair start).
+    """A start no method could survive is no test of the method (docs/design.md §2, fair start).
 
     The robot's start is kept only if no person, moving as they will with the
     robot standing still (simulated: the crowd rolled forward; recorded: their

@@ -1,4 +1,4 @@
-"""Table I metrics (DESIGN.md §3) from per-episode records.
+"""Table I metrics (docs/design.md §3) from per-episode records.
 
 Rates are fractions in machine output; the printed table multiplies by 100.
 """
@@ -157,7 +157,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 METRICS_FOOTNOTE = """\
-How each column is computed (per method and scenario, over its episodes; DESIGN.md §2–3):
+How each column is computed (per method and scenario, over its episodes; docs/design.md §2–3):
 - **SR / CR / OR**: share of episodes that end in success (robot centre within 0.3 m of the goal),
   collision (robot–human centre distance below r_r + r_h at any instant of a step: the swept rule,
   primary) or timeout (t ≥ 50 s). 95 % CI: Wilson score interval.

@@ -7,7 +7,7 @@ scenario's *content* (every field that differs from the defaults, and the
 bytes of a recorded file), not its name, seeds the episodes: a renamed file
 gives the same episodes, an edited one different ones.
 
-Starts are fair (DESIGN.md §2): a draw whose robot start some person would
+Starts are fair (docs/design.md §2): a draw whose robot start some person would
 reach within 2 s with the robot standing still, or whose goal is occupied at
 the expected arrival, is drawn again from the same stream (`FairStartConfig`).
 """
