@@ -172,3 +172,35 @@ def test_own_softmax_matches_torch_on_short_and_long_rows(row):
     x = torch.randn(5, 4, 7, row) * 4
     x[..., 0] = coop_model.NEG  # masked keys, as InterAttention writes them
     torch.testing.assert_close(coop_model.softmax_last(x), torch.softmax(x, dim=-1))
+
+
+def test_orca_evidence_tells_a_yielding_person_from_one_who_ignores_the_robot():
+    """The evidence feature: a person walking straight at the robot is explained worse by ORCA
+    with the robot among their neighbours (negative evidence, step after step); a cooperative
+    one, who made room for the robot, is not."""
+    from ohsn_common.coop.config import CoopModelConfig
+    from ohsn_common.coop.features import FEATURES, TrackHistory
+    from ohsn_common.sim.world import World
+    from ohsn_common.state import Command
+    from tests.helpers import hand_episode
+
+    k = FEATURES.index("orca_evidence")
+    totals = {}
+    for coop in (True, False):
+        # Head-on: the robot creeps east towards the person walking west along the same line.
+        ep = hand_episode((-2.0, 0.0, 0.0), (6.0, 0.0), [(4.5, 0.05)], [(-8.0, 0.05)],
+                          cooperative=[coop])  # fmt: skip
+        world = World(ep)
+        hist = TrackHistory(CoopModelConfig())
+        total = 0.0
+        for _ in range(12):
+            if world.done:
+                break
+            obs = world.observe()
+            hist.update(world.robot, obs)
+            if len(obs):
+                total += float(hist.window(obs.ids, world.robot).feats[-1, 1, k])
+            world.step(Command(0.3, 0.0))
+        totals[coop] = total
+    assert totals[False] < -0.3
+    assert totals[True] > totals[False] + 0.3

@@ -163,6 +163,26 @@ def horizon_vs_noncoop(records: list[EpisodeRecord], path: Path) -> dict[str, An
     return out
 
 
+def horizon_spread(records: list[EpisodeRecord], scenarios: list[str]) -> str:
+    """How much the chosen horizon varies: its distribution per scenario, and within episodes."""
+    lines = ["How the chosen horizon varies (methods that choose it):", "",
+             "| method | scenario | mean h | h distribution (share of steps) | mean within-episode std |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    by: dict[tuple[str, str], list[EpisodeRecord]] = {}
+    for r in records:
+        if r.horizons:
+            by.setdefault((r.method, r.scenario), []).append(r)
+    for (m, sc), recs in sorted(by.items(), key=lambda kv: (kv[0][0], scenarios.index(kv[0][1]))):
+        hs = np.concatenate([r.horizons for r in recs])
+        if len(set(hs.tolist())) == 1:
+            continue  # a fixed horizon
+        vals, counts = np.unique(hs, return_counts=True)
+        dist = ", ".join(f"{v}: {c / hs.size:.2f}" for v, c in zip(vals, counts))
+        spread = float(np.mean([np.std(r.horizons) for r in recs]))
+        lines.append(f"| {m} | {sc} | {hs.mean():.2f} | {dist} | {spread:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_results_md(result: dict[str, Any], records: list[EpisodeRecord], docs: Path) -> Path:
     docs.mkdir(parents=True, exist_ok=True)
     meta = result["meta"]
@@ -268,8 +288,9 @@ def write_results_md(result: dict[str, Any], records: list[EpisodeRecord], docs:
             "",
             "![success rates](results_sr.png)",
             "",
-            "Chosen horizon against the share of non-cooperative people in view "
-            "(the paper argues for shorter horizons among non-cooperative people):",
+            "Chosen horizon against the share of non-cooperative people in view (the paper "
+            "argues for shorter horizons among non-cooperative people; with foresight we measured "
+            "the opposite, docs/stage3.md):",
             "",
             "![horizon vs non-cooperative share](horizon_vs_noncoop.png)",
             "",
@@ -281,6 +302,7 @@ def write_results_md(result: dict[str, Any], records: list[EpisodeRecord], docs:
             lines.append(
                 f"- `{m}`: mean horizon by non-cooperative share {{{pairs}}} over {d['steps']} steps"
             )
+        lines += ["", horizon_spread([r for r in records if r.scenario in sim], sim)]
     path = docs / "results.md"
     path.write_text("\n".join(lines) + "\n")
     return path
