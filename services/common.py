@@ -13,9 +13,11 @@ import time
 import traceback
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from ohsn_common import messages as m
+from ohsn_common import security
 from ohsn_common.bus import Bus, Inbox, Received, zenoh_config
 from ohsn_common.errors import OhsnError
 
@@ -31,6 +33,12 @@ def add_common_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="mutual TLS with the certificates of `ohsn certs init DIR` (the router: + the ACL)",
+    )
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -42,6 +50,17 @@ def rss_kb() -> int:
             return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
     except (OSError, ValueError, IndexError):
         return 0
+
+
+def secure_settings(name: str, args: argparse.Namespace) -> dict[str, Any] | None:
+    """With --secure: the router listens with the robot's certificate and enforces the ACL;
+    any other service is an off-board client with the workstation's certificate."""
+    if args.secure is None:
+        return None
+    role = "robot" if name == "router" else "workstation"
+    return security.zenoh_settings(
+        security.CertDir(args.secure), role, args.robot_id, listener=name == "router"
+    )
 
 
 class Runtime:
@@ -70,8 +89,8 @@ class Runtime:
         signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
         signal.signal(signal.SIGINT, lambda *_: self.stop.set())
         self.counters: Counter[str] = Counter()
-        self.inbox = Inbox(inbox_depth, max_bytes=inbox_bytes)
-        conf = zenoh_config(args.zenoh, args.connect, args.listen)
+        self.inbox = Inbox(inbox_depth)
+        conf = zenoh_config(args.zenoh, args.connect, args.listen, secure_settings(name, args))
         self.bus = Bus(name, args.robot_id, conf)
         self.robot_id = args.robot_id
         self._next_beat = 0.0

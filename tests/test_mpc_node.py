@@ -4,7 +4,7 @@ import numpy as np
 
 from ohsn_common import messages as m
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.controller import MpcController
+from ohsn_common.mpc.planner import Planner
 from ohsn_common.sim.config import RobotConfig
 from services.mpc.core import Decision, FallbackConfig, MpcNode
 from services.pairing import Stamped
@@ -34,7 +34,7 @@ def horizon(seq=5, h=8):
 
 
 def node(peers_up: bool = True):
-    n = MpcNode(MpcController(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
+    n = MpcNode(Planner(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
     for p in n.PEERS:
         n.peers.on_alive(p, peers_up, now=0.0)
     return n

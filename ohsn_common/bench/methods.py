@@ -1,4 +1,4 @@
-"""Method names of `ohsn bench` (DESIGN.md §5) and how each policy is built.
+"""Method names of `ohsn bench` (docs/design.md §5) and how each policy is built.
 
 One registry: a name maps to a factory taking the scenario. Parametrised
 names (`mpc-h<k>`, `mpc-h<k>-nocoop`) are parsed here too.
@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.errors import OhsnError
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR
 from ohsn_common.sim.config import Scenario
 
 Factory = Callable[[Scenario], RobotPolicy]
@@ -30,7 +31,13 @@ def _sf(sc: Scenario) -> RobotPolicy:
     return SocialForceRobot(sc)
 
 
-FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf}
+def _stay(sc: Scenario) -> RobotPolicy:
+    from ohsn_common.baselines.stay import StayRobot
+
+    return StayRobot()
+
+
+FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf, "stay": _stay}
 
 # The rows of Table I, in the paper's order; `--methods all` expands to these.
 TABLE_I: list[str] = ["orca", "sf"]
@@ -46,21 +53,47 @@ def _coop_source(kind: str):
     return NoCoop() if kind == "none" else OracleCoop()
 
 
+def mpc_policy(
+    sc: Scenario, horizon_source, coop: str, predictor: str, foresight: bool,
+    mpc_cfg=None, foresight_cfg=None,
+):  # fmt: skip
+    from ohsn_common.mpc.planner import make_planner
+    from ohsn_common.mpc.policy import MpcPolicy
+
+    planner = make_planner(sc, predictor, foresight, mpc_cfg, foresight_cfg)
+    return MpcPolicy(sc, horizon_source, _coop_source(coop), planner=planner)
+
+
+def _variant(m: re.Match[str], group: int) -> tuple[str, bool]:
+    """(predictor, foresight) from the name's suffixes. No suffix: the default predictor with
+    foresight. -cv alone is today's MPC (constant velocity, no search); -cv-fs is constant
+    velocity with search; -nofs drops the search from any other predictor."""
+    if not m.group(group):
+        return DEFAULT_PREDICTOR, m.group(group + 1) != "-nofs"
+    pred = m.group(group)[1:]
+    flag = m.group(group + 1) or ""
+    return pred, flag == "-fs" or (pred != "cv" and flag != "-nofs")
+
+
 def _mpc(m: re.Match[str]) -> Factory:
-    """mpc-h<k>: fixed horizon k; P(cooperative) from Stage I, none (-nocoop) or the truth (-oracle)."""
+    """mpc-h<k>: fixed horizon k; P(cooperative) from Stage I, none (-nocoop) or the truth
+    (-oracle); the default predictor with foresight, or -cv / -social / -learned / -future
+    (-future: the simulator's true future, a yardstick), -nofs: without foresight."""
     h = int(m.group(1))
     coop = {"": "stage1", "-nocoop": "none", "-oracle": "oracle"}[m.group(2) or ""]
+    predictor, foresight = _variant(m, 3)
 
     def build(sc: Scenario) -> RobotPolicy:
         from ohsn_common.mpc.config import MpcConfig
-        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy
+        from ohsn_common.mpc.policy import FixedHorizon
 
         cfg = MpcConfig(dt=sc.dt)
         if not 1 <= h <= cfg.h_max:
             raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
-        return MpcPolicy(sc, FixedHorizon(h), _coop_source(coop), cfg)
+        return mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight)
 
-    build.info = {"horizon": h, "coop_source": coop}  # type: ignore[attr-defined]
+    build.info = {"horizon": h, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
+                  "foresight": foresight}  # fmt: skip
     return build
 
 
@@ -78,10 +111,15 @@ def best_fixed_horizon() -> int:
         ) from None
 
 
-def _ours(horizon: str, coop: str) -> Factory:
+def _ours(m: re.Match[str]) -> Factory:
+    """ours (learned horizon + Stage I), -fixed-h (ablation i), -no-coop (ablation ii); each with
+    the default predictor and foresight, or -cv (the paper's constant velocity, no search) etc."""
+    horizon = "best_fixed" if m.group(1) == "-fixed-h" else "learned"
+    coop = "none" if m.group(1) == "-no-coop" else "stage1"
+    predictor, foresight = _variant(m, 2)
+
     def build(sc: Scenario) -> RobotPolicy:
-        from ohsn_common.mpc.config import MpcConfig
-        from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy
+        from ohsn_common.mpc.policy import FixedHorizon
 
         if horizon == "learned":
             from ohsn_common.horizon.infer import LearnedHorizon
@@ -89,9 +127,10 @@ def _ours(horizon: str, coop: str) -> Factory:
             source = LearnedHorizon(sc.robot)
         else:
             source = FixedHorizon(best_fixed_horizon())
-        return MpcPolicy(sc, source, _coop_source(coop), MpcConfig(dt=sc.dt))
+        return mpc_policy(sc, source, coop, predictor, foresight)
 
-    build.info = {"horizon": horizon, "coop_source": coop}  # type: ignore[attr-defined]
+    build.info = {"horizon": horizon, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
+                  "foresight": foresight}  # fmt: skip
     return build
 
 
@@ -113,14 +152,13 @@ def _learned(algo: str) -> Factory:
 
 FIXED["dsrnn"] = _learned("dsrnn")
 FIXED["gstrl"] = _learned("gstrl")
-FIXED["ours"] = _ours("learned", "stage1")
-FIXED["ours-fixed-h"] = _ours("best_fixed", "stage1")
-FIXED["ours-no-coop"] = _ours("learned", "none")
 TABLE_I.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
 
 
+_PREDICTOR_SUFFIX = r"(-cv|-social|-learned|-future)?(-nofs|-fs)?"
 _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] = [
-    (re.compile(r"^mpc-h(\d+)(-nocoop|-oracle)?$"), _mpc),
+    (re.compile(r"^mpc-h(\d+)(-nocoop|-oracle)?" + _PREDICTOR_SUFFIX + "$"), _mpc),
+    (re.compile(r"^ours(-fixed-h|-no-coop)?" + _PREDICTOR_SUFFIX + "$"), _ours),
 ]
 
 

@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
-from ohsn_common.coop.dataset import CACHE_DIR, Scenes, load_or_generate, split
+from ohsn_common.coop.dataset import CACHE_DIR, Scenes, load_or_generate, scenario_list, split
 from ohsn_common.coop.metrics import classifier_metrics
+from ohsn_common.progress import progress as progress_bar
 
 DIST_BINS = (
     ("near (< 1.5 m)", 0.0, 1.5),
@@ -105,7 +106,7 @@ def train(
         TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*cols) as progress:
+    with progress_bar(*cols) as progress:
         ep_bar = progress.add_task("epochs", total=tcfg.epochs, info="")
         for epoch in range(tcfg.epochs):
             net.train()
@@ -146,7 +147,8 @@ def train(
                 break
 
     net = coop_model.load(ckpt)
-    test = evaluate(test_set, predict(net, test_set), dcfg.scenarios)
+    names = tuple(sc.name for sc in scenario_list(dcfg))
+    test = evaluate(test_set, predict(net, test_set), names)
     wall = time.perf_counter() - t_start
     info = {
         "command": command,
@@ -199,6 +201,9 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         f"- training seed: {info['train']['seed']}; data seed: {info['data']['seed']} "
         f"(benchmarks use seed 0, development 100)",
         f"- data: {info['data']['episodes_per_scenario']} episodes × {', '.join(info['data']['scenarios'])}, "
+        f"and {info['data']['recorded_episodes']} episodes in each recorded scene of "
+        f"`{info['data']['recorded'] or 'none'}` (everyone non-cooperative; episodes start in the first "
+        f"{100 * info['data']['recorded_span'][1]:.0f} % of a scene's time), "
         f"robot behaviours {', '.join(info['data']['behaviours'])}, every {info['data']['stride']}nd step; "
         f"{info['sizes']['scenes']} scenes ({info['sizes']['train']} train / {info['sizes']['val']} val / "
         f"{info['sizes']['test']} test, split by episode), "

@@ -1,4 +1,4 @@
-"""Every parameter of the simulated world, with the DESIGN.md §2 defaults.
+"""Every parameter of the simulated world, with the docs/design.md §2 defaults.
 
 A `Scenario` is the whole protocol of one crowd: the built-in `low`, `mid`,
 `high`, or a TOML file with the same fields (see `scenarios.py`).
@@ -98,8 +98,37 @@ class RecordedConfig:
     """Humans replayed from an ETH/UCY file instead of simulated by ORCA."""
 
     file: str = ""  # path, relative to the scenario file if not absolute
-    min_start_goal_dist: float = 8.0  # m, shrunk for small scenes (see recorded.py)
-    start_clearance: float = 1.0  # m between the robot start and any person at t0
+    # Seconds per unit of the frame-id column (see recorded.py): 0.04 for UCY and ETH-hotel
+    # (25 fps, rows every 10 frames = 0.4 s), 1/15 for ETH-univ (`biwi_eth`, 15 fps, every 6).
+    frame_period_s: float = 0.04
+    min_start_goal_dist: float = 8.0  # m, shrunk for small scenes (see scenarios.py)
+    # Episodes start within this share of the recording's time: training on its start and
+    # evaluating on its end keeps the two apart (e.g. [0, 0.7] and [0.8, 1]).
+    span: tuple[float, float] = (0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if not (self.frame_period_s > 0 and math.isfinite(self.frame_period_s)):
+            raise ValueError("frame_period_s must be a positive number of seconds")
+        if len(self.span) != 2 or not 0.0 <= self.span[0] < self.span[1] <= 1.0:
+            raise ValueError("span must be [start, end] with 0 <= start < end <= 1")
+
+
+@dataclass(frozen=True)
+class FairStartConfig:
+    """A start no method could survive is no test of the method (docs/design.md §2, fair start).
+
+    The robot's start is kept only if no person, moving as they will with the
+    robot standing still (simulated: the crowd rolled forward; recorded: their
+    real future), comes within r_r + r_h + margin of it in the first `window_s`;
+    the goal only if nobody is that close to it within ±goal_window_s of the
+    expected arrival (straight-line distance at v_max). Otherwise the episode is
+    drawn again from the same seed stream.
+    """
+
+    window_s: float = 2.0
+    margin: float = 0.2  # m
+    goal_window_s: float = 1.0
+    max_draws: int = 500
 
 
 @dataclass(frozen=True)
@@ -121,6 +150,7 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     spawn: SpawnConfig = field(default_factory=SpawnConfig)
     recorded: RecordedConfig = field(default_factory=RecordedConfig)
+    fair_start: FairStartConfig = field(default_factory=FairStartConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
     def __post_init__(self) -> None:

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
+from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.controller import MpcController
-from ohsn_common.sim.config import RobotConfig
+from ohsn_common.mpc.planner import Planner, make_planner
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR, PREDICTORS
 from services.common import Runtime, add_common_args, run_main
 from services.mpc.core import Decision, FallbackConfig, MpcNode
 from services.pairing import MAX_PENDING, TracksWithOdom, must_wait
@@ -21,13 +23,9 @@ ANSWERS = ((tp.COOP, "coop_inference"), (tp.HORIZON, "horizon_policy"))
 def main(args: argparse.Namespace) -> int:
     rt = Runtime(NAME, args)
     mpc_cfg = MpcConfig()
-    node = MpcNode(
-        MpcController(RobotConfig(), args.human_radius, mpc_cfg),
-        mpc_cfg.h_default,
-        FallbackConfig(),
-    )
+    node = MpcNode(planner_of(args, mpc_cfg), mpc_cfg.h_default, FallbackConfig())
     pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP, tp.HORIZON),
-                           on_reset=node.mpc.reset, peers=node.peers)  # fmt: skip
+                           on_reset=node.planner.forget, peers=node.peers)  # fmt: skip
     waiting: list = []  # (tracks, odometry, arrival) not yet answered, oldest first
     last_pair: tuple[m.Message, m.Message, float] | None = None
     last_stop = 0.0
@@ -110,10 +108,30 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def planner_of(args: argparse.Namespace, cfg: MpcConfig) -> Planner:
+    """The Stage III of the in-process methods: the same predictor and foresight by default."""
+    from ohsn_common.sim.config import Scenario
+
+    if args.predictor == "future":
+        raise OhsnError("--predictor future needs the simulator's truth; use it in `ohsn bench`")
+    sc = Scenario()  # the protocol's robot, crowd model and time step
+    sc = dataclasses.replace(sc, humans=dataclasses.replace(sc.humans, radius=args.human_radius))
+    return make_planner(sc, args.predictor, not args.no_foresight, cfg)
+
+
 def parser() -> argparse.ArgumentParser:
     p = add_common_args(argparse.ArgumentParser(prog="python -m services.mpc", description=__doc__))
     p.add_argument("--lockstep", action="store_true", help="pair inputs by Tracks seq (simulation)")
     p.add_argument("--human-radius", type=float, default=0.3)
+    p.add_argument(
+        "--predictor",
+        default=DEFAULT_PREDICTOR,
+        choices=[x for x in PREDICTORS if x != "future"],
+        help="how people are predicted (default: as the in-process methods)",
+    )
+    p.add_argument(
+        "--no-foresight", action="store_true", help="no search: the paper's MPC with --predictor cv"
+    )
     return p
 
 

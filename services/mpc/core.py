@@ -20,7 +20,8 @@ import numpy as np
 
 from ohsn_common import wire
 from ohsn_common.messages import Message
-from ohsn_common.mpc.controller import InvalidInputError, MpcController
+from ohsn_common.mpc.controller import InvalidInputError
+from ohsn_common.mpc.planner import Planner
 from services.pairing import Peers, Stamped
 
 
@@ -46,14 +47,13 @@ class Decision:
 class MpcNode:
     PEERS = ("coop_inference", "horizon_policy")
 
-    def __init__(
-        self, controller: MpcController, h_default: int, cfg: FallbackConfig | None = None
-    ) -> None:
-        self.mpc = controller
+    def __init__(self, planner: Planner, h_default: int, cfg: FallbackConfig | None = None) -> None:
+        self.planner = planner
+        self.mpc = planner.mpc
         self.h_default = h_default
         self.cfg = cfg or FallbackConfig()
         self.peers = Peers(self.PEERS)
-        rc = controller.robot_cfg
+        rc = planner.robot_cfg
         self._v = (rc.v_min, rc.v_max)
         self._w = rc.omega_max
 
@@ -99,7 +99,7 @@ class MpcNode:
         h = min(max(h, 1), self.mpc.cfg.h_max)
         mode = self._mode(coop_ok, horizon_ok)
         try:
-            r = self.mpc.solve(wire.robot_of(odom), wire.goal_of(goal), obs.pos, obs.vel, p, h)
+            r = self.planner.step(wire.robot_of(odom), wire.goal_of(goal), obs, p, h).result
         except InvalidInputError:
             return self.stop(t, seq, "invalid_input", odom)
         if not r.ok:
@@ -137,12 +137,12 @@ class MpcNode:
     ) -> Decision:
         """Blind (tracks, odometry or goal missing or stale) or unusable input: zero."""
         fallback = "invalid_input" if why == "invalid_input" else "stale_inputs"
-        self.mpc.reset()  # no plan to warm-start from once stopped
+        self.planner.forget()  # no plan to warm-start from once stopped
         return self.halt(t, seq, "stopped", fallback, odom)
 
     def brake(self, t: float, seq: int, odom: Message | None = None) -> Decision:
         """The answer to a step that failed inside (an exception, a non-finite result): zero."""
-        self.mpc.reset()
+        self.planner.forget()
         return self.halt(t, seq, "fallback", "brake", odom)
 
     def inputs_stale(self, tracks_recv: float | None, now: float) -> bool:

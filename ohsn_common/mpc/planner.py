@@ -1,0 +1,122 @@
+"""Stage III in one step: prediction -> foresight -> MPC, the same in-process and in the service.
+
+The in-process policy (`MpcPolicy`) and the onboard MPC service both hold a
+`Planner`; given the robot, its goal, the tracked people, P(cooperative)
+and a horizon, it predicts the people over the foresight look-ahead, picks
+the foresight plan and solves the MPC around it. Without a predictor it is
+the paper's MPC (constant velocity inside the QP, warm start from the last
+solution).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.controller import MpcController, MpcResult
+from ohsn_common.mpc.foresight import Foresight, ForesightConfig, ForesightPlan
+from ohsn_common.predict.base import Predictor
+from ohsn_common.predict.registry import DEFAULT_PREDICTOR, make_predictor
+from ohsn_common.sim.config import RobotConfig, Scenario
+from ohsn_common.state import Observation, RobotState
+
+
+@dataclass(frozen=True)
+class Step:
+    result: MpcResult
+    plan: ForesightPlan | None
+
+
+class Planner:
+    def __init__(
+        self,
+        robot: RobotConfig,
+        human_radius: float,
+        cfg: MpcConfig,
+        predictor: Predictor | None = None,
+        foresight: Foresight | None = None,
+    ) -> None:
+        if foresight is not None and predictor is None:
+            raise ValueError("foresight needs a predictor")
+        self.robot_cfg = robot
+        self.human_radius = human_radius
+        self.cfg = cfg
+        self.mpc = MpcController(robot, human_radius, cfg)
+        self.predictor = predictor
+        self.foresight = foresight
+        self._last: MpcResult | None = None
+
+    @property
+    def uses_truth(self) -> bool:
+        return bool(self.predictor and self.predictor.uses_truth)
+
+    def reset(self, truth=None) -> None:
+        self.mpc.reset()
+        if self.predictor is not None:
+            self.predictor.reset(truth)
+        if self.foresight is not None:
+            self.foresight.reset()
+        self._last = None
+
+    def robot_plan(self, robot: RobotState) -> np.ndarray:
+        """Where the robot intends to go (for people who make room for it): its last plan."""
+        if self.foresight is not None and self.foresight.last is not None:
+            ahead = self.foresight.previous_plan(self.foresight.cfg.steps)
+            assert ahead is not None
+            return np.vstack([robot.position[None], ahead])
+        if self._last is not None and self._last.plan.shape[0] > 2:
+            return np.vstack([robot.position[None], self._last.plan[2:, :2]])
+        return robot.position[None] + np.outer(self.cfg.dt * np.arange(2), robot.velocity)
+
+    def lookahead(self, h: int) -> int:
+        """Foresight steps: fixed (cfg.steps), or a multiple of the horizon h when
+        MpcConfig.lookahead_per_step is set (the horizon then sets how far the robot plans)."""
+        if self.foresight is None:
+            return h
+        k = self.cfg.lookahead_per_step
+        return k * h if k > 0 else self.foresight.cfg.steps
+
+    def step(
+        self, robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray, h: int
+    ) -> Step:
+        """One control step; raises InvalidInputError (from the MPC) on non-finite input."""
+        p_coop = np.asarray(p_coop, dtype=float)
+        if np.all((p_coop >= 0.0) & (p_coop <= 1.0)):  # the MPC rejects the rest, clearly
+            p_coop = self.cfg.trusted(p_coop)
+        pred = plan = None
+        look = self.lookahead(h)
+        if self.predictor is not None:
+            steps = max(h, look)
+            pred = self.predictor.predict(robot, obs, p_coop, self.robot_plan(robot), steps)
+        if self.foresight is not None:
+            assert pred is not None
+            margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)
+            shifted = self._last.inputs[1:] if self._last is not None and self._last.ok else None
+            x0 = np.array([robot.x, robot.y, robot.theta])
+            plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted, look)
+        self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan)
+        return Step(self._last, plan)
+
+    def forget(self) -> None:
+        """After a stop or bad input: no plan to continue from."""
+        self.mpc.reset()
+        if self.foresight is not None:
+            self.foresight.reset()
+        self._last = None
+
+
+def make_planner(
+    sc: Scenario,
+    predictor: str = DEFAULT_PREDICTOR,
+    foresight: bool = True,
+    cfg: MpcConfig | None = None,
+    foresight_cfg: ForesightConfig | None = None,
+) -> Planner:
+    """Stage III for a scenario's robot and crowd: the methods, the horizon env and the service
+    build it here, so that they plan alike."""
+    cfg = cfg or MpcConfig(dt=sc.dt)
+    pred = make_predictor(predictor, sc)
+    fs = Foresight(sc.robot, sc.humans.radius, foresight_cfg, sc.dt) if foresight else None
+    return Planner(sc.robot, sc.humans.radius, cfg, pred, fs)
