@@ -195,3 +195,24 @@ def test_encoder_output_width():
         2,
         64,
     )
+
+
+def test_a_stopped_run_is_finished_from_its_log(tmp_path):
+    """A run killed before its record: `--finish` rebuilds the record from log.csv."""
+    import pytest
+
+    from ohsn_common.errors import OhsnError
+    from ohsn_common.horizon.train import finish_run, record_from_log
+
+    with pytest.raises(OhsnError, match="no PPO checkpoints"):
+        finish_run(tmp_path, tmp_path / "out.pt", "ohsn train horizon --finish x")
+    (tmp_path / "ppo_100.zip").write_bytes(b"")
+    (tmp_path / "ppo_200.zip").write_bytes(b"")
+    with pytest.raises(OhsnError, match=r"no usable log\.csv"):
+        record_from_log(tmp_path)
+    cols = "steps,wall_s,train_sr,val_sr_mean,val_sr_low"
+    (tmp_path / "log.csv").write_text(f"{cols}\n100,5.0,0.5,0.6,0.6\n200,9.5,0.7,0.8,0.8\n")
+    info = record_from_log(tmp_path)
+    assert info["steps_done"] == 200 and info["wall_s"] == 9.5
+    assert info["best"]["steps"] == 200 and [h["steps"] for h in info["history"]] == [100, 200]
+    assert "stopped at step 200" in info["command"]

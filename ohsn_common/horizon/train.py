@@ -275,16 +275,59 @@ def finish_run(run_dir: Path, out: Path, command: str) -> dict[str, Any]:
     """`ohsn train horizon --finish RUN_DIR`: redo the final selection of a finished run."""
     from ohsn_common.errors import OhsnError
 
-    record = run_dir / "info.json" if (run_dir / "info.json").exists() else out.with_suffix(".json")
-    try:
-        info = json.loads(record.read_text())
-    except (OSError, ValueError) as exc:
-        raise OhsnError(f"{record}: no training record to finish from ({exc})") from None
     if not list(run_dir.glob("ppo_*.zip")):
         raise OhsnError(f"{run_dir}: no PPO checkpoints (ppo_<step>.zip)")
+    record = run_dir / "info.json"
+    if record.exists():
+        try:
+            info = json.loads(record.read_text())
+        except (OSError, ValueError) as exc:
+            raise OhsnError(f"{record}: unreadable training record ({exc})") from None
+    else:  # stopped before it wrote its record: rebuild it from the log and today's config
+        info = record_from_log(run_dir)
     cfg = info["train"]
     tcfg = HorizonTrainConfig(
         **{k: v for k, v in cfg.items() if k in HorizonTrainConfig.__dataclass_fields__}
     )
     info["finish_command"] = command
     return finish(run_dir, HorizonEnvConfig(), tcfg, out, info)
+
+
+def record_from_log(run_dir: Path) -> dict[str, Any]:
+    """The training record of a run that was stopped (killed, out of time) before `finish`.
+
+    The validation rows of log.csv are the history; the environment and PPO
+    settings are today's defaults, which is what the run used unless the
+    code changed since (the model card says the record was rebuilt).
+    """
+    import csv
+
+    from ohsn_common.errors import OhsnError
+
+    try:
+        with open(run_dir / "log.csv", newline="") as fh:
+            rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    except (OSError, ValueError) as exc:
+        raise OhsnError(
+            f"{run_dir}: no usable log.csv to rebuild the record from ({exc})"
+        ) from None
+    if not rows:
+        raise OhsnError(f"{run_dir}/log.csv: no validation rows")
+    for row in rows:
+        row["steps"] = int(row["steps"])
+    steps = sorted(int(p.stem.split("_")[1]) for p in run_dir.glob("ppo_*.zip"))
+    env_cfg, tcfg = HorizonEnvConfig(), HorizonTrainConfig()
+    return {
+        "command": f"ohsn train horizon (stopped at step {steps[-1]}; record rebuilt from its log.csv)",
+        "env": {
+            "scenarios": env_cfg.scenarios,
+            "coop": env_cfg.coop,
+            "graph": asdict(env_cfg.graph),
+            "reward": env_cfg.reward.to_dict(),
+        },
+        "train": asdict(tcfg),
+        "steps_done": steps[-1],
+        "wall_s": rows[-1]["wall_s"],
+        "best": max(rows, key=lambda r: r["val_sr_mean"]),
+        "history": rows,
+    }
