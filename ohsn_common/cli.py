@@ -109,7 +109,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     from ohsn_common.bench import methods
     from ohsn_common.bench.figures import render_episode
-    from ohsn_common.bench.runner import Trace, run_episode
+    from ohsn_common.interfaces.episode import Trace, run_episode
     from ohsn_common.sim.scenarios import load_scenarios, make_episode
 
     scenarios = load_scenarios(args.scenario, args.frame_period)
@@ -351,7 +351,7 @@ def cmd_eval_predict(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from services.launcher import up
+    from ohsn_common.launch.launcher import up
 
     opts = {
         "robot_id": args.robot_id, "port": args.port, "connect": args.connect, "clock": args.clock,
@@ -367,7 +367,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     import tempfile
 
     from ohsn_common import security
-    from services.launcher import bench_stack
+    from ohsn_common.launch.launcher import bench_stack
 
     opts = {
         "robot_id": "bench", "port": args.port, "connect": None, "episodes": args.episodes, "forever": False,
@@ -446,7 +446,7 @@ def cmd_goal(args: argparse.Namespace) -> int:
     from ohsn_common import security
     from ohsn_common import topics as tp
     from ohsn_common.bus import Bus, zenoh_config
-    from services.links import plan
+    from ohsn_common.launch.links import plan
 
     link = plan(False, True, None, {"connect": args.connect, "secure": args.secure, "port": 1})
     settings = None

@@ -16,6 +16,9 @@ from pathlib import Path
 
 ROOTS = ("ohsn_common", "services")
 SHARED_SERVICE_MODULES = ("services.common", "services.pairing")  # shared by services
+# The protocol document's generator reads every service's pairing and timing constants, so that
+# docs/protocol.md cannot drift from them; it is run, never imported by a service.
+READS_EVERY_SERVICE = ("services.protocol_doc",)
 
 
 def node_of(module: str) -> str | None:
@@ -100,6 +103,7 @@ def violations(edges: dict[str, set[str]]) -> list[str]:
                 src.startswith("services")
                 and dst.startswith("services")
                 and dst not in SHARED_SERVICE_MODULES
+                and src not in READS_EVERY_SERVICE
             ):
                 bad.append(f"{src} -> {dst}: a service imports another service")
     return bad

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from ohsn_common.bench import methods
-from ohsn_common.bench.runner import run_episode
+from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.mpc.foresight import DETOUR, Foresight, ForesightConfig, rollout_candidates
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig, Scenario

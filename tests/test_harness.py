@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from ohsn_common.baselines.stay import StayRobot
-from ohsn_common.bench.runner import run_episode
 from ohsn_common.cli import main
+from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.scenarios import BUILTIN, load_scenario, make_episode
 from ohsn_common.sim.world import World

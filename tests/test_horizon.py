@@ -9,9 +9,10 @@ import torch
 from gymnasium import spaces
 
 from ohsn_common.horizon import reward as R
-from ohsn_common.horizon.config import GraphConfig, HorizonEnvConfig, RewardConfig
-from ohsn_common.horizon.network import GraphAttentionEncoder, HorizonPolicyNet, sb3_extractor_class
-from ohsn_common.horizon.observation import ROBOT_FEATURES, GraphObservation, ped_features
+from ohsn_common.horizon.config import HorizonEnvConfig, RewardConfig
+from ohsn_common.horizon.network import HorizonPolicyNet, sb3_extractor_class
+from ohsn_common.interfaces.graph import ROBOT_FEATURES, GraphConfig, GraphObservation, ped_features
+from ohsn_common.interfaces.graph_encoder import GraphAttentionEncoder
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
 

@@ -5,8 +5,8 @@ import sys
 import pytest
 
 from ohsn_common.errors import ConfigError
-from services import launcher
-from services.launcher import Proc, ServiceSpec, load_profile, supervise
+from ohsn_common.launch.launcher import Proc, ServiceSpec, load_profile, supervise
+from ohsn_common.launch import launcher
 
 
 def test_shipped_profiles_load():

@@ -140,9 +140,11 @@ def test_keys():
 def test_protocol_document_is_current():
     from pathlib import Path
 
+    from services.protocol_doc import protocol_markdown
+
     doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
-    assert doc.read_text() == m.protocol_markdown(), (
-        "regenerate: python -m ohsn_common.messages > docs/protocol.md"
+    assert doc.read_text() == protocol_markdown(), (
+        "regenerate: python -m services.protocol_doc > docs/protocol.md"
     )
 
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from ohsn_common.baselines.base import RobotPolicy
-from ohsn_common.bench.runner import Trace, run_episode
+from ohsn_common.interfaces.episode import Trace, run_episode
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize, wilson_interval
 from ohsn_common.state import Command
 from tests.helpers import hand_episode

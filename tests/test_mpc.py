@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from ohsn_common.bench.runner import run_episode
+from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.mpc import qp as qpmod
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import SLOT_BUCKETS, InvalidInputError, MpcController, rollout

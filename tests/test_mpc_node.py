@@ -3,10 +3,11 @@
 import numpy as np
 
 from ohsn_common import messages as m
+from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.planner import Planner
 from ohsn_common.sim.config import RobotConfig
-from services.mpc.core import Decision, FallbackConfig, MpcNode
+from services.mpc.core import Decision, MpcNode
 from services.pairing import Stamped
 
 

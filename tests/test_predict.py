@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ohsn_common.bench import methods
-from ohsn_common.bench.runner import run_episode, truth_of
+from ohsn_common.interfaces.episode import run_episode, truth_of
 from ohsn_common.predict.base import Prediction
 from ohsn_common.predict.cv import ConstantVelocity
 from ohsn_common.predict.oracle import FuturePredictor

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ohsn_common.baselines.base import RobotPolicy, velocity_to_unicycle
+from ohsn_common.interfaces.policy import RobotPolicy, velocity_to_unicycle
 from ohsn_common.sim.config import Scenario
 from ohsn_common.state import Command, Observation, RobotState
 

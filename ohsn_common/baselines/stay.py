@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ohsn_common.baselines.base import RobotPolicy
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.state import Command, Observation, RobotState
 
 

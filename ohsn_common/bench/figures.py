@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ohsn_common.bench.runner import Trace
+from ohsn_common.interfaces.episode import Trace
 from ohsn_common.sim.scenarios import Episode
 
 COOP_COLOR = "#2ca02c"

@@ -22,9 +22,9 @@ from typing import Any
 
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
-from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.bench import methods
-from ohsn_common.bench.runner import run_episode
+from ohsn_common.interfaces.episode import run_episode
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize

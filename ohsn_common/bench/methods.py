@@ -11,8 +11,8 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
-from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.errors import OhsnError
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR
 from ohsn_common.sim.config import Scenario
 

@@ -20,33 +20,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ohsn_common.baselines.base import RobotPolicy
+from ohsn_common.baselines.wander import WanderRobot
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig
 from ohsn_common.coop.features import TrackHistory, min_robot_distance
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.scenarios import EPISODE_PROTOCOL, load_scenario, make_episode
 from ohsn_common.sim.world import World
-from ohsn_common.state import Command, Observation, RobotState
 
 CACHE_DIR = Path(".cache") / "coop"
 MAX_AGENTS = 21  # robot + 20 people; scenes with more visible people keep the nearest 20
-
-
-class WanderRobot(RobotPolicy):
-    """A robot that meanders: smoothly varying speed and turn rate, some stops."""
-
-    name = "wander"
-
-    def __init__(self, rng: np.random.Generator) -> None:
-        self.rng = rng
-        self.v = 0.5
-        self.w = 0.0
-
-    def act(self, robot: RobotState, goal: np.ndarray, obs: Observation) -> Command:
-        self.v = float(np.clip(self.v + self.rng.normal(0, 0.2), -0.3, 1.0))
-        self.w = float(np.clip(0.8 * self.w + self.rng.normal(0, 0.6), -2.0, 2.0))
-        return Command(self.v, self.w)
 
 
 def behaviour_policy(name: str, scenario, rng: np.random.Generator) -> RobotPolicy:

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ohsn_common.baselines.base import Truth
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.features import TrackHistory
+from ohsn_common.interfaces.policy import Truth
 from ohsn_common.state import Observation, RobotState
 
 # Windows are padded to one of these agent counts (robot included) so that a traced graph

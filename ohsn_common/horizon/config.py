@@ -9,20 +9,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from ohsn_common.interfaces.graph import GraphConfig
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR
-
-
-@dataclass(frozen=True)
-class GraphConfig:
-    max_peds: int = 20  # N: nearest visible people kept as nodes
-    frames: int = 2  # temporal edges: each node carries this many frames (now, previous, ...)
-    pos_scale: float = 5.0  # m
-    goal_scale: float = 10.0  # m
-    # Context next to the paper's graph (Stage II only; the learned baselines keep the paper's
-    # node): how many people are in view, crowding within 2 m, density ahead towards the goal,
-    # the soonest predicted conflict at constant velocity, the share of people Stage I does not
-    # trust to be cooperative, and how fast the crowd moves (observation.py).
-    context: bool = False
 
 
 @dataclass(frozen=True)

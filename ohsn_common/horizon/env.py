@@ -13,10 +13,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ohsn_common.bench.runner import truth_of
 from ohsn_common.horizon.config import HorizonEnvConfig
-from ohsn_common.horizon.observation import GraphObservation, ped_features, robot_features
 from ohsn_common.horizon.reward import step_reward
+from ohsn_common.interfaces.episode import truth_of
+from ohsn_common.interfaces.graph import GraphObservation, ped_features, robot_features
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.planner import make_planner
 from ohsn_common.mpc.policy import CoopSource, NoCoop, OracleCoop

@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ohsn_common.horizon.config import GraphConfig
 from ohsn_common.horizon.network import HorizonPolicyNet, load
-from ohsn_common.horizon.observation import GraphObservation
+from ohsn_common.interfaces.graph import GraphConfig, GraphObservation
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
 

@@ -8,7 +8,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ohsn_common.baselines.base import RobotPolicy, Truth
+from ohsn_common.interfaces.policy import RobotPolicy, Truth
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import InvalidInputError
 from ohsn_common.mpc.foresight import Foresight

@@ -52,7 +52,7 @@ class TrackLog:
 def simulated_log(sc: Scenario, seed: int, index: int, policy) -> TrackLog:
     """An episode of `policy` in `sc` (to the end of both collision rules)."""
     world = World(make_episode(sc, seed, index))
-    from ohsn_common.bench.runner import truth_of
+    from ohsn_common.interfaces.episode import truth_of
 
     policy.reset(truth_of(world) if policy.uses_truth else None)
     log = TrackLog(f"{sc.name}#{index}", sc.dt, ids=world.crowd.ids.copy())

@@ -46,18 +46,3 @@ class FuturePredictor:
         out[~present[:, rows].T] = GONE_M
         out[:, 0] = obs.pos  # now is what the sensor says (noise included)
         return Prediction(out, np.zeros(out.shape[:2]), self.dt)
-
-
-def crowd_future(crowd, dt: float, plan: np.ndarray, steps: int):
-    """Roll a copy of `crowd` forward `steps` steps with the robot visiting `plan` (k, 2)."""
-    sim = crowd.clone()
-    pos = np.empty((steps + 1, sim.n, 2))
-    present = np.empty((steps + 1, sim.n), dtype=bool)
-    pos[0], present[0] = sim.pos, sim.present
-    last = plan.shape[0] - 1
-    for k in range(steps):
-        here = plan[min(k, last)]
-        before = plan[min(k - 1, last)] if k > 0 else here
-        sim.step(here, (here - before) / dt)
-        pos[k + 1], present[k + 1] = sim.pos, sim.present
-    return sim.ids, pos, present

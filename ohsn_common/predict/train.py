@@ -81,7 +81,7 @@ def _stack(parts: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
 
 def build_data(tcfg: PredictTrainConfig, ncfg: learned.PredictorNetConfig):
     from ohsn_common.baselines.orca_robot import OrcaRobot
-    from ohsn_common.coop.dataset import WanderRobot
+    from ohsn_common.baselines.wander import WanderRobot
     from ohsn_common.sim.scenarios import load_scenario, load_scenarios
 
     rng = np.random.default_rng(tcfg.seed)

@@ -13,11 +13,11 @@ from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common import wire
 from ohsn_common.errors import OhsnError
+from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.policy import FixedHorizon
 from ohsn_common.sim.config import RobotConfig
 from services.common import Runtime, add_common_args, run_main
-from services.mpc.core import FallbackConfig
 from services.pairing import MAX_PENDING, Peers, TracksWithOdom, must_wait
 
 NAME = "horizon_policy"

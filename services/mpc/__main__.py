@@ -9,11 +9,12 @@ import time
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
+from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.planner import Planner, make_planner
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR, PREDICTORS
 from services.common import Runtime, add_common_args, run_main
-from services.mpc.core import Decision, FallbackConfig, MpcNode
+from services.mpc.core import Decision, MpcNode
 from services.pairing import MAX_PENDING, TracksWithOdom, must_wait
 
 NAME = "mpc"

@@ -19,22 +19,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ohsn_common import wire
+from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.messages import Message
 from ohsn_common.mpc.controller import InvalidInputError
 from ohsn_common.mpc.planner import Planner
 from services.pairing import Peers, Stamped
-
-
-@dataclass(frozen=True)
-class FallbackConfig:
-    coop_max_age_s: float = 0.5
-    horizon_max_age_s: float = 0.5
-    periods_to_stop: int = 3  # tracks / odometry older than this many control periods: stop
-    period_s: float = 0.25
-
-    @property
-    def tracks_max_age_s(self) -> float:
-        return self.periods_to_stop * self.period_s
 
 
 @dataclass(frozen=True)

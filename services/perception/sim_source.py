@@ -16,7 +16,7 @@ import numpy as np
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common import wire
-from ohsn_common.bench.runner import EpisodeMeter
+from ohsn_common.interfaces.episode import EpisodeMeter
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode, make_episode

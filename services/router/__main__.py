@@ -14,7 +14,7 @@ def main(args: argparse.Namespace) -> int:
     rt.state = "running"
     rt.bus.announce()
     # The session is open, so every listener is bound: `ohsn up` waits for this very line
-    # (services/links.py, wait_router) before it starts the services that connect to us.
+    # (ohsn_common/launch/links.py, wait_router) before it starts the services that connect to us.
     rt.log.info("listening on %s", args.listen or "the config's endpoints")
     while not rt.stop.wait(0.5):
         rt.beat()

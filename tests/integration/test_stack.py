@@ -13,7 +13,7 @@ import torch
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.bench import methods
-from ohsn_common.bench.runner import Trace, run_episode
+from ohsn_common.interfaces.episode import Trace, run_episode
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
 from tests.integration.stack import Stack, decode_all, wait_alive
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from ohsn_common.horizon.config import GraphConfig
+from ohsn_common.interfaces.graph import GraphConfig
 
 
 @dataclass(frozen=True)

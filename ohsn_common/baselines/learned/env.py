@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ohsn_common.baselines.learned.config import NavEnvConfig, NavRewardConfig
-from ohsn_common.horizon.observation import ROBOT_FEATURES, GraphObservation, ped_features
+from ohsn_common.interfaces.graph import ROBOT_FEATURES, GraphObservation, ped_features
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
 from ohsn_common.sim.world import StepInfo, World

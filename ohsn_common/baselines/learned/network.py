@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from ohsn_common.errors import WeightsError, short_reason
-from ohsn_common.horizon.network import NEG, GraphAttentionEncoder
+from ohsn_common.interfaces.graph_encoder import NEG, GraphAttentionEncoder
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ohsn_common.baselines.base import RobotPolicy, Truth
 from ohsn_common.baselines.learned.config import env_config
 from ohsn_common.baselines.learned.env import NavObservation, action_to_command
 from ohsn_common.baselines.learned.network import NavPolicyNet, load
+from ohsn_common.interfaces.policy import RobotPolicy, Truth
 from ohsn_common.sim.config import Scenario
 from ohsn_common.state import Command, Observation, RobotState
 

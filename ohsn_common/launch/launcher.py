@@ -25,8 +25,8 @@ from typing import Any
 from ohsn_common.bus import DEPLOY_DIR
 from ohsn_common.dataconf import load_toml
 from ohsn_common.errors import ConfigError, OhsnError
+from ohsn_common.launch import links
 from ohsn_common.topics import check_robot_id
-from services import links
 
 SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
@@ -126,7 +126,7 @@ def plan_links(profile: Profile, opts: dict[str, Any]) -> links.Links:
 
 
 def link_args(spec: ServiceSpec, profile: Profile, plan: links.Links) -> list[str]:
-    """--zenoh / --listen / --connect / --secure of one service (see services/links.py)."""
+    """--zenoh / --listen / --connect / --secure of one service (see ohsn_common/launch/links.py)."""
     if spec.name == "router":
         out = ["--zenoh", "router"]
         for ep in plan.router_listen:

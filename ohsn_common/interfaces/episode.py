@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ohsn_common.baselines.base import RobotPolicy, Truth
+from ohsn_common.interfaces.policy import RobotPolicy, Truth
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode
 from ohsn_common.sim.world import StepInfo, World
@@ -49,7 +49,7 @@ class Trace:
 
 
 def truth_of(world: World) -> Truth:
-    from ohsn_common.predict.oracle import crowd_future
+    from ohsn_common.sim.future import crowd_future
 
     crowd = world.crowd
     return Truth(

@@ -11,12 +11,26 @@ inference core build observations with this one class.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from ohsn_common.horizon.config import GraphConfig
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    max_peds: int = 20  # N: nearest visible people kept as nodes
+    frames: int = 2  # temporal edges: each node carries this many frames (now, previous, ...)
+    pos_scale: float = 5.0  # m
+    goal_scale: float = 10.0  # m
+    # Context next to the paper's graph (Stage II only; the learned baselines keep the paper's
+    # node): how many people are in view, crowding within 2 m, density ahead towards the goal,
+    # the soonest predicted conflict at constant velocity, the share of people Stage I does not
+    # trust to be cooperative, and how fast the crowd moves (observation.py).
+    context: bool = False
+
 
 ROBOT_FEATURES = 10  # the paper's robot node (eq 5) as we encode it
 CONTEXT_FEATURES = 6
