@@ -19,10 +19,10 @@ from typing import Any
 import zenoh
 
 from ohsn_common import messages as m
-from ohsn_common import topics
+from ohsn_common import paths, topics
 from ohsn_common.errors import ConfigError, OhsnError
 
-DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
+DEPLOY_DIR = paths.deploy_dir()  # the checkout's deploy/, or the wheel's copy
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from ohsn_common import paths
 from ohsn_common.errors import OhsnError
 
 
@@ -297,7 +298,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     args.scenarios = args.scenarios or "low,mid,high"
     from ohsn_common.coop.evaluate import eval_coop, format_eval
 
-    fig = args.figure or Path("out/coop_reliability.png")
+    fig = args.figure or paths.out("coop_reliability.png")
     res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, fig,
                     detector=args.detector)  # fmt: skip
     if args.json:
@@ -335,7 +336,7 @@ def cmd_eval_predict(args: argparse.Namespace) -> int:
         raise OhsnError("the `future` oracle is the truth itself; evaluate cv, social, learned")
     ref = sim[0] if sim else real[0]
     makers = {n: (lambda n=n: make_predictor(n, ref)) for n in names}
-    fig = args.figure or Path("out/predict.png")
+    fig = args.figure or paths.out("predict.png")
     res = eval_predict(sim, real, makers, args.seed, args.episodes, args.test_share, fig)
     if args.docs:
         from ohsn_common.bench.harness import machine_info
@@ -523,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--episodes", type=_positive_int, default=250)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=_positive_int, default=2)
-    b.add_argument("--out", type=Path, default=Path("out/bench"))
+    b.add_argument("--out", type=Path, default=paths.out("bench"))
     b.add_argument("--json", action="store_true", help="print results.json instead of the table")
     b.add_argument(
         "--docs", type=Path, help="also write results.md + figures here (default with 'all': docs/)"
@@ -536,7 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frame-period", type=_positive_float, metavar="S", help="for a .txt file")
     r.add_argument("--episode", type=int, default=0)
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", type=Path, default=Path("out/episode.png"))
+    r.add_argument("--out", type=Path, default=paths.out("episode.png"))
     r.set_defaults(func=cmd_render)
 
     s = sub.add_parser("bench-sim", help="simulator step time (ORCA + ray-cast sensing)")
@@ -556,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--no-filter", action="store_true", help="every human gets CBF rows (stress test)"
     )
-    m.add_argument("--figure", type=Path, default=Path("out/bench_mpc.png"))
+    m.add_argument("--figure", type=Path, default=paths.out("bench_mpc.png"))
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_bench_mpc)
 
@@ -568,7 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--workers", type=_positive_int, default=2)
     w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
     w.add_argument("--docs", type=Path, help="also write DOCS/horizon_sweep.md + figure")
-    w.add_argument("--out", type=Path, default=Path("out/sweep"))
+    w.add_argument("--out", type=Path, default=paths.out("sweep"))
     w.add_argument("--json", action="store_true")
     w.add_argument(
         "--ship", action="store_true", help="record the best single horizon for ours-fixed-h"
@@ -583,7 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--episodes", type=_positive_int, default=40)
     sm.add_argument("--seed", type=int, default=4000)
     sm.add_argument("--workers", type=_positive_int, default=2)
-    sm.add_argument("--out", type=Path, default=Path("out/sweep_mpc"))
+    sm.add_argument("--out", type=Path, default=paths.out("sweep_mpc"))
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_sweep_mpc)
 

@@ -35,6 +35,7 @@ import msgpack
 import numpy as np
 
 from ohsn_common import messages as m
+from ohsn_common import paths
 from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
 
@@ -353,9 +354,12 @@ class OwnStack:
         self.log = run_dir / "launcher.log"
         cmd = [sys.executable, "-m", "ohsn_common.cli", "up", "local", "--clock", "realtime",
                "--forever", "--robot-id", robot_id, "--port", str(self.port)]  # fmt: skip
+        # The stack's own runs/ and recordings/ go inside this run's folder, whatever OHSN_HOME.
+        env = dict(os.environ, OMP_NUM_THREADS="1", **{paths.HOME_ENV: str(run_dir.resolve())})
         with open(self.log, "wb") as fh:
-            self.proc = subprocess.Popen(cmd, cwd=run_dir, stdout=fh, stderr=subprocess.STDOUT,
-                                         env=dict(os.environ, OMP_NUM_THREADS="1"))  # fmt: skip
+            self.proc = subprocess.Popen(
+                cmd, cwd=run_dir, stdout=fh, stderr=subprocess.STDOUT, env=env
+            )
 
     def restarts(self) -> int:
         text = self.log.read_text(errors="replace") if self.log.exists() else ""
@@ -388,7 +392,7 @@ def run(opts: dict[str, Any]) -> dict[str, Any]:
     if opts.get("connect"):
         endpoint = opts["connect"]
     else:
-        run_dir = Path("runs") / "fuzz" / f"{time.strftime('%Y%m%d-%H%M%S')}-{rid}"
+        run_dir = paths.runs("fuzz", f"{time.strftime('%Y%m%d-%H%M%S')}-{rid}")
         own = OwnStack(rid, run_dir)
         endpoint = own.endpoint
         _say(f"started `ohsn up local --clock realtime` as robot {rid} on {endpoint} ({run_dir})")

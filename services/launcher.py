@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ohsn_common import paths
 from ohsn_common.bus import DEPLOY_DIR
 from ohsn_common.dataconf import load_toml
 from ohsn_common.errors import ConfigError, OhsnError
@@ -235,12 +236,12 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run = f"{stamp}-{profile.name}-{opts['robot_id']}"
     for i in range(1, 1000):  # two runs in the same second must not share results or recordings
-        if not (Path("runs") / "up" / run).exists():
+        if not paths.runs("up", run).exists():
             break
         run = f"{stamp}-{profile.name}-{opts['robot_id']}-{i}"
-    run_dir = Path("runs") / "up" / run
+    run_dir = paths.runs("up", run)
     run_dir.mkdir(parents=True, exist_ok=True)
-    opts["recording"] = Path("recordings") / f"{run}.rrd"
+    opts["recording"] = paths.recordings() / f"{run}.rrd"
     procs = build_commands(profile, opts, run_dir, plan)
     main = next((p for p in procs if p.spec.main), None)
     interrupted = False

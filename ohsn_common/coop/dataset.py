@@ -16,10 +16,10 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
-from pathlib import Path
 
 import numpy as np
 
+from ohsn_common import paths
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig
 from ohsn_common.coop.features import TrackHistory, min_robot_distance
@@ -29,7 +29,6 @@ from ohsn_common.sim.scenarios import EPISODE_PROTOCOL, load_scenario, make_epis
 from ohsn_common.sim.world import World
 from ohsn_common.state import Command, Observation, RobotState
 
-CACHE_DIR = Path(".cache") / "coop"
 MAX_AGENTS = 21  # robot + 20 people; scenes with more visible people keep the nearest 20
 
 
@@ -202,7 +201,7 @@ def cache_key(dcfg: CoopDataConfig, mcfg: CoopModelConfig) -> str:
 
 
 def load_or_generate(dcfg: CoopDataConfig, mcfg: CoopModelConfig, workers: int = 2) -> Scenes:
-    path = CACHE_DIR / f"scenes-{cache_key(dcfg, mcfg)}.npz"
+    path = paths.cache("coop", f"scenes-{cache_key(dcfg, mcfg)}.npz")
     if path.exists():
         with np.load(path) as z:
             return Scenes(*(z[f] for f in Scenes.__dataclass_fields__))

@@ -17,9 +17,10 @@ import torch
 import torch.nn.functional as F
 from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
+from ohsn_common import paths
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
-from ohsn_common.coop.dataset import CACHE_DIR, Scenes, load_or_generate, scenario_list, split
+from ohsn_common.coop.dataset import Scenes, load_or_generate, scenario_list, split
 from ohsn_common.coop.metrics import classifier_metrics
 from ohsn_common.progress import progress as progress_bar
 
@@ -96,7 +97,7 @@ def train(
     net = coop_model.CoopTransformer(mcfg)
     opt = torch.optim.AdamW(net.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tcfg.epochs)
-    ckpt = CACHE_DIR / "coop_best.pt"
+    ckpt = paths.cache("coop", "coop_best.pt")
     history: list[dict[str, float]] = []
     best, bad_epochs = float("inf"), 0
 

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from ohsn_common import paths
 from ohsn_common.horizon.config import HorizonEnvConfig, HorizonTrainConfig
 from ohsn_common.horizon.network import HorizonPolicyNet, save, sb3_extractor_class
 from ohsn_common.rl import make_callback, seeded_env_fn, summarize_outcomes
 
-RUNS = Path("runs") / "horizon"  # one sub-folder per run: concurrent runs never share files
 D_MODEL, HEADS, PI = 64, 4, [64]
 
 
@@ -65,7 +65,8 @@ def train(
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
-    run_dir = RUNS / time.strftime("%Y%m%d-%H%M%S")
+    # One folder per run: concurrent runs never share files.
+    run_dir = paths.runs("horizon", time.strftime("%Y%m%d-%H%M%S"))
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     venv = SubprocVecEnv(

@@ -27,8 +27,6 @@ from ohsn_common.predict.data import TrackLog, recorded_log, simulated_log
 from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 
-CACHE = Path(".cache") / "predict"
-
 
 @dataclass(frozen=True)
 class PredictTrainConfig:

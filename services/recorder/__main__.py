@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+from ohsn_common import paths
 from ohsn_common import topics as tp
 from ohsn_common.recording import FLUSH_S, SegmentedRecorder, repair_unfinished
 from services.common import Runtime, add_common_args, run_main
@@ -21,7 +22,7 @@ NAME = "recorder"
 
 
 def main(args: argparse.Namespace) -> int:
-    base = args.out or Path("recordings") / f"{time.strftime('%Y%m%d-%H%M%S')}-{args.robot_id}.rrd"
+    base = args.out or paths.recordings() / f"{time.strftime('%Y%m%d-%H%M%S')}-{args.robot_id}.rrd"
     rt = Runtime(NAME, args, inbox_depth=4096, inbox_bytes=64 << 20)
     recorder = SegmentedRecorder(base, args.robot_id)
     out = recorder.paths[0]

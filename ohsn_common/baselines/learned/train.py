@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from ohsn_common import paths
 from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
 from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
 from ohsn_common.errors import OhsnError
@@ -96,7 +97,7 @@ def train(
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
     checkpoint = latest_checkpoint(resume) if resume else None
-    run_dir = resume or Path("runs") / algo / time.strftime("%Y%m%d-%H%M%S")  # one folder per run
+    run_dir = resume or paths.runs(algo, time.strftime("%Y%m%d-%H%M%S"))  # one folder per run
     run_dir.mkdir(parents=True, exist_ok=True)
     history: list[dict[str, Any]] = read_history(run_dir) if resume else []
     best: dict[str, Any] = best_of(history, cfg.scenarios) if history else {}
