@@ -167,15 +167,14 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
 
         note(f"wrote {write_sweep_md(res, args.out, args.docs)}")
     if args.ship:
-        from ohsn_common.bench.methods import FIXED_HORIZON_FILE
+        from ohsn_common.bench.methods import ship_fixed_horizon
 
         one = res["best_single_horizon"] | {
             "seed": args.seed,
             "episodes": args.episodes,
             "command": res["meta"]["command"],
         }
-        FIXED_HORIZON_FILE.write_text(json.dumps(one, indent=2) + "\n")
-        note(f"ours-fixed-h will use h = {one['horizon']} (wrote {FIXED_HORIZON_FILE})")
+        note(ship_fixed_horizon(one))
     return 0
 
 
@@ -220,7 +219,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         tcfg = CoopTrainConfig(seed=args.seed)
         if args.epochs:
             tcfg = dataclasses.replace(tcfg, epochs=args.epochs)
-        out = args.out or coop_model.DEFAULT_WEIGHTS
+        out = args.out or paths.ship_path(coop_model.DEFAULT_WEIGHTS)
         info = train(dcfg, CoopModelConfig(), tcfg, out, command)
         near = info["test"]["by_distance"]["near (< 1.5 m)"]
         print(
@@ -233,7 +232,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         from ohsn_common.horizon.network import WEIGHTS
         from ohsn_common.horizon.train import train as train_horizon
 
-        out = args.out or WEIGHTS
+        out = args.out or paths.ship_path(WEIGHTS)
         if args.finish:
             from ohsn_common.horizon.train import finish_run
 
@@ -263,7 +262,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             pcfg = dataclasses.replace(pcfg, sim_episodes=args.episodes)
         if args.epochs:
             pcfg = dataclasses.replace(pcfg, epochs=args.epochs)
-        out = args.out or PRED_WEIGHTS
+        out = args.out or paths.ship_path(PRED_WEIGHTS)
         info = train_predict(pcfg, out, command)
         print(f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; "
               f"validation ADE {info['val_ade_m']:.3f} m (constant velocity "
@@ -281,7 +280,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             )
         if args.budget_min:
             ncfg = dataclasses.replace(ncfg, time_budget_s=60 * args.budget_min)
-        out = args.out or weights_path(args.what)
+        out = args.out or paths.ship_path(weights_path(args.what))
         info = train_nav(args.what, env_config(args.what), ncfg, out, command, resume=args.resume)
         b = info["best"]
         print(

@@ -60,3 +60,19 @@ def out(*parts: str) -> Path:
 def cache(*parts: str) -> Path:
     """.cache/<...>: generated training data, reused across runs."""
     return home().joinpath(".cache", *parts)
+
+
+def ship_path(shipped: Path) -> Path:
+    """Where a command that replaces a shipped file (weights, the best fixed horizon) writes.
+
+    From a source checkout: that file itself, to be reviewed and committed, which is how the
+    shipped files are made. From an installed package: $OHSN_HOME/weights/<name> instead,
+    never the package (see the module docstring); the caller says so.
+    """
+    return shipped if source_root() is not None else home() / "weights" / shipped.name
+
+
+def shipped(path: Path) -> Path:
+    """The file to read for a shipped `path`: the one `ship_path` wrote, if any, else `path`."""
+    mine = ship_path(path)
+    return mine if mine.exists() else path

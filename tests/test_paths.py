@@ -1,9 +1,11 @@
-"""ohsn_common.paths: deploy data found in a checkout, outputs under one root."""
+"""ohsn_common.paths: deploy data found in a checkout, outputs under one root, --ship never
+writes into an installed package (the wheel itself: tests/test_install.py)."""
 
 import re
 from pathlib import Path
 
 from ohsn_common import paths
+from ohsn_common.bench import methods
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,3 +41,30 @@ def test_no_output_path_is_hard_coded():
         if pattern.search(line)
     ]
     assert not offenders
+
+
+def test_ship_writes_the_tracked_file_in_a_checkout(monkeypatch, tmp_path):
+    target = tmp_path / "fixed_horizon.json"  # stands in for the tracked file
+    monkeypatch.setattr(methods, "FIXED_HORIZON_FILE", target)
+    msg = methods.ship_fixed_horizon({"horizon": 7})
+    assert target.is_file() and str(target) in msg
+    assert methods.best_fixed_horizon() == 7
+
+
+def test_ship_never_writes_an_installed_package(monkeypatch, tmp_path):
+    package = tmp_path / "site-packages" / "ohsn_common" / "weights"
+    package.mkdir(parents=True)
+    shipped = package / "fixed_horizon.json"
+    shipped.write_text('{"horizon": 10}\n')
+    monkeypatch.setattr(methods, "FIXED_HORIZON_FILE", shipped)
+    monkeypatch.setattr(paths, "source_root", lambda: None)  # as from a wheel
+    monkeypatch.setenv(paths.HOME_ENV, str(tmp_path / "home"))
+    assert methods.best_fixed_horizon() == 10  # nothing shipped by the user yet
+    msg = methods.ship_fixed_horizon({"horizon": 4})
+    mine = tmp_path / "home" / "weights" / "fixed_horizon.json"
+    assert mine.is_file() and str(mine) in msg and paths.HOME_ENV in msg
+    assert shipped.read_text() == '{"horizon": 10}\n'
+    assert methods.best_fixed_horizon() == 4  # ours-fixed-h uses the user's choice
+    assert paths.ship_path(Path("/pkg/weights/horizon_policy.pt")) == mine.with_name(
+        "horizon_policy.pt"
+    )

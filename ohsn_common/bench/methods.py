@@ -11,6 +11,7 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
+from ohsn_common import paths
 from ohsn_common.baselines.base import RobotPolicy
 from ohsn_common.errors import OhsnError
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR
@@ -102,13 +103,35 @@ FIXED_HORIZON_FILE = Path(__file__).resolve().parents[1] / "weights" / "fixed_ho
 
 def best_fixed_horizon() -> int:
     """The single fixed horizon of ablation (i), chosen by `ohsn sweep-horizon --ship`."""
+    path = paths.shipped(FIXED_HORIZON_FILE)  # an installed package: the user's --ship, if any
     try:
-        return int(json.loads(FIXED_HORIZON_FILE.read_text())["horizon"])
+        return int(json.loads(path.read_text())["horizon"])
     except (OSError, ValueError, KeyError) as exc:
         raise OhsnError(
-            f"{FIXED_HORIZON_FILE}: no best fixed horizon ({exc}); run "
+            f"{path}: no best fixed horizon ({exc}); run "
             "`ohsn sweep-horizon --seed 100 --ship` to choose it on development seeds"
         ) from None
+
+
+def ship_fixed_horizon(record: dict) -> str:
+    """`ohsn sweep-horizon --ship`: record the best single horizon; the message to print.
+
+    What a user expects of --ship is that ours-fixed-h then uses that horizon. In a source
+    checkout that means the tracked weights/fixed_horizon.json, which is how the shipped
+    file is made (reviewed and committed with the sweep). An installed package is never
+    written (pip owns it, an upgrade would undo it, it may be read-only and shared): the
+    file goes to $OHSN_HOME/weights/, where best_fixed_horizon() looks first.
+    """
+    target = paths.ship_path(FIXED_HORIZON_FILE)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(record, indent=2) + "\n")
+    h = record["horizon"]
+    if target == FIXED_HORIZON_FILE:
+        return f"ours-fixed-h will use h = {h} (wrote {target})"
+    return (
+        f"ours-fixed-h will use h = {h} when run with this {paths.HOME_ENV} (wrote {target}; "
+        "an installed package is never written, its shipped choice stays as it was)"
+    )
 
 
 def _ours(m: re.Match[str]) -> Factory:
