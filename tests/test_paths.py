@@ -2,6 +2,7 @@
 writes into an installed package (the wheel itself: tests/test_install.py)."""
 
 import re
+import tomllib
 from pathlib import Path
 
 from ohsn_common import paths
@@ -41,6 +42,13 @@ def test_no_output_path_is_hard_coded():
         if pattern.search(line)
     ]
     assert not offenders
+
+
+def test_every_package_data_pattern_matches_a_file():
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    for package, patterns in conf["package-data"].items():
+        for pattern in patterns:
+            assert list((ROOT / package).glob(pattern)), f"{package}: {pattern} matches nothing"
 
 
 def test_ship_writes_the_tracked_file_in_a_checkout(monkeypatch, tmp_path):
