@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from ohsn_common import paths
 from ohsn_common.errors import OhsnError
 
 
@@ -166,15 +167,14 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
 
         note(f"wrote {write_sweep_md(res, args.out, args.docs)}")
     if args.ship:
-        from ohsn_common.bench.methods import FIXED_HORIZON_FILE
+        from ohsn_common.bench.methods import ship_fixed_horizon
 
         one = res["best_single_horizon"] | {
             "seed": args.seed,
             "episodes": args.episodes,
             "command": res["meta"]["command"],
         }
-        FIXED_HORIZON_FILE.write_text(json.dumps(one, indent=2) + "\n")
-        note(f"ours-fixed-h will use h = {one['horizon']} (wrote {FIXED_HORIZON_FILE})")
+        note(ship_fixed_horizon(one))
     return 0
 
 
@@ -219,7 +219,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         tcfg = CoopTrainConfig(seed=args.seed)
         if args.epochs:
             tcfg = dataclasses.replace(tcfg, epochs=args.epochs)
-        out = args.out or coop_model.DEFAULT_WEIGHTS
+        out = args.out or paths.ship_path(coop_model.DEFAULT_WEIGHTS)
         info = train(dcfg, CoopModelConfig(), tcfg, out, command)
         near = info["test"]["by_distance"]["near (< 1.5 m)"]
         print(
@@ -232,7 +232,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         from ohsn_common.horizon.network import WEIGHTS
         from ohsn_common.horizon.train import train as train_horizon
 
-        out = args.out or WEIGHTS
+        out = args.out or paths.ship_path(WEIGHTS)
         if args.finish:
             from ohsn_common.horizon.train import finish_run
 
@@ -262,7 +262,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             pcfg = dataclasses.replace(pcfg, sim_episodes=args.episodes)
         if args.epochs:
             pcfg = dataclasses.replace(pcfg, epochs=args.epochs)
-        out = args.out or PRED_WEIGHTS
+        out = args.out or paths.ship_path(PRED_WEIGHTS)
         info = train_predict(pcfg, out, command)
         print(f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; "
               f"validation ADE {info['val_ade_m']:.3f} m (constant velocity "
@@ -280,7 +280,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             )
         if args.budget_min:
             ncfg = dataclasses.replace(ncfg, time_budget_s=60 * args.budget_min)
-        out = args.out or weights_path(args.what)
+        out = args.out or paths.ship_path(weights_path(args.what))
         info = train_nav(args.what, env_config(args.what), ncfg, out, command, resume=args.resume)
         b = info["best"]
         print(
@@ -297,7 +297,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     args.scenarios = args.scenarios or "low,mid,high"
     from ohsn_common.coop.evaluate import eval_coop, format_eval
 
-    fig = args.figure or Path("out/coop_reliability.png")
+    fig = args.figure or paths.out("coop_reliability.png")
     res = eval_coop(args.seed, args.episodes, _scenarios(args), args.weights, fig,
                     detector=args.detector)  # fmt: skip
     if args.json:
@@ -335,7 +335,7 @@ def cmd_eval_predict(args: argparse.Namespace) -> int:
         raise OhsnError("the `future` oracle is the truth itself; evaluate cv, social, learned")
     ref = sim[0] if sim else real[0]
     makers = {n: (lambda n=n: make_predictor(n, ref)) for n in names}
-    fig = args.figure or Path("out/predict.png")
+    fig = args.figure or paths.out("predict.png")
     res = eval_predict(sim, real, makers, args.seed, args.episodes, args.test_share, fig)
     if args.docs:
         from ohsn_common.bench.harness import machine_info
@@ -523,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--episodes", type=_positive_int, default=250)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=_positive_int, default=2)
-    b.add_argument("--out", type=Path, default=Path("out/bench"))
+    b.add_argument("--out", type=Path, default=paths.out("bench"))
     b.add_argument("--json", action="store_true", help="print results.json instead of the table")
     b.add_argument(
         "--docs", type=Path, help="also write results.md + figures here (default with 'all': docs/)"
@@ -536,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frame-period", type=_positive_float, metavar="S", help="for a .txt file")
     r.add_argument("--episode", type=int, default=0)
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", type=Path, default=Path("out/episode.png"))
+    r.add_argument("--out", type=Path, default=paths.out("episode.png"))
     r.set_defaults(func=cmd_render)
 
     s = sub.add_parser("bench-sim", help="simulator step time (ORCA + ray-cast sensing)")
@@ -556,7 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--no-filter", action="store_true", help="every human gets CBF rows (stress test)"
     )
-    m.add_argument("--figure", type=Path, default=Path("out/bench_mpc.png"))
+    m.add_argument("--figure", type=Path, default=paths.out("bench_mpc.png"))
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_bench_mpc)
 
@@ -568,7 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--workers", type=_positive_int, default=2)
     w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
     w.add_argument("--docs", type=Path, help="also write DOCS/horizon_sweep.md + figure")
-    w.add_argument("--out", type=Path, default=Path("out/sweep"))
+    w.add_argument("--out", type=Path, default=paths.out("sweep"))
     w.add_argument("--json", action="store_true")
     w.add_argument(
         "--ship", action="store_true", help="record the best single horizon for ours-fixed-h"
@@ -583,7 +583,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--episodes", type=_positive_int, default=40)
     sm.add_argument("--seed", type=int, default=4000)
     sm.add_argument("--workers", type=_positive_int, default=2)
-    sm.add_argument("--out", type=Path, default=Path("out/sweep_mpc"))
+    sm.add_argument("--out", type=Path, default=paths.out("sweep_mpc"))
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_sweep_mpc)
 
