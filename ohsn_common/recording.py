@@ -4,11 +4,12 @@ Layout of a recording (`recordings/<run>.rrd`):
   raw/<topic>               every message's key and exact bytes (what `ohsn replay` republishes)
   world/people              tracked people, coloured by P(cooperative) (green yields, red does not)
   world/truth/people        simulator truth (cooperation flags), when the simulator runs
-  world/robot, world/goal   robot pose and heading, navigation goal
+  world/robot, world/goal   robot pose, heading and sensing range (world/robot/sensing), goal
   world/mpc/plan            the MPC's planned path
-  plots/horizon, plots/solve_ms, plots/latency_ms   Stage II horizon, MPC solve time
+  plots/horizon, plots/solve_ms, plots/speed   Stage II horizon, MPC solve time, robot speed (odometry)
   log/mpc_mode, log/episodes, log/health           mode changes, episode outcomes, service states
 Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s).
+Each segment starts with the blueprint of `recording_view.py`: a viewer opens it laid out.
 
 Segments: a recorder never truncates a file. Given `<run>.rrd` that already
 exists (a restarted recorder of the same run), it writes the next free segment
@@ -44,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from ohsn_common import messages as m
+from ohsn_common import recording_view
 from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
 
@@ -56,6 +58,7 @@ UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept 
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
 MAX_SERVICES = 64  # services whose health states are drawn
 CONTROL_NAMES = {t.topic for t in tp.CONTROL}
+ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
 log = logging.getLogger("recording")
 
 
@@ -116,6 +119,7 @@ class Recorder:
             application_id, recording_id=str(uuid.uuid4()), batcher_config=batcher
         )
         self.rec.set_sinks(rr.FileSink(str(path)))
+        recording_view.send(self.rec)  # every segment opens laid out, not just the first
         self._key_desc = rr.ComponentDescriptor("RawMessage:key", archetype="RawMessage")
         self._data_desc = rr.ComponentDescriptor("RawMessage:data", archetype="RawMessage")
         self._coop: dict[int, float] = {}
@@ -192,18 +196,19 @@ class Recorder:
             )
         elif topic is tp.ODOM:
             x, y, th = msg["x"], msg["y"], msg["theta"]
-            rec.log("world/robot", rr.Points2D([[x, y]], radii=0.3, colors=[[31, 119, 180]]))
-            rec.log(
-                "world/robot/heading",
-                rr.Arrows2D(origins=[[x, y]], vectors=[[0.6 * np.cos(th), 0.6 * np.sin(th)]]),
-            )
+            rec.log("world/robot", rr.Points2D([[x, y]], radii=0.3, colors=ROBOT_RGB))
+            rec.log("world/robot/heading", rr.Arrows2D(origins=[[x, y]], colors=[[230, 230, 230]],
+                                                       vectors=[[0.6 * np.cos(th), 0.6 * np.sin(th)]]))  # fmt: skip
+            rec.log("world/robot/sensing", rr.LineStrips2D([recording_view.sensing_circle(x, y)], colors=[[*ROBOT_RGB, 110]]))  # fmt: skip
+            rec.log("plots/speed", rr.Scalars(float(msg["v"])))
         elif topic is tp.GOAL:
             rec.log(
                 "world/goal", rr.Points2D([[msg["x"], msg["y"]]], radii=0.2, colors=[[255, 200, 0]])
             )
         elif topic is tp.PLAN:
             rec.log(
-                "world/mpc/plan", rr.LineStrips2D([msg["plan"][:, :2]], colors=[[255, 127, 14]])
+                "world/mpc/plan",
+                rr.LineStrips2D([msg["plan"][:, :2]], radii=0.06, colors=[[255, 127, 14]]),
             )
             rec.log("plots/solve_ms", rr.Scalars(msg["solve_ms"]))
             if msg["mode"] != self._mode:
