@@ -8,7 +8,8 @@ Layout of a recording (`recordings/<run>.rrd`):
   world/mpc/plan            the MPC's planned path
   plots/horizon, plots/solve_ms, plots/speed   Stage II horizon, MPC solve time, robot speed (odometry)
   log/mpc_mode, log/episodes, log/health           mode changes, episode outcomes, service states
-Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s).
+Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s; a simulated
+episode restarts t at 0, so each episode is put after the one before: `Recorder._sim_time`).
 Each segment starts with the blueprint of `recording_view.py`: a viewer opens it laid out.
 
 Segments: a recorder never truncates a file. Given `<run>.rrd` that already
@@ -125,6 +126,7 @@ class Recorder:
         self._coop: dict[int, float] = {}
         self._mode = ""
         self._health: dict[str, str] = {}
+        self._t0 = self._t_end = 0.0  # sim_time: the current episode's start, the latest time
         self._entities: set[str] = set()
         self.count = 0
         self.rejected = 0
@@ -153,7 +155,7 @@ class Recorder:
             if msg is not None and topic is not None:
                 self.rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
                 if "t" in msg.body:
-                    self.rec.set_time("sim_time", duration=float(msg["t"]))  # t <= T_MAX_S
+                    self.rec.set_time("sim_time", duration=self._sim_time(topic, msg))
                 self._typed(topic, msg)
         rr, pa = _rr(), self._pa
         for entity, rows in raw.items():
@@ -168,6 +170,18 @@ class Recorder:
         self.count += n
         self.rejected += bad
         return n, bad, dropped
+
+    def _sim_time(self, topic: tp.Topic, msg: m.Message) -> float:
+        """The run's simulated time, s: a simulated episode restarts t at 0, so each one is put
+        after the one before (overlapping on one timeline, episodes would zigzag through the
+        plots and mix in the world view). Without episode events (a robot) it is t itself."""
+        if topic is tp.EPISODE and msg["event"] == "start":
+            self._t0 = self._t_end
+        elif topic is tp.EPISODE and msg["event"] == "done":
+            return self._t_end  # sent after the last episode, with t = 0
+        now = self._t0 + float(msg["t"])  # t <= T_MAX_S
+        self._t_end = max(self._t_end, now)
+        return now
 
     def _entity(self, key: str) -> str:
         name = key.split("/", 2)[2] if key.count("/") >= 2 else key

@@ -74,3 +74,31 @@ def test_every_segment_opens_with_the_blueprint(tmp_path):
         flip = data["/world"].to_record_batch().column("Transform3D:scale").to_pylist()
         assert data["/world"].is_static and flip == [[[1.0, -1.0, 1.0]]]
         assert len(read_raw(path)) == 1  # the blueprint is not mistaken for recorded messages
+
+
+def test_each_simulated_episode_follows_the_one_before_on_sim_time(tmp_path):
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    from ohsn_common.recording import Recorder
+
+    rec = Recorder(tmp_path / "run.rrd", "r1")
+    episode = {"scenario": "mid", "seed": 0, "outcome": "", "metrics": {}}
+    rows = []
+    for index, steps in enumerate((3, 2)):
+        event = {**episode, "t": 0.0, "event": "start", "index": index}
+        rows.append((tp.EPISODE, m.EPISODE, event))
+        for k in range(steps):  # the simulator's t restarts at 0 in every episode
+            odom = {"t": 0.25 * k, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.5, "omega": 0.0}
+            rows.append((tp.ODOM, m.ODOMETRY, odom))
+    rows.append((tp.EPISODE, m.EPISODE, {**episode, "t": 0.0, "event": "done", "index": 1}))
+    for n, (topic, schema, body) in enumerate(rows):
+        rec.log(tp.key("r1", topic), m.encode(schema, body, n, 0, "x"), n)
+    rec.close()
+    times: dict[str, list[float]] = {}
+    for chunk in RrdReader(str(tmp_path / "run.rrd")).stream():
+        if chunk.entity_path in ("/plots/speed", "/log/episodes"):
+            col = chunk.to_record_batch().column("sim_time").cast(pa.int64()).to_pylist()
+            times.setdefault(chunk.entity_path, []).extend(t / 1e9 for t in col)
+    assert sorted(times["/plots/speed"]) == [0.0, 0.25, 0.5, 0.5, 0.75]
+    assert sorted(times["/log/episodes"]) == [0.0, 0.5, 0.75]  # start, start, done
