@@ -38,10 +38,12 @@ def _stay(sc: Scenario) -> RobotPolicy:
     return StayRobot()
 
 
-FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf, "stay": _stay}
+# Every method known by its exact name (Table I rows, `ours` with its learned horizon included);
+# `mpc-h<k>...` and the other patterns are parsed in `factory`.
+NAMED: dict[str, Factory] = {"orca": _orca, "sf": _sf, "stay": _stay}
 
 # The rows of Table I, in the paper's order; `--methods all` expands to these.
-TABLE_I: list[str] = ["orca", "sf"]
+TABLE_I_ROWS: list[str] = ["orca", "sf"]
 
 
 def _coop_source(kind: str):
@@ -173,9 +175,9 @@ def _learned(algo: str) -> Factory:
     return build
 
 
-FIXED["dsrnn"] = _learned("dsrnn")
-FIXED["gstrl"] = _learned("gstrl")
-TABLE_I.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
+NAMED["dsrnn"] = _learned("dsrnn")
+NAMED["gstrl"] = _learned("gstrl")
+TABLE_I_ROWS.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
 
 
 _PREDICTOR_SUFFIX = r"(-cv|-social|-learned|-future)?(-nofs|-fs)?"
@@ -187,12 +189,12 @@ _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] 
 
 def known_methods() -> str:
     patterns = ", ".join(p.pattern.strip("^$") for p, _ in _PARAMETRISED)
-    return ", ".join(FIXED) + (f"; patterns: {patterns}" if patterns else "")
+    return ", ".join(NAMED) + (f"; patterns: {patterns}" if patterns else "")
 
 
 def factory(name: str) -> Factory:
-    if name in FIXED:
-        return FIXED[name]
+    if name in NAMED:
+        return NAMED[name]
     for pattern, build in _PARAMETRISED:
         m = pattern.match(name)
         if m:
@@ -206,7 +208,7 @@ def expand(spec: str) -> list[str]:
     for part in (p.strip() for p in spec.split(",")):
         if not part:
             continue
-        for name in TABLE_I if part == "all" else [part]:
+        for name in TABLE_I_ROWS if part == "all" else [part]:
             factory(name)
             if name not in names:
                 names.append(name)

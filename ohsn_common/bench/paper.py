@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 # method -> scenario -> (SR, CR, OR, ANT s, AIR %)
-TABLE_I: dict[str, dict[str, tuple[float, float, float, float, float]]] = {
+PUBLISHED_TABLE_I: dict[str, dict[str, tuple[float, float, float, float, float]]] = {
     "ORCA": {"low": (66.4, 24.4, 9.2, 12.18, 28.19), "mid": (75.6, 15.2, 9.2, 12.66, 25.75),
              "high": (84.8, 7.2, 8.0, 12.21, 24.24)},
     "SF": {"low": (18.0, 72.4, 9.6, 14.69, 26.80), "mid": (30.4, 56.4, 13.2, 14.16, 24.23),

@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ohsn_common.bench.paper import OURS_TO_PAPER, TABLE_I
+from ohsn_common.bench.paper import OURS_TO_PAPER, PUBLISHED_TABLE_I
 from ohsn_common.sim.metrics import METRICS_FOOTNOTE, EpisodeRecord, markdown_table
 
 SCENARIOS = ("low", "mid", "high")
@@ -74,7 +74,7 @@ def pivot_paper() -> str:
     )
     head += "|---|" + "---|" * (5 * len(SCENARIOS)) + "\n"
     lines = []
-    for m, by in TABLE_I.items():
+    for m, by in PUBLISHED_TABLE_I.items():
         cells = [
             f"{v:.2f}" if k == 3 else f"{v:.1f}" for s in SCENARIOS for k, v in enumerate(by[s])
         ]

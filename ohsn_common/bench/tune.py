@@ -90,7 +90,7 @@ def sweep_mpc(
     names = [base]
     for section, name, value in settings:
         label = f"{base}[{section}.{name}={value:g}]"
-        methods.FIXED[label] = variant_factory(base, section, name, value)  # workers fork after
+        methods.NAMED[label] = variant_factory(base, section, name, value)  # workers fork after
         names.append(label)
     records = run_tasks(make_tasks(names, scenarios, episodes, seed), workers, label="sweep-mpc")
     cells = group(records)
