@@ -13,8 +13,8 @@ from ohsn_common.mpc.controller import SLOT_BUCKETS, InvalidInputError, MpcContr
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
+from ohsn_common.sim.kinematics import unicycle_step
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
-from ohsn_common.sim.world import unicycle_step
 from ohsn_common.state import Observation, RobotState
 
 RC = RobotConfig()

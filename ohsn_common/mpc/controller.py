@@ -15,11 +15,11 @@ import numpy as np
 
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
-from ohsn_common.mpc.dynamics import rollout
 from ohsn_common.mpc.foresight import ForesightPlan
 from ohsn_common.mpc.qp import PiqpQp, weights_vector
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
+from ohsn_common.sim.kinematics import braking_speed, rollout
 from ohsn_common.state import Command, RobotState
 
 # Pedestrian slot counts with a prebuilt pattern; the visible count is rounded up.
@@ -248,9 +248,7 @@ class MpcController:
             u = self._prev_u[1:]
             kind = "shifted_plan"
         else:
-            dv = rc.accel_max * self.cfg.dt
-            v = math.copysign(max(abs(robot.v) - dv, 0.0), robot.v)
-            u = np.array([[v, 0.0]])
+            u = np.array([[braking_speed(robot.v, rc.accel_max, self.cfg.dt), 0.0]])
             kind = "brake"
         self._prev_u = u if u.shape[0] >= 2 else None
         plan = rollout(x0, u, self.cfg.dt)

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ohsn_common.mpc.dynamics import rollout
 from ohsn_common.predict.base import Prediction
 from ohsn_common.sim.config import RobotConfig
+from ohsn_common.sim.kinematics import rollout
 
 # Candidate kinds
 DETOUR, WAIT, BACKOFF, PREVIOUS = 0, 1, 2, 3

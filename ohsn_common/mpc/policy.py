@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, Protocol
 
@@ -15,6 +14,7 @@ from ohsn_common.mpc.foresight import Foresight
 from ohsn_common.mpc.planner import Planner, Step
 from ohsn_common.predict.base import Predictor
 from ohsn_common.sim.config import Scenario
+from ohsn_common.sim.kinematics import braking_speed
 from ohsn_common.state import Command, Observation, RobotState
 
 
@@ -135,9 +135,7 @@ class MpcPolicy(RobotPolicy):
             self._last = None
             self.planner.forget()
             self._last_fallback = "invalid_input"
-            dv = self.sc.robot.accel_max * self.sc.dt
-            v = robot.v if math.isfinite(robot.v) else 0.0
-            return Command(math.copysign(max(abs(v) - dv, 0.0), v), 0.0)
+            return Command(braking_speed(robot.v, self.sc.robot.accel_max, self.sc.dt), 0.0)
         finally:
             self._t_ms = (time.perf_counter() - t0) * 1e3
 

@@ -8,6 +8,19 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def closest_approach_sq(dx: float, dy: float, ex: float, ey: float) -> float:
+    """Squared minimum of |d + s e| over s in [0, 1]: the closest centre distance during a step
+    of two points whose offset starts at d and changes by e over the step (linear motion)."""
+    ee = ex * ex + ey * ey
+    s = 0.0
+    if ee > 1e-18:
+        s = min(1.0, max(0.0, -(dx * ex + dy * ey) / ee))
+    mx = dx + s * ex
+    my = dy + s * ey
+    return mx * mx + my * my
+
+
 @njit(cache=True)
 def swept_min_distances(
     a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray, out: np.ndarray
@@ -22,14 +35,7 @@ def swept_min_distances(
         dy = a0[1] - b0[j, 1]
         ex = (a1[0] - a0[0]) - (b1[j, 0] - b0[j, 0])
         ey = (a1[1] - a0[1]) - (b1[j, 1] - b0[j, 1])
-        ee = ex * ex + ey * ey
-        s = 0.0
-        if ee > 1e-18:
-            s = -(dx * ex + dy * ey) / ee
-            s = min(1.0, max(0.0, s))
-        mx = dx + s * ex
-        my = dy + s * ey
-        out[j] = math.sqrt(mx * mx + my * my)
+        out[j] = math.sqrt(closest_approach_sq(dx, dy, ex, ey))
 
 
 @njit(cache=True)
@@ -49,14 +55,8 @@ def count_swept_pair_collisions(
             dy = p0[i, 1] - p0[j, 1]
             ex = (p1[i, 0] - p0[i, 0]) - (p1[j, 0] - p0[j, 0])
             ey = (p1[i, 1] - p0[i, 1]) - (p1[j, 1] - p0[j, 1])
-            ee = ex * ex + ey * ey
-            s = 0.0
-            if ee > 1e-18:
-                s = min(1.0, max(0.0, -(dx * ex + dy * ey) / ee))
-            mx = dx + s * ex
-            my = dy + s * ey
             r = radius[i] + radius[j]
-            if mx * mx + my * my < r * r:
+            if closest_approach_sq(dx, dy, ex, ey) < r * r:
                 hits += 1
     return hits
 

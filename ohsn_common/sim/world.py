@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ohsn_common.sim.config import RobotConfig, Scenario
-from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_distances, wrap_angle
+from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_distances
+from ohsn_common.sim.kinematics import unicycle_step
 from ohsn_common.sim.scenarios import Episode
 from ohsn_common.sim.sensor import visible_mask
 from ohsn_common.state import Command, Observation, RobotState
@@ -58,12 +59,6 @@ def apply_limits(cmd: Command, v_prev: float, rc: RobotConfig, dt: float) -> Com
     v = float(np.clip(v, rc.v_min, rc.v_max))
     w = float(np.clip(cmd.omega, -rc.omega_max, rc.omega_max))
     return Command(v, w)
-
-
-def unicycle_step(x: float, y: float, theta: float, v: float, w: float, dt: float):
-    """Midpoint-heading integration, shared with the MPC's prediction model."""
-    tm = theta + 0.5 * w * dt
-    return x + v * dt * math.cos(tm), y + v * dt * math.sin(tm), wrap_angle(theta + w * dt)
 
 
 class World:
