@@ -218,7 +218,10 @@ def _behaviour() -> list[str]:
         "to the next segment every 10 minutes or 200 000 messages (bounded memory). A segment whose "
         "recorder was killed is repaired (complete chunks kept, the file passes `rerun rrd verify`) "
         "by the next recorder, after it already records; data reaches the file every 0.25 s, so a "
-        "crash loses at most about a second. A restarted simulator continues after the episodes its "
+        "crash loses at most about a second. Every segment starts with the viewer layout "
+        "(`ohsn_common/recording_view.py`) and has two timelines: `wall_time` (arrival) and "
+        "`sim_time` (the messages' `t`, each simulated episode placed after the one before); only "
+        "`wall_time` orders the raw payloads. A restarted simulator continues after the episodes its "
         "results file already holds (episode numbering resumes; the episode cut by the crash is run "
         "again from its start).",
     ]
