@@ -1,6 +1,8 @@
 """`ohsn up`: profiles, restart with back-off, user errors stop the profile, main service ends it."""
 
+import re
 import sys
+from types import SimpleNamespace
 
 import pytest
 
@@ -136,3 +138,100 @@ def test_a_taken_port_is_named_and_nothing_starts(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"port {port} is taken" in err and f"--connect tcp/127.0.0.1:{port}" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def profile_file(tmp_path, tables: str, source: str = "sim", restart: str = "") -> str:
+    """A local-like profile with parameter tables (and a perception source)."""
+    path = tmp_path / "prof.toml"
+    path.write_text(f'zenoh = "local"\nclock = "lockstep"\n{tables}\n'
+                    '[[service]]\nname = "router"\n[[service]]\nname = "horizon_policy"\n'
+                    f'[[service]]\nname = "mpc"\n{restart}\n'
+                    f'[[service]]\nname = "perception"\nargs = ["--source", "{source}"]\n')  # fmt: skip
+    return str(path)
+
+
+def launched_commands(profile, tmp_path, **kw):
+    """What run_profile does before it starts anything: resolve, write params.toml, commands."""
+    from ohsn_common.launch.resolve import resolve_params
+    from ohsn_common.params import write
+
+    o = opts(clock="lockstep", **kw)
+    params, note = resolve_params(profile, o)
+    o["params"] = write(params, tmp_path / "params.toml")
+    return {p.spec.name: p.cmd for p in launcher.build_commands(profile, o, tmp_path)}, note
+
+
+def test_a_profiles_tables_reach_the_mpc_planner_and_the_horizon_service(tmp_path):
+    from ohsn_common.params import load_params
+    from services.horizon_policy.__main__ import parser as horizon_parser
+    from services.mpc.__main__ import parser, planner_of
+
+    tables = "[robot]\nv_max = 0.8\n[mpc]\nq_goal = 2.5\nh_default = 4\n[humans]\nradius = 0.25\n"
+    profile = load_profile(profile_file(tmp_path, tables, source="ros2"))  # not simulated
+    cmds, note = launched_commands(profile, tmp_path)
+    assert "humans.radius, mpc.h_default, mpc.q_goal" in note
+    args = parser().parse_args(cmds["mpc"][3:])  # the command minus `python -m services.mpc`
+    planner = planner_of(args, load_params(args))
+    assert planner.cfg.q_goal == 2.5 and planner.cfg.h_default == 4
+    assert planner.robot_cfg.v_max == 0.8 and planner.human_radius == 0.25
+    assert load_params(horizon_parser().parse_args(cmds["horizon_policy"][3:])).mpc.h_default == 4
+    assert flag(cmds["mpc"], "--params") == [str(tmp_path / "params.toml")]
+
+
+def test_with_the_simulator_the_scenario_wins(tmp_path):
+    sc = tmp_path / "slow.toml"
+    sc.write_text("dt = 0.2\n[robot]\nv_max = 0.7\n[humans]\nradius = 0.35\n")
+    profile = load_profile(profile_file(tmp_path, "[robot]\nv_max = 0.5\n[mpc]\nq_goal = 2.5\n"))
+    cmds, note = launched_commands(profile, tmp_path, scenario=str(sc))
+    assert "from the scenario slow (over the profile's robot.v_max), mpc.q_goal from" in note
+    from ohsn_common.params import load_params
+
+    p = load_params(SimpleNamespace(params=tmp_path / "params.toml"))
+    assert (p.robot.v_max, p.humans.radius, p.mpc.dt, p.mpc.q_goal) == (0.7, 0.35, 0.2, 2.5)
+    assert flag(cmds["perception"], "--scenario") == [str(sc)]
+    # No --scenario: the simulator's default, named explicitly so that both sides agree.
+    cmds, note = launched_commands(profile, tmp_path)
+    assert flag(cmds["perception"], "--scenario") == ["mid"] and "scenario mid" in note
+
+
+@pytest.mark.parametrize(
+    ("tables", "message"),
+    [
+        ("[mpc]\nq_gaol = 1.0\n", r"prof\.toml: mpc\.q_gaol: unknown field \(known: "),
+        ("[robot]\nv_max = 'fast'\n", r"prof\.toml: robot\.v_max: expected a number"),
+        ("[fallback]\nperiod_s = 0\n", r"prof\.toml: fallback: .*must be positive"),
+        ("[rbot]\nv_max = 1.0\n", r"prof\.toml: rbot: unknown field \(known: .*robot"),
+    ],
+)
+def test_a_bad_table_stops_ohsn_up_with_one_line(tmp_path, capsys, monkeypatch, tables, message):
+    from ohsn_common import paths
+    from ohsn_common.cli import main
+
+    monkeypatch.setenv(paths.HOME_ENV, str(tmp_path))
+    assert main(["up", profile_file(tmp_path, tables), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert re.search(message, err), err
+    assert not (tmp_path / "runs").exists()  # nothing started, no run folder
+
+
+def test_service_entries_are_strict_and_carry_a_restart_policy(tmp_path):
+    p = load_profile(profile_file(tmp_path, "", restart='restart = "never"'))
+    assert [s.restart for s in p.services] == ["always", "always", "never", "always"]
+    with pytest.raises(ConfigError, match=r"service\[2\]\.restart must be one of always, never"):
+        load_profile(profile_file(tmp_path, "", restart='restart = "sometimes"'))
+    with pytest.raises(ConfigError, match=r"service\[2\]\.restrat: unknown field"):
+        load_profile(profile_file(tmp_path, "", restart='restrat = "never"'))
+
+
+def test_a_service_that_must_not_restart_stops_the_profile(tmp_path, capsys):
+    crash = proc(tmp_path, "mpc", 1)
+    crash.spec.restart = "never"
+    main = Proc(ServiceSpec("perception", [], True),
+                [sys.executable, "-c", "import time; time.sleep(5)"], tmp_path / "p.log")  # fmt: skip
+    for p in (crash, main):
+        p.start()
+    assert supervise([crash, main], main, lambda: False) == 1
+    assert 'mpc exited with code 1 and has restart = "never"' in capsys.readouterr().err
+    assert crash.restarts == 0
+    launcher.stop_all([crash, main])

@@ -1,9 +1,13 @@
 """`ohsn up PROFILE`: start a deploy profile's services, supervise them, stop them together.
 
-A profile (deploy/profiles/<name>.toml) lists the services a host runs.
+A profile (deploy/profiles/<name>.toml) lists the services a host runs and
+their parameters ([robot], [humans], [orca], [mpc], [fallback]: ohsn_common/params.py),
+written to the run folder's params.toml for the services that read them; with the
+simulator as source the scenario's robot, people and time step win over the profile's.
 Each service is a process; one that dies is restarted after a short back-off
 (0.25 s, doubling to at most 2 s, forgiven after 5 s up: a message every few
-seconds must not keep a service down), with a clear log line per event. A
+seconds must not keep a service down), with a clear log line per event, unless
+its entry says `restart = "never"`: then its exit stops the profile. A
 restarted recorder writes a new segment, a restarted simulator continues after
 the episodes already in results.json. One that exits with a user error (code 2) stops the
 profile with its message. When the profile's `main` service finishes by
@@ -13,6 +17,7 @@ episode metrics and the recording's path are printed. Ctrl-C stops it all.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -27,10 +32,15 @@ from ohsn_common.bus import DEPLOY_DIR
 from ohsn_common.dataconf import load_toml
 from ohsn_common.errors import ConfigError, OhsnError
 from ohsn_common.launch import links
+from ohsn_common.launch.resolve import resolve_params
+from ohsn_common.params import TABLES, ServiceParams, params_from, write
 from ohsn_common.topics import check_robot_id
 
 SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
+PARAMS_AWARE = ("horizon_policy", "mpc")  # they take --params FILE (ohsn_common/params.py)
+SERVICE_KEYS = ("name", "args", "main", "offboard", "restart")
+RESTART = ("always", "never")
 STOP_GRACE_S = 3.0
 BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
 FORGIVE_S = 5.0  # up this long: earlier crashes are forgiven (the back-off starts again)
@@ -42,6 +52,7 @@ class ServiceSpec:
     args: list[str]
     main: bool = False
     offboard: bool = False  # runs as a workstation's service does: a client of the off-board link
+    restart: str = "always"  # or "never": its exit stops the profile
 
 
 @dataclass
@@ -51,6 +62,7 @@ class Profile:
     clock: str
     services: list[ServiceSpec]
     offboard_listen: str | None = None  # with --secure: the router's mTLS endpoint for other hosts
+    params: ServiceParams = field(default_factory=ServiceParams)
 
     def has(self, name: str) -> bool:
         return any(s.name == name for s in self.services)
@@ -66,23 +78,14 @@ def load_profile(spec: str) -> Profile:
             f"no deploy profile {spec!r} (known: {', '.join(known)}; or a path to a .toml)"
         )
     data = load_toml(path)
-    unknown = set(data) - {"zenoh", "clock", "service", "offboard_listen"}
+    known = ("zenoh", "clock", "service", "offboard_listen", *TABLES)
+    unknown = sorted(set(data) - set(known))
     if unknown:
-        raise ConfigError(f"{path}: unknown field {sorted(unknown)[0]!r}")
-    services = []
-    for i, s in enumerate(data.get("service", [])):
-        if not isinstance(s, dict) or s.get("name") not in SERVICES:
-            raise ConfigError(f"{path}: service[{i}].name must be one of {', '.join(SERVICES)}")
-        args = s.get("args", [])
-        if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
-            raise ConfigError(f"{path}: service[{i}].args must be a list of strings")
-        if s["name"] == "router" and "--listen" in args:
-            raise ConfigError(
-                f"{path}: service[{i}]: the router's endpoints come from --port and "
-                "offboard_listen, not --listen"
-            )
-        main, offboard = bool(s.get("main", False)), bool(s.get("offboard", False))
-        services.append(ServiceSpec(s["name"], list(args), main, offboard))
+        raise ConfigError(f"{path}: {unknown[0]}: unknown field (known: {', '.join(known)})")
+    services = [
+        service_spec(f"{path}: service[{i}]", s) for i, s in enumerate(data.get("service", []))
+    ]
+    params = params_from({k: data[k] for k in TABLES if k in data}, str(path))
     clock = data.get("clock", "realtime")
     if clock not in ("lockstep", "realtime"):
         raise ConfigError(f"{path}: clock must be lockstep or realtime")
@@ -90,7 +93,30 @@ def load_profile(spec: str) -> Profile:
     if offboard_listen is not None:
         links.parse_endpoint(str(offboard_listen), f"{path}: offboard_listen")
     zenoh = str(data.get("zenoh", "local"))
-    return Profile(path.stem, zenoh, clock, services, offboard_listen)
+    return Profile(path.stem, zenoh, clock, services, offboard_listen, params)
+
+
+def service_spec(where: str, s: Any) -> ServiceSpec:
+    """One [[service]] entry, as strictly as the parameter tables: a typo is an error."""
+    if not isinstance(s, dict) or s.get("name") not in SERVICES:
+        raise ConfigError(f"{where}.name must be one of {', '.join(SERVICES)}")
+    unknown = sorted(set(s) - set(SERVICE_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown field (known: {', '.join(SERVICE_KEYS)})")
+    args = s.get("args", [])
+    if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+        raise ConfigError(f"{where}.args must be a list of strings")
+    if s["name"] == "router" and "--listen" in args:
+        raise ConfigError(
+            f"{where}: the router's endpoints come from --port and offboard_listen, not --listen"
+        )
+    for key in ("main", "offboard"):
+        if not isinstance(s.get(key, False), bool):
+            raise ConfigError(f"{where}.{key} must be true or false")
+    if s.get("restart", "always") not in RESTART:
+        raise ConfigError(f"{where}.restart must be one of {', '.join(RESTART)}")
+    return ServiceSpec(s["name"], list(args), s.get("main", False), s.get("offboard", False),
+                       s.get("restart", "always"))  # fmt: skip
 
 
 @dataclass
@@ -153,6 +179,8 @@ def build_commands(
         cmd += link_args(spec, profile, plan) + spec.args
         if spec.name in LOCKSTEP_AWARE and opts["clock"] == "lockstep":
             cmd.append("--lockstep")
+        if spec.name in PARAMS_AWARE and opts.get("params"):
+            cmd += ["--params", str(opts["params"])]
         if spec.name == "horizon_policy" and opts.get("fixed_horizon"):
             cmd += ["--fixed", str(opts["fixed_horizon"])]
         if spec.name == "perception":
@@ -218,13 +246,8 @@ def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
 
 def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> tuple[int, Path]:
     if not record:
-        profile = Profile(
-            profile.name,
-            profile.zenoh,
-            profile.clock,
-            [s for s in profile.services if s.name != "recorder"],
-            profile.offboard_listen,
-        )
+        services = [s for s in profile.services if s.name != "recorder"]
+        profile = dataclasses.replace(profile, services=services)
     opts.setdefault("clock", profile.clock)
     opts["clock"] = opts["clock"] or profile.clock
     plan = plan_links(profile, opts)  # a user's mistake stops us here, before anything starts
@@ -233,6 +256,7 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
     else:
         ours = [s.name for s in profile.services if s.name != "router"]
         links.check_no_twin(plan, opts["robot_id"], ours)
+    params, params_note = resolve_params(profile, opts)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run = f"{stamp}-{profile.name}-{opts['robot_id']}"
     for i in range(1, 1000):  # two runs in the same second must not share results or recordings
@@ -242,6 +266,7 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
     run_dir = paths.runs("up", run)
     run_dir.mkdir(parents=True, exist_ok=True)
     opts["recording"] = paths.recordings() / f"{run}.rrd"
+    opts["params"] = write(params, run_dir / "params.toml")
     procs = build_commands(profile, opts, run_dir, plan)
     main = next((p for p in procs if p.spec.main), None)
     interrupted = False
@@ -256,6 +281,7 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
         f"profile {profile.name} ({opts['clock']} clock), robot {opts['robot_id']}; logs in {run_dir}/"
     )
     say(plan.banner())
+    say(f"{params_note} (all of them: {opts['params']})")
     try:
         for p in procs:
             p.start()
@@ -293,6 +319,10 @@ def supervise(procs: list[Proc], main: Proc | None, interrupted) -> int:
                     )
                     say(f"{p.spec.name} refused to start: {tail[0] if tail else 'see its log'}")
                     return 2
+                if p.spec.restart == "never":
+                    say(f'{p.spec.name} exited with code {code} and has restart = "never": '
+                        f"stopping the profile (see {p.log_path})")  # fmt: skip
+                    return 1
                 delay = BACKOFF_S[min(p.restarts, len(BACKOFF_S) - 1)]
                 say(
                     f"{p.spec.name} exited with code {code}; restarting in {delay:.2f} s (see {p.log_path})"

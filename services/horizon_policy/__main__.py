@@ -13,10 +13,8 @@ from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common import wire
 from ohsn_common.errors import OhsnError
-from ohsn_common.interfaces.fallback import FallbackConfig
-from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.policy import FixedHorizon
-from ohsn_common.sim.config import RobotConfig
+from ohsn_common.params import ServiceParams, add_params_arg, load_params
 from services.common import Runtime, add_common_args, run_main
 from services.pairing import MAX_PENDING, Peers, TracksWithOdom, must_wait
 
@@ -24,14 +22,15 @@ NAME = "horizon_policy"
 COOP_PEER = "coop_inference"
 
 
-def make_source(args: argparse.Namespace):
+def make_source(args: argparse.Namespace, params: ServiceParams | None = None):
+    params = params or ServiceParams()
     if args.fixed is not None:
-        if not 1 <= args.fixed <= MpcConfig().h_max:
-            raise OhsnError(f"--fixed must be a horizon in 1..{MpcConfig().h_max}")
+        if not 1 <= args.fixed <= params.mpc.h_max:
+            raise OhsnError(f"--fixed must be a horizon in 1..{params.mpc.h_max}")
         return FixedHorizon(args.fixed)
     from ohsn_common.horizon.infer import LearnedHorizon
 
-    return LearnedHorizon(RobotConfig(), weights=args.weights)
+    return LearnedHorizon(params.robot, weights=args.weights)
 
 
 def horizon_for(source, tracks: m.Message, odom: m.Message, goal, coop, h_default: int) -> int:
@@ -46,14 +45,15 @@ def horizon_for(source, tracks: m.Message, odom: m.Message, goal, coop, h_defaul
 
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
-    source = make_source(args)
+    params = load_params(args)
+    source = make_source(args, params)
     rt = Runtime(NAME, args)
     peers = Peers([COOP_PEER])
     pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP),
                            on_reset=source.reset, peers=peers)  # fmt: skip
     coop_table = pairs.answers[tp.COOP.topic]
-    max_age = FallbackConfig().coop_max_age_s
-    h_default = MpcConfig().h_default
+    max_age = params.fallback.coop_max_age_s
+    h_default = params.mpc.h_default
     waiting: list = []
 
     def serve(now: float) -> None:
@@ -119,6 +119,7 @@ def parser() -> argparse.ArgumentParser:
         "--fixed", type=int, help="publish this fixed horizon instead of the learned policy"
     )
     p.add_argument("--lockstep", action="store_true")
+    add_params_arg(p)  # the robot (the policy's observation), horizons, fallbacks
     return p
 
 

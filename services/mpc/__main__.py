@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
-from ohsn_common.interfaces.fallback import FallbackConfig
-from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.planner import Planner, make_planner
+from ohsn_common.params import ServiceParams, add_params_arg, load_params
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR, PREDICTORS
 from services.common import Runtime, add_common_args, run_main
 from services.mpc.core import Decision, MpcNode
@@ -22,9 +20,9 @@ ANSWERS = ((tp.COOP, "coop_inference"), (tp.HORIZON, "horizon_policy"))
 
 
 def main(args: argparse.Namespace) -> int:
+    params = load_params(args)  # a bad file fails here, before Zenoh
     rt = Runtime(NAME, args)
-    mpc_cfg = MpcConfig()
-    node = MpcNode(planner_of(args, mpc_cfg), mpc_cfg.h_default, FallbackConfig())
+    node = MpcNode(planner_of(args, params), params.mpc.h_default, params.fallback)
     pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP, tp.HORIZON),
                            on_reset=node.planner.forget, peers=node.peers)  # fmt: skip
     waiting: list = []  # (tracks, odometry, arrival) not yet answered, oldest first
@@ -109,21 +107,17 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def planner_of(args: argparse.Namespace, cfg: MpcConfig) -> Planner:
+def planner_of(args: argparse.Namespace, params: ServiceParams) -> Planner:
     """The Stage III of the in-process methods: the same predictor and foresight by default."""
-    from ohsn_common.sim.config import Scenario
-
     if args.predictor == "future":
         raise OhsnError("--predictor future needs the simulator's truth; use it in `ohsn bench`")
-    sc = Scenario()  # the protocol's robot, crowd model and time step
-    sc = dataclasses.replace(sc, humans=dataclasses.replace(sc.humans, radius=args.human_radius))
-    return make_planner(sc, args.predictor, not args.no_foresight, cfg)
+    return make_planner(params.world(), args.predictor, not args.no_foresight, params.mpc)
 
 
 def parser() -> argparse.ArgumentParser:
     p = add_common_args(argparse.ArgumentParser(prog="python -m services.mpc", description=__doc__))
     p.add_argument("--lockstep", action="store_true", help="pair inputs by Tracks seq (simulation)")
-    p.add_argument("--human-radius", type=float, default=0.3)
+    add_params_arg(p)  # the robot, people model, MPC weights and fallbacks
     p.add_argument(
         "--predictor",
         default=DEFAULT_PREDICTOR,

@@ -1,0 +1,59 @@
+"""Which parameters a profile's services get (`ohsn up`): the profile's tables, or the scenario's.
+
+The tables themselves (and how a service reads them) are in ohsn_common/params.py.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from ohsn_common.errors import ConfigError
+from ohsn_common.params import FROM_SCENARIO, ServiceParams, for_scenario, set_fields
+
+if TYPE_CHECKING:
+    from ohsn_common.launch.launcher import Profile
+
+SIM_SOURCES = ("sim", "dataset")  # perception sources that simulate the robot and its world
+DEFAULT_SCENARIO = "mid"  # perception's own default; passed explicitly, so params and world agree
+
+
+def last_flag(args: list[str], name: str, default: str | None = None) -> str | None:
+    """The value a service's parser will see for `name` in `args` (the last one wins)."""
+    values = [args[i + 1] for i, a in enumerate(args[:-1]) if a == name]
+    return values[-1] if values else default
+
+
+def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParams, str]:
+    """The services' parameters and the log line saying where they come from.
+
+    With the simulator as source (either clock) the simulated robot is the robot: the
+    scenario's robot, humans.radius, orca and dt replace the profile's, so that `ohsn up`
+    plans as the in-process `ohsn bench` does on that scenario. The scenario is loaded here,
+    so a bad one stops the profile before anything starts, and opts["scenario"] is set to it:
+    the simulator then runs exactly the world the parameters came from.
+    """
+    from ohsn_common.sim.scenarios import load_scenario
+
+    own = set_fields(profile.params)
+    perception = next((s for s in profile.services if s.name == "perception"), None)
+    if perception is None or last_flag(perception.args, "--source", "sim") not in SIM_SOURCES:
+        return profile.params, f"parameters: {', '.join(own) or 'the defaults'} from the profile"
+    spec = str(opts.get("scenario") or last_flag(perception.args, "--scenario", DEFAULT_SCENARIO))
+    sc = load_scenario(spec, _frame_period(opts, perception.args))
+    opts["scenario"] = spec
+    replaced = set_fields(profile.params, FROM_SCENARIO)
+    rest = [n for n in own if n not in replaced]
+    note = f"parameters: robot, humans.radius, orca and dt from the scenario {sc.name}"
+    if replaced:
+        note += f" (over the profile's {', '.join(replaced)})"
+    if rest:
+        note += f", {', '.join(rest)} from the profile"
+    return for_scenario(profile.params, sc), note
+
+
+def _frame_period(opts: dict[str, Any], perception_args: list[str]) -> float | None:
+    period = opts.get("frame_period") or last_flag(perception_args, "--frame-period")
+    try:
+        return None if period is None else float(period)
+    except ValueError:
+        raise ConfigError(f"perception --frame-period: expected seconds, got {period!r}") from None
