@@ -14,8 +14,8 @@ from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.bench import methods
 from ohsn_common.interfaces.episode import Trace, run_episode
-from ohsn_common.sim.scenarios import BUILTIN, make_episode
-from tests.integration.stack import Stack, decode_all, wait_alive
+from ohsn_common.sim.scenarios import BUILTIN, load_scenario, make_episode
+from tests.integration.stack import Launched, Stack, decode_all, wait_alive
 
 STAGES = ["coop_inference", "horizon_policy", "mpc"]
 
@@ -63,15 +63,62 @@ def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
     np.testing.assert_allclose(got, expected, atol=1e-6, rtol=0)
 
 
-def _split(poses, episodes):
+def _split(poses, episodes, dt=0.25):
     """Per episode its poses: every step until both collision rules are done (the CrowdNav rule
     may run on after a swept contact)."""
     out, k = [], 0
     for e in episodes:
-        steps = round(e["crowdnav_time_s"] / 0.25)
+        steps = round(e["crowdnav_time_s"] / dt)
         out.append(poses[k : k + steps + 1])
         k += steps + 1
     return out
+
+
+# Every parameter the deployed services used to take from code defaults, changed: the time
+# step, the robot's limits, the people's radius (the old services collide in episode 0).
+NON_DEFAULT_SCENARIO = """name = "slow"
+dt = 0.2
+time_limit = 30.0
+[robot]
+v_max = 0.8
+accel_max = 1.5
+[humans]
+cooperative = 3
+non_cooperative = 7
+radius = 0.35
+"""
+
+
+def test_ohsn_up_on_a_non_default_scenario_equals_the_in_process_run(tmp_path):
+    """Issue 14: `ohsn up local --scenario X.toml` (lockstep) hands the services the scenario's
+    dt, robot and humans.radius, so its episode is the one `ohsn bench` runs in process."""
+    scenario = tmp_path / "slow.toml"
+    scenario.write_text(NON_DEFAULT_SCENARIO)
+    up = Launched(tmp_path, "lockstep", "itparams", "--scenario", str(scenario),
+                  "--episodes", "1", "--seed", "0", "--fixed-horizon", "6")  # fmt: skip
+    try:
+        probe, inbox = up.bus()
+        probe.subscribe([tp.key(up.robot_id, tp.ODOM)], inbox)
+        assert up.proc.wait(300) == 0, up.log()[-3000:]
+        odom = [msg for _, msg in decode_all(inbox, tp.key(up.robot_id, tp.ODOM), m.ODOMETRY)]
+        probe.close()
+    finally:
+        up.close()
+    assert "robot, humans.radius, orca and dt from the scenario slow" in up.log()
+    d = json.loads((up.run_dir() / "results.json").read_text())["episodes"][0]
+
+    torch.set_num_threads(1)
+    sc = load_scenario(str(scenario))
+    trace = Trace()
+    rec = run_episode(methods.build("mpc-h6", sc), make_episode(sc, 0, 0), trace=trace)
+    assert (d["outcome"], d["steps"]) == (rec.outcome, rec.steps)
+    for key in ("path_length_m", "time_s", "min_separation_m", "crowdnav_time_s"):
+        assert abs(d[key] - getattr(rec, key)) < 1e-6, key
+    # Pose by pose, as far as the probe saw them (it may join after the first steps).
+    expected = np.array(_split([p[:2] for p in trace.robot], [d], sc.dt)[0][:-1])
+    got = np.array([[o["x"], o["y"]] for o in odom])
+    assert len(expected) // 2 <= len(got) <= len(expected)
+    np.testing.assert_allclose(got, expected[len(expected) - len(got) :], atol=1e-6, rtol=0)
 
 
 def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
