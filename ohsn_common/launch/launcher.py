@@ -78,10 +78,10 @@ def load_profile(spec: str) -> Profile:
             f"no deploy profile {spec!r} (known: {', '.join(known)}; or a path to a .toml)"
         )
     data = load_toml(path)
-    known = ("zenoh", "clock", "service", "offboard_listen", *TABLES)
-    unknown = sorted(set(data) - set(known))
+    allowed = ("zenoh", "clock", "service", "offboard_listen", *TABLES)
+    unknown = sorted(set(data) - set(allowed))
     if unknown:
-        raise ConfigError(f"{path}: {unknown[0]}: unknown field (known: {', '.join(known)})")
+        raise ConfigError(f"{path}: {unknown[0]}: unknown field (known: {', '.join(allowed)})")
     services = [
         service_spec(f"{path}: service[{i}]", s) for i, s in enumerate(data.get("service", []))
     ]
