@@ -98,6 +98,10 @@ class Runtime:
         self._warned: dict[str, tuple[float, int]] = {}  # kind -> (last logged, suppressed since)
         self.state = "starting"
 
+    def clock(self) -> float:
+        """Monotonic seconds: the time every loop and pairing rule judges by (tests fake it)."""
+        return time.monotonic()
+
     def count(self, name: str, n: int = 1) -> None:
         """Add to a heartbeat counter; every name is documented in messages.COUNTERS."""
         self.counters[name] += n

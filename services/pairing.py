@@ -196,7 +196,8 @@ class TracksWithOdom:
         self.beats = {tp.health_key(robot_id, p): p for p in (peers.alive if peers else ())}
         rt.bus.subscribe([*self.keys, *self.beats], rt.inbox)
         if peers is not None:
-            rt.bus.watch_alive(peers.alive, peers.on_alive)
+            clock = rt.clock
+            rt.bus.watch_alive(peers.alive, lambda name, up: peers.on_alive(name, up, clock()))
         self.tracks: list[Stamped] = []
         self.odom = OdomTable()
         self.latest: dict[str, Message] = {}
@@ -259,7 +260,7 @@ class TracksWithOdom:
     def ready(self) -> Iterator[tuple[Message, Message, float]]:
         """(tracks, odometry, arrival time of the tracks) for each pair made."""
         self._ingest()
-        now = time.monotonic()
+        now = self.rt.clock()
         out: list[tuple[Message, Message, float]] = []
         keep = []
         for s in self.tracks:
@@ -285,3 +286,67 @@ class TracksWithOdom:
                 self.rt.count("resets")
             self.last_t = tr["t"]
             yield tr, od, arrived
+
+
+@dataclass
+class Step:
+    """A paired Tracks to answer now, with the stage outputs to use (one per awaited topic)."""
+
+    tracks: Message
+    odom: Message
+    arrived: float  # monotonic arrival of the Tracks
+    answers: tuple[Stamped | None, ...]
+
+
+class Steps:
+    """The pairs of a TracksWithOdom waiting to be answered, oldest first, and the one rule
+    for the stage outputs each waits for (`awaited`: (topic, peer) pairs).
+
+    Lockstep: a pair is due once every awaited answer to it came or can no longer come
+    (`must_wait`); the answers are exactly those to it, an answer that never came is None
+    (counted `lockstep_gave_up`). Realtime: only the newest pair, with the newest answers
+    accepted (the caller judges their age). At most MAX_PENDING pairs wait (the oldest go,
+    counted `lockstep_gave_up`).
+    """
+
+    def __init__(
+        self, rt, pairs: TracksWithOdom, awaited: tuple[tuple[tp.Topic, str], ...], peers: Peers
+    ) -> None:
+        self.rt = rt
+        self.pairs = pairs
+        self.peers = peers
+        self.tables = [(pairs.answers[t.topic], peer) for t, peer in awaited]
+        self.waiting: list[tuple[Message, Message, float]] = []
+        self.last_pair: tuple[Message, Message, float] | None = None  # the newest pair made
+
+    def due(self, now: float) -> Iterator[Step]:
+        """Take the new pairs, then hand out every pair that is due now, in order."""
+        new = list(self.pairs.ready())
+        if new:
+            self.last_pair = new[-1]
+        self.waiting += new
+        lockstep = self.pairs.lockstep
+        if not lockstep and len(self.waiting) > 1:
+            self.rt.count("tracks_skipped", len(self.waiting) - 1)
+            self.waiting = self.waiting[-1:]  # realtime: only the freshest tracks matter
+        while len(self.waiting) > MAX_PENDING:  # lockstep, far behind (a replay faster than us)
+            self.waiting.pop(0)
+            self.rt.count("lockstep_gave_up")
+        while self.waiting:
+            tracks, odom, arrived = self.waiting[0]
+            if lockstep:
+                if any(must_wait(tb, p, self.peers, tracks, arrived, now) for tb, p in self.tables):
+                    return  # the stage outputs answering this very Tracks message are on their way
+                answers = tuple(tb.get(tracks) for tb, _ in self.tables)
+                self.rt.count("lockstep_gave_up", sum(a is None for a in answers))
+                for tb, _ in self.tables:
+                    tb.drop_upto(tracks.header.seq)
+            else:
+                answers = tuple(tb.latest for tb, _ in self.tables)
+            self.waiting.pop(0)
+            yield Step(tracks, odom, arrived, answers)
+
+    @property
+    def pending(self) -> bool:
+        """Whether a pair waits for its answers (lockstep)."""
+        return bool(self.waiting)

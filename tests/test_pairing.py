@@ -90,6 +90,9 @@ class FakeRt:
         self.counters: dict[str, int] = {}
         self.bus = SimpleNamespace(subscribe=lambda *a: None, watch_alive=lambda *a: None)
 
+    def clock(self):
+        return time.monotonic()
+
     def count(self, name, n=1):
         self.counters[name] = self.counters.get(name, 0) + n
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.policy import FixedHorizon
 from ohsn_common.sim.config import RobotConfig
 from services.common import Runtime, add_common_args, run_main
-from services.pairing import MAX_PENDING, Peers, TracksWithOdom, must_wait
+from services.pairing import Peers, Steps, TracksWithOdom
 
 NAME = "horizon_policy"
 COOP_PEER = "coop_inference"
@@ -51,54 +50,36 @@ def main(args: argparse.Namespace) -> int:
     peers = Peers([COOP_PEER])
     pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP),
                            on_reset=source.reset, peers=peers)  # fmt: skip
-    coop_table = pairs.answers[tp.COOP.topic]
+    steps = Steps(rt, pairs, ((tp.COOP, COOP_PEER),), peers)
     max_age = FallbackConfig().coop_max_age_s
     h_default = MpcConfig().h_default
-    waiting: list = []
 
     def serve(now: float) -> None:
-        nonlocal waiting
-        waiting += pairs.ready()
-        if not args.lockstep:
-            waiting = waiting[-1:]
-        while len(waiting) > MAX_PENDING:
-            waiting.pop(0)
-            rt.count("lockstep_gave_up")
-        while waiting:
-            tracks, odom, arrived = waiting[0]
-            seq = tracks.header.seq
-            if args.lockstep:
-                if must_wait(coop_table, COOP_PEER, peers, tracks, arrived, now):
-                    break  # the coop estimate for exactly this step is on its way
-                answer = coop_table.get(tracks)
-                if answer is None:
-                    rt.count("lockstep_gave_up")
-            else:
-                answer = coop_table.latest
+        for step in steps.due(now):
+            tracks, (answer,) = step.tracks, step.answers
+            if not args.lockstep:
                 if answer is not None and (
                     now - answer.t_recv > max_age or not peers.ok(COOP_PEER, now)
                 ):
                     answer = None
                 if answer is None:
                     rt.count("coop_stale")
-            waiting.pop(0)
             coop = answer.msg if answer else None
             try:
-                h = horizon_for(source, tracks, odom, pairs.goal_at(now), coop, h_default)
+                h = horizon_for(source, tracks, step.odom, pairs.goal_at(now), coop, h_default)
             except Exception as exc:  # a bug met by some input: the default horizon, keep serving
                 rt.step_failed("horizon step", exc)
                 h = h_default
-            body = {"t": tracks["t"], "tracks_seq": seq, "h": h}
+            body = {"t": tracks["t"], "tracks_seq": tracks.header.seq, "h": h}
             rt.publish(tp.HORIZON, m.HORIZON, body, body | {"h": h_default})
             rt.count("published")
-            coop_table.drop_upto(seq)
 
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("ready (%s)", f"fixed h = {args.fixed}" if args.fixed else "learned policy")
     while not rt.stop.is_set():
         rt.inbox.wait(0.02)
-        now = time.monotonic()
+        now = rt.clock()
         try:
             serve(now)
         except Exception as exc:  # never die on input
