@@ -1,0 +1,86 @@
+"""The MPC service's loop over a Runtime: pairs in, one command and plan out per pair.
+
+The rules are the pairing helper's (`services/pairing.py`: Tracks with their Odometry,
+stage outputs by `tracks_seq`, the lockstep wait) and the node's (`core.py`: fallbacks,
+limits); this adds the blind stop and the service's counters. It needs of its runtime only
+an inbox, `clock`, `publish`, `count`, `decode` and the bus's subscribe / watch_alive, so
+tests drive it with scripted messages (tests/fake_runtime.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ohsn_common import messages as m
+from ohsn_common import topics as tp
+from services.mpc.core import Decision, MpcNode
+from services.pairing import Step, Steps, TracksWithOdom
+
+ANSWERS = ((tp.COOP, "coop_inference"), (tp.HORIZON, "horizon_policy"))
+WAIT_S = 0.02  # the longest the loop sleeps for input
+
+
+class MpcLoop:
+    def __init__(self, rt, node: MpcNode, robot_id: str, lockstep: bool) -> None:
+        self.rt = rt
+        self.node = node
+        self.lockstep = lockstep
+        pairs = TracksWithOdom(rt, robot_id, lockstep, (tp.GOAL, tp.COOP, tp.HORIZON),
+                               on_reset=node.planner.forget, peers=node.peers)  # fmt: skip
+        self.pairs = pairs
+        self.steps = Steps(rt, pairs, ANSWERS, node.peers)
+        self.last_stop = -math.inf
+        self.last_mode = ""
+
+    def run(self) -> None:
+        """Serve until the runtime is told to stop; nothing an input does ends it."""
+        rt = self.rt
+        while not rt.stop.is_set():
+            rt.inbox.wait(WAIT_S)
+            now = rt.clock()
+            try:
+                self.serve(now)
+            except Exception as exc:  # never die on input; the blind-stop rule still runs next time
+                rt.step_failed("MPC loop", exc)
+            rt.state = "running" if self.last_mode in ("", "nominal") else "degraded"
+            rt.beat(now)
+
+    def serve(self, now: float) -> None:
+        for step in self.steps.due(now):
+            self.answer(step, now)
+        # Blind (no fresh tracks + odometry pair) and not merely waiting for a stage: stop, and
+        # keep commanding zero every period. Not in lockstep: there the simulator waits for us.
+        last = self.steps.last_pair
+        stale = self.node.inputs_stale(last[2] if last else None, now)
+        blind = stale and bool(self.pairs.latest) and not self.steps.pending and not self.lockstep
+        if blind and now - self.last_stop >= self.node.cfg.period_s:
+            self.last_stop = now
+            if self.last_mode != "stopped":
+                self.rt.log.warning("tracks or odometry stale: stopping the robot")
+            t, seq = (last[0]["t"], last[0].header.seq) if last else (0.0, -1)
+            self.send(self.node.stop(t, seq), seq)
+            self.rt.count("stops")
+
+    def answer(self, step: Step, now: float) -> None:
+        tracks, odom = step.tracks, step.odom
+        seq = tracks.header.seq
+        coop, horizon = step.answers
+        goal = self.pairs.goal_at(now)
+        try:
+            d = self.node.decide(tracks, odom, goal, coop, horizon, now, self.lockstep)
+        except Exception as exc:  # a bug met by some input: brake, count, keep serving
+            self.rt.step_failed("MPC step", exc)
+            d = self.node.brake(tracks["t"], seq, odom)
+        self.send(d, seq)
+        self.rt.count("commands")
+
+    def send(self, d: Decision, seq: int) -> None:
+        rt = self.rt
+        if d.note:
+            rt.count(d.note)
+        safe = self.node.halt(d.cmd["t"], seq, "fallback", "brake")  # if d fails its own validation
+        rt.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd, safe.cmd)
+        rt.publish(tp.PLAN, m.MPC_PLAN, d.plan, safe.plan)
+        if d.cmd["mode"] != self.last_mode:
+            rt.log.info("mode %s -> %s", self.last_mode or "-", d.cmd["mode"])
+            self.last_mode = d.cmd["mode"]
