@@ -48,7 +48,7 @@ HEAVY_EVERY = 500
 WARMUP = 1000  # messages per key sent before the baseline (see `run`)
 # Whose heartbeats each service watches (services/mpc/core.py PEERS, horizon_policy COOP_PEER).
 HEALTH_WATCHERS = {"coop_inference": ("horizon_policy", "mpc"), "horizon_policy": ("mpc",)}
-SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
+SERVICES = ("router", "sim_source", "coop_inference", "horizon_policy", "mpc", "recorder")
 NOMINAL_HZ = 4.0  # 1 / dt of the simulator
 
 
@@ -306,7 +306,7 @@ class Monitor:
             try:
                 if r.key == tracks_key:
                     msg = m.decode(r.payload, m.TRACKS)
-                    if msg.header.source == "perception":
+                    if msg.header.source in ("sim_source", "ros2_bridge"):
                         self.tracks[msg.header.seq] = msg["t"]
                 elif r.key == cmd_key:  # may arrive before its Tracks: keys do not keep order
                     msg = m.decode(r.payload, m.VELOCITY_CMD)

@@ -50,8 +50,6 @@ from ohsn_common import recording_view
 from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
 
-# What `perception --source replay` republishes: no goal (a recorded goal has expired anyway).
-PERCEPTION_TOPICS = (tp.ODOM.topic, tp.TRACKS.topic, tp.TRUTH.topic, tp.EPISODE.topic)
 FLUSH_S = 0.25
 SEGMENT_S = 600.0  # a new segment every 10 minutes ...
 SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first

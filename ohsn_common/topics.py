@@ -23,27 +23,26 @@ class Topic:
 
 
 STAGES = ("coop_inference", "horizon_policy", "mpc", "recorder")
+SOURCES = "sim_source or ros2_bridge"  # the robot's source: one of them runs
 TRACKS = Topic(
-    "perception/tracks", m.TRACKS, "perception", "tracked people, once per perception cycle", STAGES
+    "perception/tracks", m.TRACKS, SOURCES, "tracked people, once per perception cycle", STAGES
 )
-ODOM = Topic(
-    "state/odom", m.ODOMETRY, "perception", "robot odometry, with every Tracks message", STAGES
-)
-GOAL = Topic("goal", m.GOAL, "perception / operator", "navigation goal (re-sent every cycle)",
+ODOM = Topic("state/odom", m.ODOMETRY, SOURCES, "robot odometry, with every Tracks message", STAGES)
+GOAL = Topic("goal", m.GOAL, f"{SOURCES} / operator", "navigation goal (re-sent every cycle)",
              ("horizon_policy", "mpc", "recorder"))  # fmt: skip
 COOP = Topic("coop/probs", m.COOP_PROBS, "coop_inference", "Stage I output for a Tracks message",
              ("horizon_policy", "mpc", "recorder"))  # fmt: skip
 HORIZON = Topic("horizon/h", m.HORIZON, "horizon_policy", "Stage II output for a Tracks message",
                 ("mpc", "recorder"))  # fmt: skip
 CMD_VEL = Topic("control/cmd_vel", m.VELOCITY_CMD, "mpc", "the command the base must execute",
-                ("perception", "recorder"))  # fmt: skip
+                ("sim_source", "ros2_bridge", "recorder"))  # fmt: skip
 PLAN = Topic("mpc/plan", m.MPC_PLAN, "mpc", "the MPC's plan, solver report and mode",
-             ("perception", "recorder"))  # fmt: skip
-TRUTH = Topic("sim/truth", m.SIM_TRUTH, "perception (sim)", "hidden simulator state")
-EPISODE = Topic("sim/episode", m.EPISODE, "perception (sim)", "episode start / end / done")
+             ("sim_source", "recorder"))  # fmt: skip
+TRUTH = Topic("sim/truth", m.SIM_TRUTH, "sim_source", "hidden simulator state")
+EPISODE = Topic("sim/episode", m.EPISODE, "sim_source", "episode start / end / done")
 HEALTH = Topic("health/*", m.HEARTBEAT, "every service", "heartbeat of service `*`, 2 Hz",
                ("mpc (of coop_inference, horizon_policy)", "horizon_policy (of coop_inference)",
-                "perception (of mpc)", "recorder"))  # fmt: skip
+                "recorder"))  # fmt: skip
 
 TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, HEALTH)
 BY_TOPIC = {t.topic: t for t in TOPICS}

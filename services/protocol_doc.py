@@ -13,6 +13,11 @@ ROBOT = RobotConfig()  # the limits the schemas enforce
 
 
 def protocol_markdown() -> str:
+    lines = [*_transport(), *_encoding(), *_schemas(), *_pairing(), *_timing(), *_goals()]
+    return "\n".join([*lines, *_heartbeats()]) + "\n"
+
+
+def _transport() -> list[str]:
     from ohsn_common import topics
 
     lines = [
@@ -36,7 +41,11 @@ def protocol_markdown() -> str:
     for t in topics.TOPICS:
         subs = ", ".join(t.subscribers)
         lines.append(f"| `{t.topic}` | `{t.schema.id}` | {t.publisher} | {subs} | {t.doc} |")
-    lines += [
+    return lines
+
+
+def _encoding() -> list[str]:
+    return [
         "",
         "## Encoding",
         "",
@@ -44,7 +53,7 @@ def protocol_markdown() -> str:
         "",
         "```",
         '{"header": {"schema": "ohsn.Tracks/1", "seq": 42, "stamp_ns": 1733990400000000000,',
-        '            "frame": "world", "source": "perception"},',
+        '            "frame": "world", "source": "sim_source"},',
         ' "body":   {...fields of the schema...}}',
         "```",
         "",
@@ -79,6 +88,10 @@ def protocol_markdown() -> str:
         "",
         "## Schemas",
     ]
+
+
+def _schemas() -> list[str]:
+    lines: list[str] = []
     for s in m.SCHEMAS.values():
         lines += [
             "",
@@ -100,20 +113,16 @@ def protocol_markdown() -> str:
             elif math.isfinite(f.lo) or math.isfinite(f.hi):
                 rng = f"[{f.lo:g}, {f.hi:g}]"
             lines.append(f"| `{f.name}` | {typ} | {f.unit} | {rng} | {f.doc} |")
-    lines += _behaviour()
-    return "\n".join(lines) + "\n"
+    return lines
 
 
-def _behaviour() -> list[str]:
-    """How the services pair, wait, fall back and count: the constants are the services' own."""
-    from ohsn_common.interfaces.fallback import FallbackConfig
-    from ohsn_common.mpc.config import MpcConfig
+# How the services pair, wait, fall back and count: the constants are the services' own.
+def _pairing() -> list[str]:
     from services import pairing as pr
-    from services.perception.__main__ import LOCKSTEP_CMD_TIMEOUT_S, SENT_WINDOW
-    from services.perception.ros2 import CMD_VEL_TIMEOUT_S, ZERO_PERIOD_S
+    from services.ros2_bridge.core import CMD_VEL_TIMEOUT_S
+    from services.sim_source.loop import SENT_WINDOW
 
-    fb, mc = FallbackConfig(), MpcConfig()
-    lines = [
+    return [
         "",
         "## Pairing",
         "",
@@ -121,8 +130,8 @@ def _behaviour() -> list[str]:
         "by arrival order. Every table a receiver keeps is keyed by values a peer chose, so each one "
         "is windowed and capped: what falls outside is dropped and counted (`out_of_window`).",
         "",
-        "- **Tracks ↔ Odometry**: the same `t`, exactly. The perception publishes the Odometry of a "
-        f"step just before its Tracks. A Tracks waits at most {pr.PAIR_WAIT_S:g} s for its Odometry "
+        "- **Tracks ↔ Odometry**: the same `t`, exactly. The source (the simulator or the ROS 2 "
+        f"bridge) publishes the Odometry of a step just before its Tracks. A Tracks waits at most {pr.PAIR_WAIT_S:g} s for its Odometry "
         f"(then `unpaired_tracks`); at most {pr.MAX_PENDING} Tracks and {pr.ODOM_CAP} Odometry "
         "messages wait (beyond, the oldest arrival goes, counted). Once a pair at `t` is made, "
         "Odometry stamped at or before `t` can no longer pair and is dropped.",
@@ -140,6 +149,17 @@ def _behaviour() -> list[str]:
         "- A publisher that restarts starts again at `seq` 0: the windows follow the newest Tracks, "
         "and older rows are dropped. Time going backwards in paired Tracks means a new episode: "
         "histories and warm starts are reset (`resets`).",
+    ]
+
+
+def _timing() -> list[str]:
+    from ohsn_common.interfaces.fallback import FallbackConfig
+    from ohsn_common.mpc.config import MpcConfig
+    from services import pairing as pr
+    from services.sim_source.loop import LOCKSTEP_CMD_TIMEOUT_S
+
+    fb, mc = FallbackConfig(), MpcConfig()
+    return [
         "",
         "## Timing, stale input and fallbacks",
         "",
@@ -169,6 +189,15 @@ def _behaviour() -> list[str]:
         "`MpcPlan.fallback` = `brake`). No service publishes a non-finite value: such an output is "
         "replaced by the same safe answer (`nonfinite_outputs`); an output that fails its own "
         "validation is not sent (`publish_errors`).",
+    ]
+
+
+def _goals() -> list[str]:
+    from ohsn_common.mpc.config import MpcConfig
+    from services.ros2_bridge.core import CMD_VEL_TIMEOUT_S, ZERO_PERIOD_S
+
+    mc = MpcConfig()
+    return [
         "",
         "## Goals",
         "",
@@ -195,6 +224,11 @@ def _behaviour() -> list[str]:
         "`control/cmd_vel`, `goal` or `mpc/plan` unless given `--control`, and refuses that while "
         "a liveliness token `alive/mpc` exists on the robot id (it looks before it starts and "
         "keeps watching; it stops when an MPC appears).",
+    ]
+
+
+def _heartbeats() -> list[str]:
+    lines = [
         "",
         "## Heartbeats",
         "",
@@ -218,7 +252,10 @@ def _behaviour() -> list[str]:
         "to the next segment every 10 minutes or 200 000 messages (bounded memory). A segment whose "
         "recorder was killed is repaired (complete chunks kept, the file passes `rerun rrd verify`) "
         "by the next recorder, after it already records; data reaches the file every 0.25 s, so a "
-        "crash loses at most about a second. A restarted simulator continues after the episodes its "
+        "crash loses at most about a second. Every segment starts with the viewer layout "
+        "(`ohsn_common/recording_view.py`) and has two timelines: `wall_time` (arrival) and "
+        "`sim_time` (the messages' `t`, each simulated episode placed after the one before); only "
+        "`wall_time` orders the raw payloads. A restarted simulator continues after the episodes its "
         "results file already holds (episode numbering resumes; the episode cut by the crash is run "
         "again from its start).",
     ]

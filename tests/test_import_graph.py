@@ -17,5 +17,5 @@ def test_a_loop_and_an_upward_import_are_caught():
     edges = {"ohsn_common.sim": {"ohsn_common.mpc"}, "ohsn_common.mpc": {"ohsn_common.sim"}}
     assert cycles(edges)
     assert violations({"ohsn_common.bench": {"services.mpc"}})
-    assert violations({"services.mpc": {"services.perception"}})
+    assert violations({"services.mpc": {"services.sim_source"}})
     assert not violations({"services.mpc": {"services.pairing", "ohsn_common.sim"}})

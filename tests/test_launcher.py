@@ -13,7 +13,8 @@ def test_shipped_profiles_load():
     for name in ("local", "robot", "workstation"):
         p = load_profile(name)
         assert p.services and all(s.name in launcher.SERVICES for s in p.services)
-    assert [s.name for s in load_profile("local").services if s.main] == ["perception"]
+    assert [s.name for s in load_profile("local").services if s.main] == ["sim_source"]
+    assert [s.name for s in load_profile("robot").services if s.main] == ["ros2_bridge"]
 
 
 def test_bad_profile_names_the_problem(tmp_path):
@@ -25,6 +26,15 @@ def test_bad_profile_names_the_problem(tmp_path):
         load_profile(str(bad))
 
 
+def test_a_profile_naming_the_old_perception_service_says_what_to_write(tmp_path):
+    old = tmp_path / "old.toml"
+    old.write_text('[[service]]\nname = "perception"\nargs = ["--source", "ros2"]\n')
+    with pytest.raises(
+        ConfigError, match=r"no 'perception' service.*\"sim_source\".*\"ros2_bridge\""
+    ):
+        load_profile(str(old))
+
+
 def proc(tmp_path, name, code, main=False):
     cmd = [sys.executable, "-c", f"import sys, time; time.sleep(0.2); sys.exit({code})"]
     return Proc(ServiceSpec(name, [], main), cmd, tmp_path / f"{name}.log")
@@ -33,7 +43,7 @@ def proc(tmp_path, name, code, main=False):
 def test_crashing_service_is_restarted_with_backoff(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(launcher, "BACKOFF_S", (0.1, 0.2))
     crash = proc(tmp_path, "mpc", 1)
-    main = Proc(ServiceSpec("perception", [], True),
+    main = Proc(ServiceSpec("sim_source", [], True),
                 [sys.executable, "-c", "import time; time.sleep(2.0)"], tmp_path / "p.log")  # fmt: skip
     for p in (crash, main):
         p.start()
@@ -41,12 +51,12 @@ def test_crashing_service_is_restarted_with_backoff(tmp_path, monkeypatch, capsy
     out = capsys.readouterr().err
     assert "mpc exited with code 1; restarting in 0.10 s" in out
     assert "restarted mpc" in out and crash.restarts >= 2
-    assert "perception finished" in out
+    assert "sim_source finished" in out
 
 
 def test_user_error_stops_the_profile(tmp_path, capsys):
     bad = proc(tmp_path, "horizon_policy", 2)
-    main = proc(tmp_path, "perception", 0, main=True)
+    main = proc(tmp_path, "sim_source", 0, main=True)
     main.cmd = [sys.executable, "-c", "import time; time.sleep(5)"]
     bad.log_path.write_text("horizon_policy: error: horizon policy weights not found: x.pt\n")
     for p in (bad, main):
@@ -114,6 +124,17 @@ def test_secure_robot_and_workstation_commands(tmp_path):
         commands("local", tmp_path, secure=certs)
     with pytest.raises(ConfigError, match="robot id"):
         commands("local", tmp_path, robot_id="a/b")
+
+
+def test_only_the_simulator_gets_the_run_flags(tmp_path):
+    sim = commands("local", tmp_path, clock="lockstep", scenario="high", episodes=2)["sim_source"]
+    assert flag(sim, "--clock") == ["lockstep"] and flag(sim, "--scenario") == ["high"]
+    assert flag(sim, "--results") == [str(tmp_path / "results.json")]
+    assert flag(sim, "--wait-for") == ["coop_inference,horizon_policy,mpc"]
+    assert sim[:3] == [sys.executable, "-m", "services.sim_source"]
+    bridge = commands("robot", tmp_path, scenario="high", episodes=2)["ros2_bridge"]
+    assert bridge[:3] == [sys.executable, "-m", "services.ros2_bridge"]
+    assert not {"--clock", "--results", "--wait-for", "--scenario", "--episodes"} & set(bridge)
 
 
 def test_joining_on_purpose_starts_no_router(tmp_path):

@@ -18,7 +18,7 @@ def tracks(n=3):
 
 def test_round_trip_preserves_bits():
     body = tracks()
-    raw = m.encode(m.TRACKS, body, seq=7, stamp_ns=123, source="perception")
+    raw = m.encode(m.TRACKS, body, seq=7, stamp_ns=123, source="sim_source")
     msg = m.decode(raw, m.TRACKS)
     assert msg.header.seq == 7 and msg.header.schema == "ohsn.Tracks/1"
     np.testing.assert_array_equal(msg["pos"], body["pos"])  # float64 bit-exact

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from services.perception.ros2 import Ros2Adapter
+from services.ros2_bridge.core import Ros2Adapter
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def cmd(seq, t, v, w):
 
 def test_gate_clamps_every_twist_to_the_robots_limits():
     from ohsn_common.sim.config import RobotConfig
-    from services.perception.ros2 import CmdGate
+    from services.ros2_bridge.core import CmdGate
 
     rc = RobotConfig()
     gate = CmdGate(rc)
@@ -128,7 +128,7 @@ def test_gate_clamps_every_twist_to_the_robots_limits():
 
 
 def test_gate_forwards_only_fresh_answers_to_its_own_tracks():
-    from services.perception.ros2 import CMD_VEL_TIMEOUT_S, CmdGate
+    from services.ros2_bridge.core import CMD_VEL_TIMEOUT_S, CmdGate
 
     gate = CmdGate()
     gate.tracks_sent(5, 1.25, now=100.0)
@@ -142,7 +142,7 @@ def test_gate_forwards_only_fresh_answers_to_its_own_tracks():
 
 
 def test_gate_sends_zero_within_half_a_second_of_the_last_fresh_command():
-    from services.perception.ros2 import CMD_VEL_TIMEOUT_S, ZERO_PERIOD_S, CmdGate
+    from services.ros2_bridge.core import CMD_VEL_TIMEOUT_S, ZERO_PERIOD_S, CmdGate
 
     gate = CmdGate()
     assert gate.zero_due(0.0)  # nothing ever came: the base is held at zero
@@ -158,7 +158,7 @@ def test_gate_sends_zero_within_half_a_second_of_the_last_fresh_command():
 
 
 def test_adapter_drops_implausible_people_and_keeps_ids_bounded(ad):
-    import services.perception.ros2 as ros2
+    import services.ros2_bridge.core as ros2
 
     obs = ad.people(people_cdr(ad, 2.0, [("a", (1, 1), (0, 0)), ("b", (math.nan, 0), (0, 0)),
                                           ("c", (1e20, 0), (0, 0)), ("d", (0, 0), (50, 0))]))  # fmt: skip

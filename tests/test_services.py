@@ -124,7 +124,7 @@ def record(i: int, scenario: str = "mid", seed: int = 0) -> EpisodeRecord:
 
 
 def test_a_restarted_simulator_resumes_its_results(tmp_path):
-    from services.perception.__main__ import resume_records
+    from services.sim_source.__main__ import resume_records
 
     path = tmp_path / "results.json"
     assert resume_records(path, "mid", 0) == []

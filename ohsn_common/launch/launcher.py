@@ -29,7 +29,13 @@ from ohsn_common.errors import ConfigError, OhsnError
 from ohsn_common.launch import links
 from ohsn_common.topics import check_robot_id
 
-SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
+SERVICES = ("router", "sim_source", "ros2_bridge", "coop_inference", "horizon_policy", "mpc",
+            "recorder")  # fmt: skip
+# Names a profile may still hold from before a service was split or renamed: what to write now.
+RENAMED = {
+    "perception": '"sim_source" (the simulator; an ETH/UCY .txt is a --scenario) or "ros2_bridge" '
+    "(a real robot); drop --source. A recording is replayed by `ohsn replay FILE.rrd`",
+}
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
 STOP_GRACE_S = 3.0
 BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
@@ -71,6 +77,9 @@ def load_profile(spec: str) -> Profile:
         raise ConfigError(f"{path}: unknown field {sorted(unknown)[0]!r}")
     services = []
     for i, s in enumerate(data.get("service", [])):
+        if isinstance(s, dict) and s.get("name") in RENAMED:
+            raise ConfigError(f"{path}: service[{i}]: there is no {s['name']!r} service any more; "
+                              f"name = {RENAMED[s['name']]}")  # fmt: skip
         if not isinstance(s, dict) or s.get("name") not in SERVICES:
             raise ConfigError(f"{path}: service[{i}].name must be one of {', '.join(SERVICES)}")
         args = s.get("args", [])
@@ -155,7 +164,7 @@ def build_commands(
             cmd.append("--lockstep")
         if spec.name == "horizon_policy" and opts.get("fixed_horizon"):
             cmd += ["--fixed", str(opts["fixed_horizon"])]
-        if spec.name == "perception":
+        if spec.name == "sim_source":
             cmd += ["--clock", opts["clock"], "--results", str(run_dir / "results.json")]
             stages = [x.name for x in profile.services if x.name in LOCKSTEP_AWARE]
             if stages:
@@ -205,7 +214,7 @@ def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
     profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", opts["clock"], [
         ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
         ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", []),
-        ServiceSpec("perception", ["--source", "sim"], main=True),
+        ServiceSpec("sim_source", [], main=True),
     ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
     code, run_dir = run_profile(profile, opts, record=False)
     results = run_dir / "results.json"

@@ -13,15 +13,14 @@ from ohsn_common import messages as m
 from ohsn_common import security
 from ohsn_common.bus import Bus, Inbox, zenoh_config
 
-ROBOT_SIM_PROFILE = """# the robot profile with the simulator as its perception source
+ROBOT_SIM_PROFILE = """# the robot profile with the simulator as its source
 zenoh = "robot"
 clock = "realtime"
 offboard_listen = "{offboard}"
 [[service]]
 name = "router"
 [[service]]
-name = "perception"
-args = ["--source", "sim"]
+name = "sim_source"
 main = true
 [[service]]
 name = "mpc"

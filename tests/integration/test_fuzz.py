@@ -26,7 +26,7 @@ def test_ohsn_fuzz_runs_its_own_stack_and_reports_json(tmp_path):
         assert sum(per_cat.values()) == 300 and set(per_cat) == set(fuzz.CATEGORIES), k
     assert rep["crashes"] == 0 and rep["restarts"] == 0, rep["services"]
     assert rep["checks"]["every_rejection_counted"], rep["services"]
-    for svc in ("perception", "coop_inference", "horizon_policy", "mpc", "recorder"):
+    for svc in ("sim_source", "coop_inference", "horizon_policy", "mpc", "recorder"):
         s = rep["services"][svc]
         assert s["hostile_in"] > 0 and s["rss_mb_end"] > 0, (svc, s)
         assert s["counters"].get("step_errors", 0) == 0, (svc, s)

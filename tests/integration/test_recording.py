@@ -22,9 +22,9 @@ def run_lockstep_episode(stack: Stack, rec, episodes: int = 1):
     probe, _ = stack.bus()
     assert wait_alive(probe, [*STAGES, "recorder"], 60) >= {*STAGES, "recorder"}
     probe.close()
-    sim = stack.start("perception", "--clock", "lockstep", "--scenario", "high", "--episodes", str(episodes),
+    sim = stack.start("sim_source", "--clock", "lockstep", "--scenario", "high", "--episodes", str(episodes),
                       "--wait-for", ",".join(STAGES))  # fmt: skip
-    assert sim.wait(300) == 0, stack.log("perception")
+    assert sim.wait(300) == 0, stack.log("sim_source")
 
 
 def test_recording_has_every_topic_verifies_and_replays(tmp_path):

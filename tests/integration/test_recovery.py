@@ -26,7 +26,7 @@ class Watch:
         self.bus.subscribe([self.cmd_key, self.odom_key], self.inbox)
         self.events: list[tuple[float, str, bool]] = []
         self.bus.watch_alive(
-            [*STAGES, "perception"], lambda s, a: self.events.append((time.monotonic(), s, a))
+            [*STAGES, "sim_source"], lambda s, a: self.events.append((time.monotonic(), s, a))
         )
         self.cmds: list[tuple[float, m.Message]] = []
         self.steps: list[float] = []
@@ -125,12 +125,12 @@ def test_a_killed_simulator_continues_its_episodes_and_keeps_the_results(tmp_pat
         while time.monotonic() < deadline and not results.exists():  # written after the event
             time.sleep(0.01)
         first = json.loads(results.read_text())["episodes"]
-        os.kill(up.pid("perception"), signal.SIGKILL)
+        os.kill(up.pid("sim_source"), signal.SIGKILL)
         assert up.proc.wait(180) == 0, up.log()[-3000:]
     finally:
         probe.close()
         up.close()
-    assert "restarted perception" in up.log()
+    assert "restarted sim_source" in up.log()
     episodes = json.loads(results.read_text())["episodes"]
     assert [e["index"] for e in episodes] == [0, 1, 2]
     assert episodes[0] == first[0]  # the episode finished before the crash is kept as it was

@@ -14,7 +14,7 @@ import pytest
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.sim.config import RobotConfig
-from services.perception.ros2 import Ros2Adapter
+from services.ros2_bridge.core import Ros2Adapter
 from tests.integration.stack import Stack, wait_alive
 from tests.test_ros2 import header, people_cdr, point
 
@@ -86,10 +86,10 @@ def chain(tmp_path):
     stack.start("coop_inference")
     stack.start("horizon_policy", "--fixed", "4")
     stack.start("mpc")
-    stack.start("perception", "--source", "ros2", "--ros2-people", "robotA/people",
+    stack.start("ros2_bridge", "--ros2-people", "robotA/people",
                 "--ros2-odom", "robotA/odom", "--ros2-cmd", "robotA/cmd_vel")  # fmt: skip
     probe, _ = stack.bus("operator")
-    assert wait_alive(probe, [*STAGES, "perception"], 90) >= {*STAGES, "perception"}
+    assert wait_alive(probe, [*STAGES, "ros2_bridge"], 90) >= {*STAGES, "ros2_bridge"}
     robot = Robot(stack)
     yield stack, probe, robot
     robot.close()
@@ -155,4 +155,4 @@ def test_bridge_limits_timeout_and_goal_expiry(chain):
     w = np.array([x[2] for x in robot.twists])
     assert robot.twists and v.min() >= rc.v_min and v.max() <= rc.v_max
     assert np.abs(w).max() <= rc.omega_max
-    assert stack.procs["perception"].poll() is None
+    assert stack.procs["ros2_bridge"].poll() is None

@@ -35,10 +35,10 @@ def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.ODOM)], inbox)
     results = tmp_path / "results.json"
-    sim = stack.start("perception", "--source", "sim", "--clock", "lockstep", "--scenario", "mid",
+    sim = stack.start("sim_source", "--clock", "lockstep", "--scenario", "mid",
                       "--seed", "0", "--episodes", "2", "--results", str(results),
                       "--wait-for", ",".join(STAGES))  # fmt: skip
-    assert sim.wait(300) == 0, stack.log("perception")
+    assert sim.wait(300) == 0, stack.log("sim_source")
     time.sleep(0.3)
     odom = [msg for _, msg in decode_all(inbox, stack.key(tp.ODOM), m.ODOMETRY)]
     probe.close()
@@ -82,7 +82,7 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.CMD_VEL), stack.key("health/*")], inbox)
     assert wait_alive(probe, STAGES, 60) >= set(STAGES), "stages did not come up"
-    stack.start("perception", "--source", "sim", "--clock", "realtime", "--scenario", "high", "--forever",
+    stack.start("sim_source", "--clock", "realtime", "--scenario", "high", "--forever",
                 "--wait-for", ",".join(STAGES))  # fmt: skip
     cmd_key = stack.key(tp.CMD_VEL)
 
@@ -108,11 +108,11 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
 
     rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
                     "connect": stack.endpoint, "robot_id": stack.robot_id,
-                    "services": ["router", *STAGES, "perception"]})  # fmt: skip
+                    "services": ["router", *STAGES, "sim_source"]})  # fmt: skip
     for name, p in stack.procs.items():
         assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
     assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
-    for svc in (*STAGES, "perception"):
+    for svc in (*STAGES, "sim_source"):
         s = rep["services"][svc]
         assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
         assert s["counters"].get("step_errors", 0) == 0, (svc, s)
@@ -141,8 +141,8 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
         cmds(5, lambda c: c["mode"] == "coop_stale")[-1][1]["mode"] == "coop_stale"
     )  # it recovers
 
-    # A dead perception source: the robot stops within 3 control periods.
-    t_kill = stack.kill("perception")
+    # A dead source: the robot stops within 3 control periods.
+    t_kill = stack.kill("sim_source")
     seen = cmds(5, lambda c: c["mode"] == "stopped")
     t_stop = seen[-1][0] - t_kill
     assert seen[-1][1]["mode"] == "stopped" and seen[-1][1]["v"] == 0.0
@@ -159,15 +159,15 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
 
 
 def test_ros2_source_bridges_cdr_both_ways(stack):
-    from services.perception.ros2 import Ros2Adapter
+    from services.ros2_bridge.core import Ros2Adapter
     from tests.test_ros2 import people_cdr
 
     stack.start("router")
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.TRACKS), stack.key(tp.ODOM), "robotA/cmd_vel"], inbox)
-    stack.start("perception", "--source", "ros2", "--ros2-people", "robotA/people", "--ros2-odom", "robotA/odom",
+    stack.start("ros2_bridge", "--ros2-people", "robotA/people", "--ros2-odom", "robotA/odom",
                 "--ros2-cmd", "robotA/cmd_vel", "--goal", "5", "0")  # fmt: skip
-    assert wait_alive(probe, ["perception"], 60) >= {"perception"}
+    assert wait_alive(probe, ["ros2_bridge"], 60) >= {"ros2_bridge"}
     ad = Ros2Adapter()
     from tests.test_ros2 import header, point
 
@@ -212,5 +212,5 @@ def test_ros2_source_bridges_cdr_both_ways(stack):
             if r.key == "robotA/cmd_vel":
                 twist = ad.ts.deserialize_cdr(r.payload, "geometry_msgs/msg/Twist")
     assert twist is not None and (twist.linear.x, twist.angular.z) == pytest.approx((0.3, -0.1))
-    assert stack.procs["perception"].poll() is None
+    assert stack.procs["ros2_bridge"].poll() is None
     probe.close()

@@ -1,4 +1,4 @@
-"""A real robot as the perception source, through zenoh-bridge-ros2dds (no ROS install needed).
+"""The ROS 2 bridge's pure parts: CDR in and out, and the gate at the last hop to the base.
 
 The bridge puts every ROS 2 topic on a Zenoh key (by default the topic name
 without the leading slash) with CDR payloads. We decode them with rosbags'
@@ -11,15 +11,12 @@ People and odometry must be in the same fixed frame (odom or map).
 
 from __future__ import annotations
 
-import argparse
 import math
-import time
 
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ohsn_common import messages as m
-from ohsn_common import topics as tp
 from ohsn_common import wire
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
@@ -198,72 +195,3 @@ class CmdGate:
         return max(
             0.0, max(self.last_fresh + CMD_VEL_TIMEOUT_S, self.last_zero + ZERO_PERIOD_S) - now
         )
-
-
-def run(rt, args: argparse.Namespace) -> int:
-    """Bridge keys in, OHSN keys out; cmd_vel back to the bridge as Twist."""
-    ad = Ros2Adapter()
-    gate = CmdGate()
-    people_key = args.ros2_poses or args.ros2_people
-    cmd_key = tp.key(args.robot_id, tp.CMD_VEL)
-    rt.bus.subscribe([people_key, args.ros2_odom, cmd_key], rt.inbox)
-    odom: tuple[RobotState, float] | None = None  # (state, arrival time)
-    rt.state = "running"
-    rt.bus.announce()
-    rt.log.info(
-        "bridging %s + %s -> tracks/odom, cmd_vel -> %s", people_key, args.ros2_odom, args.ros2_cmd
-    )
-
-    def twist(v: float, w: float) -> None:
-        rt.bus.put_raw(args.ros2_cmd, ad.twist(v, w))
-
-    def handle(r) -> None:
-        nonlocal odom
-        if r.key == cmd_key:
-            cmd = rt.decode(r, m.VELOCITY_CMD)
-            out = gate.command(cmd, r.t_recv) if cmd is not None else None
-            if cmd is not None and out is None:
-                rt.count("out_of_window")  # stale, or not an answer to our own tracks
-            if out is not None:
-                twist(out[0], out[1])
-                rt.count("twists")
-                if out[2]:
-                    rt.count("clamped")
-            return
-        try:
-            if r.key == args.ros2_odom:
-                odom = (ad.odometry(r.payload)[0], r.t_recv)
-                return
-            obs = ad.poses(r.payload) if args.ros2_poses else ad.people(r.payload)
-        except Exception as exc:  # a bad CDR payload from the robot: count it, keep serving
-            rt.count("rejected")
-            rt.warn("cdr", "undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
-            return
-        body = wire.tracks_body(obs)
-        if odom is None or time.monotonic() - odom[1] > ODOM_MAX_AGE_S:
-            rt.count("tracks_without_odom")  # no pairing: the MPC will stop the robot
-            rt.publish(tp.TRACKS, m.TRACKS, body)
-            return
-        if args.goal:
-            rt.publish(
-                tp.GOAL, m.GOAL, {"x": args.goal[0], "y": args.goal[1], "ttl_s": args.goal_ttl}
-            )
-        rt.publish(tp.ODOM, m.ODOMETRY, wire.odom_body(odom[0], obs.t))
-        seq = rt.publish(tp.TRACKS, m.TRACKS, body)
-        if seq is not None:
-            gate.tracks_sent(seq, obs.t, time.monotonic())
-            rt.count("tracks")
-
-    while not rt.stop.is_set():
-        rt.inbox.wait(min(0.05, gate.next_due(time.monotonic())))
-        for r in rt.inbox.pop_all():
-            try:
-                handle(r)
-            except Exception as exc:  # never die on input; the base still gets its zeros
-                rt.step_failed("ros2 bridge", exc)
-        if gate.zero_due(time.monotonic()):
-            twist(0.0, 0.0)
-            rt.count("zero_twists")
-        rt.beat()
-    twist(0.0, 0.0)  # leaving: the base must not keep the last command
-    return 0

@@ -1,4 +1,4 @@
-"""The simulator as a perception source: episodes in, messages out, commands consumed.
+"""The simulator as the robot's source, pure: episodes in, messages out, commands consumed.
 
 Pure core: `begin()` and `step(cmd)` return the messages to publish, in the
 order they must go out (odometry before tracks, so a Tracks message always
