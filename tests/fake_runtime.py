@@ -71,6 +71,9 @@ class FakeBus:
 
     def put_raw(self, key: str, payload: bytes) -> None:
         self.sent.append((self.rt.now, key, payload))
+        for topic_key, schema, react in self.rt.replies:
+            if topic_key == key:
+                react(self.rt.now, m.decode(payload, schema))
 
     def close(self) -> None:
         pass
@@ -98,6 +101,7 @@ class FakeRuntime(Runtime):
         self._script: list[tuple[float, int, Callable[[], None]]] = []
         self._order = itertools.count()
         self._seqs: dict[tuple[str, str], int] = {}
+        self.replies: list[tuple[str, m.Schema, Callable[[float, m.Message], None]]] = []
 
     def clock(self) -> float:
         return self.now
@@ -129,6 +133,11 @@ class FakeRuntime(Runtime):
                     on_change(service, up)
 
         self._push(t, change)
+
+    def reply(self, topic, schema: m.Schema, react: Callable[[float, m.Message], None]) -> None:
+        """A scripted peer: `react(now, msg)` for every message the loop publishes on `topic`
+        (it answers with `at(...)`)."""
+        self.replies.append((tp.key(self.robot_id, topic), schema, react))
 
     def _push(self, t: float, action: Callable[[], None]) -> None:
         heapq.heappush(self._script, (t, next(self._order), action))
