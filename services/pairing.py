@@ -43,7 +43,7 @@ class AnswerTable:
     """Stage outputs by the `tracks_seq` they answer.
 
     An answer is accepted only within [c - BEHIND, c + AHEAD] of a centre c: the newest
-    Tracks this service paired, or the newest it received (after a perception restart the
+    Tracks this service paired, or the newest it received (after the source restarts the
     sequence starts again at 0, and the new answers must be accepted before the first new
     pair). Before any Tracks, anything is accepted, capped. `latest` is the newest answer
     accepted (realtime uses it, fresh enough).
