@@ -83,6 +83,9 @@ class FakeRuntime(Runtime):
     """Runtime's methods over a scripted inbox, a recording bus and a fake clock; the run
     stops (`stop` is set) once the clock reaches `until`."""
 
+    inbox: FakeInbox  # type: ignore[assignment]  # the same methods, scripted
+    bus: FakeBus  # type: ignore[assignment]
+
     def __init__(self, name: str, robot_id: str = "r1", until: float = 10.0) -> None:
         # What Runtime.__init__ sets, without Zenoh, logging setup or signal handlers.
         self.log = logging.getLogger(f"fake.{name}")
