@@ -103,20 +103,7 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
 
     assert cmds(60, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal", stack.log("mpc")
 
-    # `ohsn fuzz`, attached: 2000 hostile messages of every category on every subscribed key.
-    from ohsn_common import fuzz
-
-    rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
-                    "connect": stack.endpoint, "robot_id": stack.robot_id,
-                    "services": ["router", *STAGES, "sim_source"]})  # fmt: skip
-    for name, p in stack.procs.items():
-        assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
-    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
-    for svc in (*STAGES, "sim_source"):
-        s = rep["services"][svc]
-        assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
-        assert s["counters"].get("step_errors", 0) == 0, (svc, s)
-    assert rep["cmd_vel_ratio"] >= 0.8, rep["cmd_vel_hz"]
+    fuzz_attached(stack)
     assert cmds(5, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal"
 
     # A dead inference service: fallback within 0.5 s, and the robot keeps moving.
@@ -156,6 +143,23 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
         assert code == 0 and time.monotonic() - t0 <= 2.0, (
             f"{name}: exit {code} after {time.monotonic() - t0:.2f} s"
         )
+
+
+def fuzz_attached(stack):
+    """`ohsn fuzz`, attached: 2000 hostile messages of every category on every subscribed key."""
+    from ohsn_common import fuzz
+
+    rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
+                    "connect": stack.endpoint, "robot_id": stack.robot_id,
+                    "services": ["router", *STAGES, "sim_source"]})  # fmt: skip
+    for name, p in stack.procs.items():
+        assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
+    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
+    for svc in (*STAGES, "sim_source"):
+        s = rep["services"][svc]
+        assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
+        assert s["counters"].get("step_errors", 0) == 0, (svc, s)
+    assert rep["cmd_vel_ratio"] >= 0.8, rep["cmd_vel_hz"]
 
 
 def test_ros2_source_bridges_cdr_both_ways(stack):
