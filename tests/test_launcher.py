@@ -15,7 +15,8 @@ def test_shipped_profiles_load():
     for name in ("local", "robot", "workstation"):
         p = load_profile(name)
         assert p.services and all(s.name in launcher.SERVICES for s in p.services)
-    assert [s.name for s in load_profile("local").services if s.main] == ["perception"]
+    assert [s.name for s in load_profile("local").services if s.main] == ["sim_source"]
+    assert [s.name for s in load_profile("robot").services if s.main] == ["ros2_bridge"]
 
 
 def test_bad_profile_names_the_problem(tmp_path):
@@ -27,6 +28,15 @@ def test_bad_profile_names_the_problem(tmp_path):
         load_profile(str(bad))
 
 
+def test_a_profile_naming_the_old_perception_service_says_what_to_write(tmp_path):
+    old = tmp_path / "old.toml"
+    old.write_text('[[service]]\nname = "perception"\nargs = ["--source", "ros2"]\n')
+    with pytest.raises(
+        ConfigError, match=r"no 'perception' service.*\"sim_source\".*\"ros2_bridge\""
+    ):
+        load_profile(str(old))
+
+
 def proc(tmp_path, name, code, main=False):
     cmd = [sys.executable, "-c", f"import sys, time; time.sleep(0.2); sys.exit({code})"]
     return Proc(ServiceSpec(name, [], main), cmd, tmp_path / f"{name}.log")
@@ -35,7 +45,7 @@ def proc(tmp_path, name, code, main=False):
 def test_crashing_service_is_restarted_with_backoff(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(launcher, "BACKOFF_S", (0.1, 0.2))
     crash = proc(tmp_path, "mpc", 1)
-    main = Proc(ServiceSpec("perception", [], True),
+    main = Proc(ServiceSpec("sim_source", [], True),
                 [sys.executable, "-c", "import time; time.sleep(2.0)"], tmp_path / "p.log")  # fmt: skip
     for p in (crash, main):
         p.start()
@@ -43,12 +53,12 @@ def test_crashing_service_is_restarted_with_backoff(tmp_path, monkeypatch, capsy
     out = capsys.readouterr().err
     assert "mpc exited with code 1; restarting in 0.10 s" in out
     assert "restarted mpc" in out and crash.restarts >= 2
-    assert "perception finished" in out
+    assert "sim_source finished" in out
 
 
 def test_user_error_stops_the_profile(tmp_path, capsys):
     bad = proc(tmp_path, "horizon_policy", 2)
-    main = proc(tmp_path, "perception", 0, main=True)
+    main = proc(tmp_path, "sim_source", 0, main=True)
     main.cmd = [sys.executable, "-c", "import time; time.sleep(5)"]
     bad.log_path.write_text("horizon_policy: error: horizon policy weights not found: x.pt\n")
     for p in (bad, main):
@@ -118,6 +128,17 @@ def test_secure_robot_and_workstation_commands(tmp_path):
         commands("local", tmp_path, robot_id="a/b")
 
 
+def test_only_the_simulator_gets_the_run_flags(tmp_path):
+    sim = commands("local", tmp_path, clock="lockstep", scenario="high", episodes=2)["sim_source"]
+    assert flag(sim, "--clock") == ["lockstep"] and flag(sim, "--scenario") == ["high"]
+    assert flag(sim, "--results") == [str(tmp_path / "results.json")]
+    assert flag(sim, "--wait-for") == ["coop_inference,horizon_policy,mpc"]
+    assert sim[:3] == [sys.executable, "-m", "services.sim_source"]
+    bridge = commands("robot", tmp_path, scenario="high", episodes=2)["ros2_bridge"]
+    assert bridge[:3] == [sys.executable, "-m", "services.ros2_bridge"]
+    assert not {"--clock", "--results", "--wait-for", "--scenario", "--episodes"} & set(bridge)
+
+
 def test_joining_on_purpose_starts_no_router(tmp_path):
     cmds = commands("local", tmp_path, connect="tcp/127.0.0.1:7500")
     assert "router" not in cmds
@@ -140,13 +161,13 @@ def test_a_taken_port_is_named_and_nothing_starts(tmp_path, capsys):
     assert len(err.strip().splitlines()) == 1
 
 
-def profile_file(tmp_path, tables: str, source: str = "sim", restart: str = "") -> str:
-    """A local-like profile with parameter tables (and a perception source)."""
+def profile_file(tmp_path, tables: str, source: str = "sim_source", restart: str = "") -> str:
+    """A local-like profile with parameter tables and a source (sim_source or ros2_bridge)."""
     path = tmp_path / "prof.toml"
     path.write_text(f'zenoh = "local"\nclock = "lockstep"\n{tables}\n'
                     '[[service]]\nname = "router"\n[[service]]\nname = "horizon_policy"\n'
                     f'[[service]]\nname = "mpc"\n{restart}\n'
-                    f'[[service]]\nname = "perception"\nargs = ["--source", "{source}"]\n')  # fmt: skip
+                    f'[[service]]\nname = "{source}"\n')  # fmt: skip
     return str(path)
 
 
@@ -167,7 +188,7 @@ def test_a_profiles_tables_reach_the_mpc_planner_and_the_horizon_service(tmp_pat
     from services.mpc.__main__ import parser, planner_of
 
     tables = "[robot]\nv_max = 0.8\n[mpc]\nq_goal = 2.5\nh_default = 4\n[humans]\nradius = 0.25\n"
-    profile = load_profile(profile_file(tmp_path, tables, source="ros2"))  # not simulated
+    profile = load_profile(profile_file(tmp_path, tables, source="ros2_bridge"))  # not simulated
     cmds, note = launched_commands(profile, tmp_path)
     assert "humans.radius, mpc.h_default, mpc.q_goal" in note
     args = parser().parse_args(cmds["mpc"][3:])  # the command minus `python -m services.mpc`
@@ -188,10 +209,10 @@ def test_with_the_simulator_the_scenario_wins(tmp_path):
 
     p = load_params(SimpleNamespace(params=tmp_path / "params.toml"))
     assert (p.robot.v_max, p.humans.radius, p.mpc.dt, p.mpc.q_goal) == (0.7, 0.35, 0.2, 2.5)
-    assert flag(cmds["perception"], "--scenario") == [str(sc)]
+    assert flag(cmds["sim_source"], "--scenario") == [str(sc)]
     # No --scenario: the simulator's default, named explicitly so that both sides agree.
     cmds, note = launched_commands(profile, tmp_path)
-    assert flag(cmds["perception"], "--scenario") == ["mid"] and "scenario mid" in note
+    assert flag(cmds["sim_source"], "--scenario") == ["mid"] and "scenario mid" in note
 
 
 @pytest.mark.parametrize(
@@ -227,7 +248,7 @@ def test_service_entries_are_strict_and_carry_a_restart_policy(tmp_path):
 def test_a_service_that_must_not_restart_stops_the_profile(tmp_path, capsys):
     crash = proc(tmp_path, "mpc", 1)
     crash.spec.restart = "never"
-    main = Proc(ServiceSpec("perception", [], True),
+    main = Proc(ServiceSpec("sim_source", [], True),
                 [sys.executable, "-c", "import time; time.sleep(5)"], tmp_path / "p.log")  # fmt: skip
     for p in (crash, main):
         p.start()

@@ -36,7 +36,13 @@ from ohsn_common.launch.resolve import resolve_params
 from ohsn_common.params import TABLES, ServiceParams, params_from, write
 from ohsn_common.topics import check_robot_id
 
-SERVICES = ("router", "perception", "coop_inference", "horizon_policy", "mpc", "recorder")
+SERVICES = ("router", "sim_source", "ros2_bridge", "coop_inference", "horizon_policy", "mpc",
+            "recorder")  # fmt: skip
+# Names a profile may still hold from before a service was split or renamed: what to write now.
+RENAMED = {
+    "perception": '"sim_source" (the simulator; an ETH/UCY .txt is a --scenario) or "ros2_bridge" '
+    "(a real robot); drop --source. A recording is replayed by `ohsn replay FILE.rrd`",
+}
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
 PARAMS_AWARE = ("horizon_policy", "mpc")  # they take --params FILE (ohsn_common/params.py)
 SERVICE_KEYS = ("name", "args", "main", "offboard", "restart")
@@ -98,6 +104,10 @@ def load_profile(spec: str) -> Profile:
 
 def service_spec(where: str, s: Any) -> ServiceSpec:
     """One [[service]] entry, as strictly as the parameter tables: a typo is an error."""
+    if isinstance(s, dict) and s.get("name") in RENAMED:
+        raise ConfigError(
+            f"{where}: there is no {s['name']!r} service any more; name = {RENAMED[s['name']]}"
+        )
     if not isinstance(s, dict) or s.get("name") not in SERVICES:
         raise ConfigError(f"{where}.name must be one of {', '.join(SERVICES)}")
     unknown = sorted(set(s) - set(SERVICE_KEYS))
@@ -183,7 +193,7 @@ def build_commands(
             cmd += ["--params", str(opts["params"])]
         if spec.name == "horizon_policy" and opts.get("fixed_horizon"):
             cmd += ["--fixed", str(opts["fixed_horizon"])]
-        if spec.name == "perception":
+        if spec.name == "sim_source":
             cmd += ["--clock", opts["clock"], "--results", str(run_dir / "results.json")]
             stages = [x.name for x in profile.services if x.name in LOCKSTEP_AWARE]
             if stages:
@@ -233,7 +243,7 @@ def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
     profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", opts["clock"], [
         ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
         ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", []),
-        ServiceSpec("perception", ["--source", "sim"], main=True),
+        ServiceSpec("sim_source", [], main=True),
     ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
     code, run_dir = run_profile(profile, opts, record=False)
     results = run_dir / "results.json"

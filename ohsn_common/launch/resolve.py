@@ -13,8 +13,7 @@ from ohsn_common.params import FROM_SCENARIO, ServiceParams, for_scenario, set_f
 if TYPE_CHECKING:
     from ohsn_common.launch.launcher import Profile
 
-SIM_SOURCES = ("sim", "dataset")  # perception sources that simulate the robot and its world
-DEFAULT_SCENARIO = "mid"  # perception's own default; passed explicitly, so params and world agree
+DEFAULT_SCENARIO = "mid"  # sim_source's own default; passed explicitly, so params and world agree
 
 
 def last_flag(args: list[str], name: str, default: str | None = None) -> str | None:
@@ -35,11 +34,11 @@ def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParam
     from ohsn_common.sim.scenarios import load_scenario
 
     own = set_fields(profile.params)
-    perception = next((s for s in profile.services if s.name == "perception"), None)
-    if perception is None or last_flag(perception.args, "--source", "sim") not in SIM_SOURCES:
+    source = next((s for s in profile.services if s.name == "sim_source"), None)
+    if source is None:  # a real robot (ros2_bridge): the profile's tables are the robot
         return profile.params, f"parameters: {', '.join(own) or 'the defaults'} from the profile"
-    spec = str(opts.get("scenario") or last_flag(perception.args, "--scenario", DEFAULT_SCENARIO))
-    sc = load_scenario(spec, _frame_period(opts, perception.args))
+    spec = str(opts.get("scenario") or last_flag(source.args, "--scenario", DEFAULT_SCENARIO))
+    sc = load_scenario(spec, _frame_period(opts, source.args))
     opts["scenario"] = spec
     replaced = set_fields(profile.params, FROM_SCENARIO)
     rest = [n for n in own if n not in replaced]
@@ -51,9 +50,9 @@ def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParam
     return for_scenario(profile.params, sc), note
 
 
-def _frame_period(opts: dict[str, Any], perception_args: list[str]) -> float | None:
-    period = opts.get("frame_period") or last_flag(perception_args, "--frame-period")
+def _frame_period(opts: dict[str, Any], source_args: list[str]) -> float | None:
+    period = opts.get("frame_period") or last_flag(source_args, "--frame-period")
     try:
         return None if period is None else float(period)
     except ValueError:
-        raise ConfigError(f"perception --frame-period: expected seconds, got {period!r}") from None
+        raise ConfigError(f"sim_source --frame-period: expected seconds, got {period!r}") from None
