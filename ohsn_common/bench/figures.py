@@ -46,6 +46,11 @@ def plot_success_rates(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def _xy(p: np.ndarray) -> tuple[float, float]:
+    """A point as matplotlib's positions are typed (it takes arrays too)."""
+    return float(p[0]), float(p[1])
+
+
 def render_episode(
     episode: Episode, trace: Trace, cooperative: np.ndarray, title: str, path: Path
 ) -> None:
@@ -68,16 +73,16 @@ def render_episode(
     for k in range(0, len(trace.t), stamp_every):
         ax.annotate(
             f"{trace.t[k]:.0f}s",
-            robot[k, :2],
+            _xy(robot[k]),
             fontsize=7,
             color=ROBOT_COLOR,
             xytext=(3, 3),
             textcoords="offset points",
         )
-    ax.add_patch(plt.Circle(robot[-1, :2], sc.robot.radius, color=ROBOT_COLOR, alpha=0.8))
+    ax.add_patch(plt.Circle(_xy(robot[-1]), sc.robot.radius, color=ROBOT_COLOR, alpha=0.8))
     ax.add_patch(
         plt.Circle(
-            robot[-1, :2], sc.sensor.range, fill=False, ls="--", color=ROBOT_COLOR, alpha=0.4
+            _xy(robot[-1]), sc.sensor.range, fill=False, ls="--", color=ROBOT_COLOR, alpha=0.4
         )
     )
     plan = next((p for p in reversed(trace.plans) if p is not None), None)

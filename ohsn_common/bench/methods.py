@@ -9,7 +9,9 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ohsn_common import paths
 from ohsn_common.errors import OhsnError
@@ -18,6 +20,17 @@ from ohsn_common.predict.registry import DEFAULT_PREDICTOR
 from ohsn_common.sim.config import Scenario
 
 Factory = Callable[[Scenario], RobotPolicy]
+
+
+@dataclass(frozen=True)
+class Described:
+    """A factory with the fields it declares about itself for results.json (method_info)."""
+
+    build: Factory
+    info: dict[str, Any]
+
+    def __call__(self, sc: Scenario) -> RobotPolicy:
+        return self.build(sc)
 
 
 def _orca(sc: Scenario) -> RobotPolicy:
@@ -93,9 +106,9 @@ def _mpc(m: re.Match[str]) -> Factory:
             raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
         return mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight)
 
-    build.info = {"horizon": h, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
-                  "foresight": foresight}  # fmt: skip
-    return build
+    return Described(
+        build, {"horizon": h, "coop_source": coop, "predictor": predictor, "foresight": foresight}
+    )
 
 
 FIXED_HORIZON_FILE = Path(__file__).resolve().parents[1] / "weights" / "fixed_horizon.json"
@@ -142,8 +155,9 @@ def _ours(m: re.Match[str]) -> Factory:
     predictor, foresight = _variant(m, 2)
 
     def build(sc: Scenario) -> RobotPolicy:
-        from ohsn_common.mpc.policy import FixedHorizon
+        from ohsn_common.mpc.policy import FixedHorizon, HorizonSource
 
+        source: HorizonSource
         if horizon == "learned":
             from ohsn_common.horizon.infer import LearnedHorizon
 
@@ -152,9 +166,10 @@ def _ours(m: re.Match[str]) -> Factory:
             source = FixedHorizon(best_fixed_horizon())
         return mpc_policy(sc, source, coop, predictor, foresight)
 
-    build.info = {"horizon": horizon, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
-                  "foresight": foresight}  # fmt: skip
-    return build
+    return Described(
+        build,
+        {"horizon": horizon, "coop_source": coop, "predictor": predictor, "foresight": foresight},
+    )
 
 
 def _learned(algo: str) -> Factory:
@@ -163,14 +178,14 @@ def _learned(algo: str) -> Factory:
 
         return LearnedNavPolicy(algo, sc)
 
-    build.info = {  # type: ignore[attr-defined]
+    info: dict[str, dict[str, Any]] = {
         "dsrnn": {"network": "attention over spatial edges + node LSTM (RecurrentPPO)"},
         "gstrl": {
             "network": "human-human + robot-human attention",
             "predictor": "constant velocity, 5 steps",
         },
-    }[algo]
-    return build
+    }
+    return Described(build, info[algo])
 
 
 FIXED["dsrnn"] = _learned("dsrnn")

@@ -20,6 +20,7 @@ from typing import Any
 from ohsn_common.bench import methods
 from ohsn_common.bench.harness import group, machine_info, make_tasks, run_tasks
 from ohsn_common.errors import OhsnError
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import summarize
 
@@ -65,12 +66,15 @@ def variant_factory(base: str, section: str, name: str, value: float) -> methods
     coop = {"": "stage1", "-nocoop": "none", "-oracle": "oracle"}[m.group(2) or ""]
     predictor, foresight = methods._variant(m, 3)
 
-    def build(sc: Scenario):
+    # The field is named at run time (parse_settings checked it is a number of `section`).
+    change: dict[str, Any] = {name: value}
+
+    def build(sc: Scenario) -> RobotPolicy:
         mpc_cfg, fs_cfg = MpcConfig(dt=sc.dt), ForesightConfig()
         if section == "mpc":
-            mpc_cfg = dataclasses.replace(mpc_cfg, **{name: value})
+            mpc_cfg = dataclasses.replace(mpc_cfg, **change)
         else:
-            fs_cfg = dataclasses.replace(fs_cfg, **{name: value})
+            fs_cfg = dataclasses.replace(fs_cfg, **change)
         return methods.mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight, mpc_cfg, fs_cfg)
 
     return build

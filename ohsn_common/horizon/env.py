@@ -7,7 +7,7 @@ those probabilities, the world advances, the reward of eqs 7–12 is paid.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -37,7 +37,8 @@ def make_coop(kind: str) -> CoopSource:
 
 
 class HorizonEnv(gym.Env):
-    metadata: ClassVar[dict] = {"render_modes": []}
+    # gymnasium.Env declares metadata an instance attribute (no ClassVar); override it alike.
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
     def __init__(
         self,

@@ -174,6 +174,7 @@ def build_commands(
 def stop_all(procs: list[Proc]) -> None:
     for p in procs:
         if p.alive():
+            assert p.popen is not None  # alive() says so
             p.popen.send_signal(signal.SIGTERM)
     deadline = time.monotonic() + STOP_GRACE_S
     for p in procs:
@@ -259,6 +260,7 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
     try:
         for p in procs:
             p.start()
+            assert p.popen is not None  # start() sets it
             say(f"started {p.spec.name} (pid {p.popen.pid})")
             if p.spec.name == "router":
                 links.wait_router(p, plan, 15.0)
@@ -302,6 +304,7 @@ def supervise(procs: list[Proc], main: Proc | None, interrupted) -> int:
                 p.restarts += 1
                 p.next_start = 0.0
                 p.start()
+                assert p.popen is not None  # start() sets it
                 say(f"restarted {p.spec.name} (pid {p.popen.pid}, restart #{p.restarts})")
     say("interrupted")
     return 130

@@ -74,10 +74,10 @@ class IpoptMpc:
         w_target = par[5 + 2 * h : 5 + 3 * h]
         peds = ca.reshape(par[5 + 3 * h :], n_peds, 6)  # px py vx vy R pc (R = 0: unused slot)
         dt = cfg.dt
-        cost = 0
+        cost = ca.SX(0)
         g = []
-        lbg = []
-        ubg = []
+        lbg: list[float] = []
+        ubg: list[float] = []
         xs = [x0] + [x[:, k] for k in range(h)]
         for k in range(h):
             v, w = u[0, k], u[1, k]
@@ -125,7 +125,12 @@ class IpoptMpc:
         z = ca.vertcat(ca.reshape(u, -1, 1), ca.reshape(x, -1, 1), s)
         self.nz = z.shape[0]
         self.f = ca.Function("f", [z, par], [cost])
-        opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-6}
+        opts: dict[str, int | str | float] = {
+            "ipopt.print_level": 0,
+            "print_time": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": 1e-6,
+        }
         self.solver = ca.nlpsol(
             "mpc", "ipopt", {"x": z, "f": cost, "g": ca.vertcat(*g), "p": par}, opts
         )

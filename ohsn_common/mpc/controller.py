@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
@@ -45,8 +46,8 @@ class MpcResult:
     max_slack: float  # largest CBF relaxation used (m); 0 when every CBF holds
 
 
-def _finite(name: str, a: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
+def _finite(name: str, values: npt.ArrayLike, shape: tuple[int | None, ...]) -> np.ndarray:
+    a = np.asarray(values, dtype=float)
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
         raise InvalidInputError(f"{name}: expected shape {shape}, got {a.shape}")
     if not np.all(np.isfinite(a)):

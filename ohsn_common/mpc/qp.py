@@ -378,9 +378,24 @@ class PiqpQp:
         self._A: _Csc | None = None
         self._G: _Csc | None = None
 
-    def fill(self, *args) -> None:
+    def fill(
+        self,
+        x0: np.ndarray,
+        ref_x: np.ndarray,
+        ref_u: np.ndarray,
+        u_prev: np.ndarray,
+        target: np.ndarray,
+        w_target: np.ndarray,
+        ped_traj: np.ndarray,
+        ped_radius: np.ndarray,
+        ped_coop: np.ndarray,
+        lim: np.ndarray,
+        w: np.ndarray,
+    ) -> None:
+        """Write this SQP iteration's QP into the buffers (arguments as for fill_qp)."""
         counts = fill_qp(
-            self.h, self.n_slots, *args, *self.p, self.c, *self.a, self.b, *self.g,
+            self.h, self.n_slots, x0, ref_x, ref_u, u_prev, target, w_target, ped_traj,
+            ped_radius, ped_coop, lim, w, *self.p, self.c, *self.a, self.b, *self.g,
             self.h_l, self.h_u, self.x_l, self.x_u,
         )  # fmt: skip
         if tuple(counts) != self.counts:  # the kernel and nnz_counts() disagree: a bug, not input

@@ -37,7 +37,7 @@ class TrackLog:
         rows = np.array([col[int(i)] for i in ids], dtype=np.int64)
         end = min(k + steps + 1, len(self.truth))
         pos = np.stack([self.truth[j][rows] for j in range(k, end)], axis=1)
-        ok = np.stack([self.present[j][rows] for j in range(k, end)], axis=1).all(axis=1)
+        ok = np.asarray(np.stack([self.present[j][rows] for j in range(k, end)], 1).all(axis=1))
         if end - k < steps + 1:
             ok[:] = False
             pos = np.concatenate([pos, np.repeat(pos[:, -1:], steps + 1 - (end - k), 1)], 1)

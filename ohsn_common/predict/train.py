@@ -53,7 +53,7 @@ def samples_from_log(
 ) -> list[tuple[np.ndarray, ...]]:
     """(own, nb, mask, target) arrays of every person with a known future at sample times."""
     hist = learned.PositionHistory(cfg.history, cfg.dt)
-    out = []
+    out: list[tuple[np.ndarray, ...]] = []
     for k, (robot, obs) in enumerate(zip(log.robot, log.obs)):
         hist.remember(obs)
         if k % stride or len(obs) == 0:
@@ -83,7 +83,8 @@ def build_data(tcfg: PredictTrainConfig, ncfg: learned.PredictorNetConfig):
     from ohsn_common.sim.scenarios import load_scenario, load_scenarios
 
     rng = np.random.default_rng(tcfg.seed)
-    train, val = [], []
+    train: list[tuple[np.ndarray, ...]] = []
+    val: list[tuple[np.ndarray, ...]] = []
     sims: list[Scenario] = [load_scenario(s) for s in tcfg.sim_scenarios]
     jobs = [(sc, tcfg.data_seed, i, train) for sc in sims for i in range(tcfg.sim_episodes)]
     jobs += [(sc, tcfg.val_seed, i, val) for sc in sims for i in range(tcfg.sim_val_episodes)]

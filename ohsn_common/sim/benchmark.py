@@ -17,7 +17,7 @@ def bench_sim(scenario_spec: str, steps: int, seed: int) -> dict[str, Any]:
     sc = load_scenario(scenario_spec)
     # Warm-up: the first call compiles (or loads) the numba kernels.
     World(make_episode(sc, seed, 0)).step(Command(0.0, 0.0))
-    times = []
+    times: list[float] = []
     episode = 0
     while len(times) < steps:
         world = World(make_episode(sc, seed, episode))

@@ -109,8 +109,10 @@ def load_scenarios(spec: str, frame_period_s: float | None = None) -> list[Scena
     for part in parts:
         if part in SETS:
             base = ethucy_dir()
-            for file, period in SETS[part]:
-                out.append((str((base / file).resolve()), load_scenario(str(base / file), period)))
+            for file, set_period in SETS[part]:
+                out.append(
+                    (str((base / file).resolve()), load_scenario(str(base / file), set_period))
+                )
         else:
             period = frame_period_s if part.endswith(".txt") else None
             key = str(Path(part).resolve()) if part not in BUILTIN else part
@@ -226,6 +228,7 @@ def make_episode(scenario: Scenario, base_seed: int, index: int) -> Episode:
     rng = np.random.default_rng(init_ss)
     fs = scenario.fair_start
     draw, fair = 0, False
+    crowd: OrcaCrowd | RecordedCrowd
     while not fair and draw < fs.max_draws:
         draw += 1
         if scenario.humans_source == "recorded":

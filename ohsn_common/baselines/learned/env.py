@@ -8,7 +8,7 @@ constant-velocity predictions of each person over the next 5 steps.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -86,7 +86,8 @@ def predicted_intrusion(
 
 
 class NavEnv(gym.Env):
-    metadata: ClassVar[dict] = {"render_modes": []}
+    # gymnasium.Env declares metadata an instance attribute (no ClassVar); override it alike.
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
     def __init__(self, cfg: NavEnvConfig, episode_seed: int = 7000) -> None:
         super().__init__()
@@ -99,7 +100,7 @@ class NavEnv(gym.Env):
         self.builder = NavObservation(cfg, self.rc, self.dt)
         self.episode_seed = episode_seed
         n, f = cfg.graph.max_peds, ped_features(cfg.graph)
-        space = {
+        space: dict[str, spaces.Space[Any]] = {
             "robot": spaces.Box(-np.inf, np.inf, (ROBOT_FEATURES,), np.float32),
             "peds": spaces.Box(-np.inf, np.inf, (n, f), np.float32),
             "mask": spaces.Box(0.0, 1.0, (n,), np.float32),

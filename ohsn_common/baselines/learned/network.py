@@ -57,7 +57,9 @@ class GstEncoder(nn.Module):
         return torch.cat([r, (att @ v).reshape(b, -1)], dim=-1)
 
 
-def encoder_for(algo: str, robot_dim: int, ped_dim: int, d: int, heads: int) -> nn.Module:
+def encoder_for(
+    algo: str, robot_dim: int, ped_dim: int, d: int, heads: int
+) -> GstEncoder | GraphAttentionEncoder:
     return (
         GstEncoder(robot_dim, ped_dim, d, heads)
         if algo == "gstrl"

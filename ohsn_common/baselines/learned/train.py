@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -22,6 +22,10 @@ from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
 from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
 from ohsn_common.errors import OhsnError
 from ohsn_common.rl import make_callback, seeded_env_fn, summarize_outcomes
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.vec_env import VecEnv
 
 D_MODEL, HEADS, PI, LSTM = 64, 4, [64], 64
 
@@ -115,7 +119,7 @@ def train(
         "net_arch": {"pi": PI, "vf": [64]},
         "activation_fn": torch.nn.ReLU,
     }
-    common = dict(learning_rate=tcfg.lr, n_steps=tcfg.n_steps, batch_size=tcfg.batch_size, n_epochs=tcfg.n_epochs,
+    common: dict[str, Any] = dict(learning_rate=tcfg.lr, n_steps=tcfg.n_steps, batch_size=tcfg.batch_size, n_epochs=tcfg.n_epochs,
                   gamma=tcfg.gamma, gae_lambda=tcfg.gae_lambda, ent_coef=tcfg.ent_coef, clip_range=tcfg.clip_range,
                   seed=tcfg.seed, verbose=0, device="cpu")  # fmt: skip
     if checkpoint is not None:
@@ -184,12 +188,17 @@ def train(
     return info
 
 
-def load_checkpoint(algo: str, path: Path, venv):
+def load_checkpoint(algo: str, path: Path, venv: VecEnv) -> OnPolicyAlgorithm:
+    algo_cls: type[OnPolicyAlgorithm]
     if algo == "dsrnn":
-        from sb3_contrib import RecurrentPPO as Algo
+        from sb3_contrib import RecurrentPPO
+
+        algo_cls = RecurrentPPO
     else:
-        from stable_baselines3 import PPO as Algo
-    model = Algo.load(path, env=venv, device="cpu")
+        from stable_baselines3 import PPO
+
+        algo_cls = PPO
+    model = algo_cls.load(path, env=venv, device="cpu")
     print(f"resuming from {path} at step {model.num_timesteps}")
     return model
 
