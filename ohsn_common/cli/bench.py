@@ -1,0 +1,227 @@
+"""`ohsn bench`, `render`, the sweeps and the timing benchmarks (simulator, MPC, inference)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ohsn_common import paths
+from ohsn_common.cli.common import (
+    add_scenarios_arg,
+    note,
+    positive_float,
+    positive_int,
+    print_json,
+    scenarios_of,
+)
+from ohsn_common.errors import OhsnError
+
+if TYPE_CHECKING:
+    from ohsn_common.cli.common import Subparsers
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from ohsn_common.bench import harness, methods
+    from ohsn_common.sim.metrics import markdown_table
+
+    names = methods.expand(args.methods)
+    scenarios = scenarios_of(args)
+    # `--methods all` is Table I: it also regenerates docs/results.md and its figures.
+    docs = args.docs or (Path("docs") if "all" in args.methods.split(",") else None)
+    result = harness.bench(names, scenarios, args.episodes, args.seed, args.workers, args.out, docs)
+    if args.json:
+        print_json(result)
+    else:
+        print(markdown_table(result["results"]))
+        meta = result["meta"]
+        print(
+            f"{sum(r['episodes'] for r in result['results'])} episodes in {meta['wall_s']:.1f} s "
+            f"({meta['episodes_per_s']:.2f} episodes/s, {args.workers} workers); "
+            f"wrote {args.out}/results.json, table.md, success_rates.png"
+            + (f"; {result['docs']}" if "docs" in result else "")
+        )
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from ohsn_common.bench import methods
+    from ohsn_common.bench.figures import render_episode
+    from ohsn_common.interfaces.episode import Trace, run_episode
+    from ohsn_common.sim.scenarios import load_scenarios, make_episode
+
+    scenarios = load_scenarios(args.scenario, args.frame_period)
+    if len(scenarios) != 1:
+        raise OhsnError("render draws one scenario; --scenario names a set of several")
+    sc = scenarios[0]
+    policy = methods.build(args.method, sc)
+    episode = make_episode(sc, args.seed, args.episode)
+    coop = episode.crowd.cooperative.copy()
+    trace = Trace()
+    rec = run_episode(policy, episode, method=args.method, trace=trace)
+    title = f"{args.method} · {sc.name} · seed {args.seed} ep {args.episode}: {rec.outcome} at {rec.time_s:.2f} s"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    render_episode(episode, trace.until(rec.time_s), coop, title, args.out)
+    print(f"{title}\nwrote {args.out}")
+    return 0
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from ohsn_common.sim.benchmark import bench_sim
+
+    res = bench_sim(args.scenario, args.steps, args.seed)
+    print_json(res) if args.json else print(res["text"])
+    return 0
+
+
+def cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from ohsn_common.mpc.benchmark import bench_mpc, format_rows
+
+    horizons = [int(h) for h in args.horizons.split(",")]
+    res = bench_mpc(
+        horizons, args.states, args.ipopt_states, args.seed, args.no_filter, args.figure
+    )
+    if args.json:
+        print_json(res)
+    else:
+        print(format_rows(res))
+        print(f"targets at h = 10: median <= 1 ms, p99 <= 3 ms; figure: {res.get('figure')}")
+    return 0
+
+
+def cmd_sweep_horizon(args: argparse.Namespace) -> int:
+    from ohsn_common.bench.sweep import format_sweep, sweep_horizon
+
+    horizons = list(range(1, args.h_max + 1))
+    res = sweep_horizon(
+        horizons, scenarios_of(args), args.episodes, args.seed, args.workers, args.out,
+        "-nocoop" if args.nocoop else "",
+    )  # fmt: skip
+    print_json(res) if args.json else print(format_sweep(res))
+    note(f"wrote {args.out}/sweep.json and sweep.png")
+    if args.docs:
+        from ohsn_common.bench.sweep import write_sweep_md
+
+        note(f"wrote {write_sweep_md(res, args.out, args.docs)}")
+    if args.ship:
+        from ohsn_common.bench.methods import ship_fixed_horizon
+
+        one = res["best_single_horizon"] | {
+            "seed": args.seed,
+            "episodes": args.episodes,
+            "command": res["meta"]["command"],
+        }
+        note(ship_fixed_horizon(one))
+    return 0
+
+
+def cmd_sweep_mpc(args: argparse.Namespace) -> int:
+    from ohsn_common.bench.tune import format_sweep_mpc, parse_settings, sweep_mpc
+
+    settings = parse_settings(args.set or [])
+    res = sweep_mpc(args.base, settings, scenarios_of(args), args.episodes, args.seed, args.workers,
+                    args.out)  # fmt: skip
+    print_json(res) if args.json else print(format_sweep_mpc(res))
+    note(f"wrote {args.out}/sweep_mpc.json")
+    return 0
+
+
+def cmd_bench_inference(args: argparse.Namespace) -> int:
+    from ohsn_common.bench import inference
+
+    fn = inference.bench_coop if args.command == "bench-coop" else inference.bench_horizon
+    res = fn(args.people, args.steps, args.seed)
+    print_json(res) if args.json else print(res["text"])
+    return 0
+
+
+def add_bench(sub: Subparsers) -> None:
+    b = sub.add_parser("bench", help="benchmark methods on scenarios (Table I)")
+    b.add_argument("--methods", default="orca,sf", help="comma list, or 'all' for the Table I rows")
+    add_scenarios_arg(b)
+    b.add_argument("--episodes", type=positive_int, default=250)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--workers", type=positive_int, default=2)
+    b.add_argument("--out", type=Path, default=paths.out("bench"))
+    b.add_argument("--json", action="store_true", help="print results.json instead of the table")
+    b.add_argument(
+        "--docs", type=Path, help="also write results.md + figures here (default with 'all': docs/)"
+    )
+    b.set_defaults(func=cmd_bench)
+
+
+def add_render(sub: Subparsers) -> None:
+    r = sub.add_parser("render", help="trajectory figure of one episode (PNG)")
+    r.add_argument("--method", required=True)
+    r.add_argument("--scenario", default="mid", help="a name, .toml or ETH/UCY .txt file")
+    r.add_argument("--frame-period", type=positive_float, metavar="S", help="for a .txt file")
+    r.add_argument("--episode", type=int, default=0)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", type=Path, default=paths.out("episode.png"))
+    r.set_defaults(func=cmd_render)
+
+
+def add_bench_sim(sub: Subparsers) -> None:
+    s = sub.add_parser("bench-sim", help="simulator step time (ORCA + ray-cast sensing)")
+    s.add_argument("--scenario", default="low")
+    s.add_argument("--steps", type=positive_int, default=5000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_bench_sim)
+
+
+def add_bench_mpc(sub: Subparsers) -> None:
+    m = sub.add_parser("bench-mpc", help="MPC solve time per horizon; PIQP vs CasADi + IPOPT")
+    m.add_argument("--horizons", default="1,2,3,4,5,6,7,8,9,10")
+    m.add_argument("--states", type=positive_int, default=600, help="states sampled from episodes")
+    m.add_argument(
+        "--ipopt-states", type=int, default=40, help="states also solved by IPOPT (0: skip)"
+    )
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument(
+        "--no-filter", action="store_true", help="every human gets CBF rows (stress test)"
+    )
+    m.add_argument("--figure", type=Path, default=paths.out("bench_mpc.png"))
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=cmd_bench_mpc)
+
+
+def add_sweep_horizon(sub: Subparsers) -> None:
+    w = sub.add_parser("sweep-horizon", help="success vs fixed MPC horizon (the paper's Fig. 1)")
+    add_scenarios_arg(w)
+    w.add_argument("--episodes", type=positive_int, default=250)
+    w.add_argument("--h-max", type=positive_int, default=10)
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--workers", type=positive_int, default=2)
+    w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
+    w.add_argument("--docs", type=Path, help="also write DOCS/horizon_sweep.md + figure")
+    w.add_argument("--out", type=Path, default=paths.out("sweep"))
+    w.add_argument("--json", action="store_true")
+    w.add_argument(
+        "--ship", action="store_true", help="record the best single horizon for ours-fixed-h"
+    )
+    w.set_defaults(func=cmd_sweep_horizon)
+
+
+def add_sweep_mpc(sub: Subparsers) -> None:
+    sm = sub.add_parser("sweep-mpc", help="success against Stage III settings (dev seeds)")
+    sm.add_argument("--base", default="mpc-h8", help="the MPC method whose settings vary")
+    sm.add_argument("--set", action="append", metavar="SECTION.NAME=V1,V2",
+                    help="mpc.* or foresight.* number, values to try (repeatable)")  # fmt: skip
+    add_scenarios_arg(sm)
+    sm.add_argument("--episodes", type=positive_int, default=40)
+    sm.add_argument("--seed", type=int, default=4000)
+    sm.add_argument("--workers", type=positive_int, default=2)
+    sm.add_argument("--out", type=Path, default=paths.out("sweep_mpc"))
+    sm.add_argument("--json", action="store_true")
+    sm.set_defaults(func=cmd_sweep_mpc)
+
+
+def add_bench_inference(sub: Subparsers) -> None:
+    for name, what in (("bench-coop", "Stage I"), ("bench-horizon", "Stage II")):
+        bi = sub.add_parser(name, help=f"{what} inference time per step (one thread)")
+        bi.add_argument("--people", type=positive_int, default=20)
+        bi.add_argument("--steps", type=positive_int, default=2000)
+        bi.add_argument("--seed", type=int, default=0)
+        bi.add_argument("--json", action="store_true")
+        bi.set_defaults(func=cmd_bench_inference)
