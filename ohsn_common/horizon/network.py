@@ -10,7 +10,7 @@ MLP heads on top; for deployment the trained pieces are copied into
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import torch
 from torch import nn
@@ -37,6 +37,17 @@ def sb3_extractor_class():
     return GraphExtractor
 
 
+class HorizonNetMeta(TypedDict):
+    """The network's shape, saved beside its weights."""
+
+    robot_dim: int
+    ped_dim: int
+    h_max: int
+    d: int
+    heads: int
+    pi: list[int]
+
+
 class HorizonPolicyNet(nn.Module):
     """Encoder + PPO's policy MLP + action logits; argmax is the horizon index (h - 1)."""
 
@@ -53,7 +64,7 @@ class HorizonPolicyNet(nn.Module):
         self.pi = nn.Sequential(*layers)
         self.action = nn.Linear(last, h_max)
         # Plain ints: torch's weights_only loader refuses numpy scalars (gym's Discrete.n is one).
-        self.meta = {
+        self.meta: HorizonNetMeta = {
             "robot_dim": int(robot_dim),
             "ped_dim": int(ped_dim),
             "h_max": int(h_max),
