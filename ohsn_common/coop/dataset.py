@@ -203,4 +203,5 @@ def split(scenes: Scenes, dcfg: CoopDataConfig) -> tuple[Scenes, Scenes, Scenes]
     n_tr = math.floor(dcfg.split[0] * len(perm))
     n_va = math.floor(dcfg.split[1] * len(perm))
     parts = (perm[:n_tr], perm[n_tr : n_tr + n_va], perm[n_tr + n_va :])
-    return tuple(scenes.select(np.isin(scenes.episode, p)) for p in parts)  # type: ignore[return-value]
+    train, val, test = (scenes.select(np.isin(scenes.episode, p)) for p in parts)
+    return train, val, test
