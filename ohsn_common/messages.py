@@ -347,13 +347,18 @@ def _scan(buf: bytes) -> None:
         else:
             raise DecodeError("not msgpack (extension types and byte 0xc1 are not used)")
         if count >= 0:
-            if len(pending) > MAX_DEPTH:
-                raise DecodeError(f"nested deeper than {MAX_DEPTH} containers")
-            if count > MAX_OBJECTS:
-                raise DecodeError(f"a container of more than {MAX_OBJECTS} objects")
-            pending.append(count)
+            _open_container(pending, count)
     if i != n:
         raise DecodeError("not msgpack (truncated or trailing bytes)")
+
+
+def _open_container(pending: list[int], count: int) -> None:
+    """_scan meets a container of `count` objects: within the depth and size limits?"""
+    if len(pending) > MAX_DEPTH:
+        raise DecodeError(f"nested deeper than {MAX_DEPTH} containers")
+    if count > MAX_OBJECTS:
+        raise DecodeError(f"a container of more than {MAX_OBJECTS} objects")
+    pending.append(count)
 
 
 def _kind_of(v: Any) -> str:
@@ -442,7 +447,28 @@ def _decode(payload: bytes, expect: Schema | None) -> Message:
         raise DecodeError(f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(obj, dict) or set(obj) != {"header", "body"}:
         raise DecodeError("expected a map with exactly 'header' and 'body'")
-    h, body = obj["header"], obj["body"]
+    header, schema = _dec_header(obj["header"], expect)
+    body, sid = obj["body"], schema.id
+    if not isinstance(body, dict) or set(body) != {f.name for f in schema.fields}:
+        raise DecodeError(
+            f"{sid}: body must have exactly the fields {[f.name for f in schema.fields]}"
+        )
+    out: dict[str, Any] = {}
+    dims: dict[str, int] = {}
+    for f in schema.fields:
+        v = body[f.name]
+        what = f"{sid}.{f.name}"
+        if f.kind == "array":
+            out[f.name] = _dec_array(v, f, dims, schema.dims, what)
+        elif f.kind == "map":
+            out[f.name] = _dec_map(v, what)
+        else:
+            out[f.name] = _dec_scalar(v, f, what)
+    return Message(header, out)
+
+
+def _dec_header(h: Any, expect: Schema | None) -> tuple[Header, Schema]:
+    """The header, and the schema it names (known to this build, the one `expect`ed)."""
     if not isinstance(h, dict) or set(h) != {"schema", "seq", "stamp_ns", "frame", "source"}:
         raise DecodeError("header must have exactly schema, seq, stamp_ns, frame, source")
     sid = _check_str(h["schema"], "header.schema")
@@ -461,37 +487,27 @@ def _decode(payload: bytes, expect: Schema | None) -> Message:
         _check_str(h["frame"], "header.frame"),
         _check_str(h["source"], "header.source"),
     )
-    if not isinstance(body, dict) or set(body) != {f.name for f in schema.fields}:
-        raise DecodeError(
-            f"{sid}: body must have exactly the fields {[f.name for f in schema.fields]}"
-        )
-    out: dict[str, Any] = {}
-    dims: dict[str, int] = {}
-    for f in schema.fields:
-        v = body[f.name]
-        what = f"{sid}.{f.name}"
-        if f.kind == "array":
-            out[f.name] = _dec_array(v, f, dims, schema.dims, what)
-        elif f.kind == "float":
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise DecodeError(f"{what}: expected a finite number, got {_kind_of(v)}")
-            if not f.lo <= v <= f.hi:
-                raise DecodeError(f"{what}: {float(v):.6g} outside [{f.lo:.6g}, {f.hi:.6g}]")
-            out[f.name] = float(v)
-        elif f.kind == "int":
-            out[f.name] = _check_int(v, what, f.lo, f.hi)
-        elif f.kind == "bool":
-            if not isinstance(v, bool):
-                raise DecodeError(f"{what}: expected true or false, got {_kind_of(v)}")
-            out[f.name] = v
-        elif f.kind == "str":
-            s = _check_str(v, what)
-            if f.choices and s not in f.choices:
-                raise DecodeError(f"{what}: '{_printable(s)}' is not one of {list(f.choices)}")
-            out[f.name] = s
-        else:  # map
-            out[f.name] = _dec_map(v, what)
-    return Message(header, out)
+    return header, schema
+
+
+def _dec_scalar(v: Any, f: Field, what: str) -> float | int | bool | str:
+    """A float, int, bool or str field, checked against its range or choices."""
+    if f.kind == "float":
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise DecodeError(f"{what}: expected a finite number, got {_kind_of(v)}")
+        if not f.lo <= v <= f.hi:
+            raise DecodeError(f"{what}: {float(v):.6g} outside [{f.lo:.6g}, {f.hi:.6g}]")
+        return float(v)
+    if f.kind == "int":
+        return _check_int(v, what, f.lo, f.hi)
+    if f.kind == "bool":
+        if not isinstance(v, bool):
+            raise DecodeError(f"{what}: expected true or false, got {_kind_of(v)}")
+        return v
+    s = _check_str(v, what)
+    if f.choices and s not in f.choices:
+        raise DecodeError(f"{what}: '{_printable(s)}' is not one of {list(f.choices)}")
+    return s
 
 
 def _dec_map(v: Any, what: str) -> dict[str, Any]:
