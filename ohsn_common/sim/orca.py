@@ -160,35 +160,21 @@ def _lp3(
 
 
 @njit(cache=True)
-def agent_velocity(
+def _neighbours(
     i: int,
     pos: np.ndarray,
-    vel: np.ndarray,
-    radius: np.ndarray,
-    pref_x: float,
-    pref_y: float,
-    max_speed: float,
     sees_row: np.ndarray,
     neighbor_dist: float,
-    max_neighbors: int,
-    time_horizon: float,
-    dt: float,
-    out: np.ndarray,
+    k: int,
+    nb_idx: np.ndarray,
+    nb_d2: np.ndarray,
 ) -> int:
-    """New ORCA velocity of agent i into `out`; returns how many LP lines were feasible.
-
-    Returns -1 when linearProgram2 was feasible, else the index of the first
-    infeasible line (linearProgram3 was used) so tests can see which path ran.
-    """
-    n = pos.shape[0]
-    # Neighbours within neighbor_dist, the nearest max_neighbors, nearest first
-    # (RVO2 inserts into a sorted list; the line order matters to linearProgram2).
-    k = min(max_neighbors, n)
-    nb_idx = np.empty(max(k, 1), dtype=np.int64)
-    nb_d2 = np.empty(max(k, 1))
+    """Agent i's neighbours within neighbor_dist, the nearest k, nearest first, into nb_idx
+    (their squared distances into nb_d2); returns how many. RVO2 inserts into a sorted
+    list; the line order matters to linearProgram2."""
     count = 0
     range_sq = neighbor_dist * neighbor_dist
-    for j in range(n):
+    for j in range(pos.shape[0]):
         if j == i or not sees_row[j]:
             continue
         rx = pos[j, 0] - pos[i, 0]
@@ -209,58 +195,104 @@ def agent_velocity(
             slot -= 1
         nb_d2[slot] = d2
         nb_idx[slot] = j
+    return count
 
+
+@njit(cache=True)
+def _orca_u(
+    rpx: float,
+    rpy: float,
+    rvx: float,
+    rvy: float,
+    comb_r: float,
+    inv_th: float,
+    dt: float,
+    dirs: np.ndarray,
+    m: int,
+) -> tuple[float, float]:
+    """One neighbour's ORCA line (relative position rp, relative velocity rv): its direction
+    into dirs[m]; returns u, the smallest change of rv that leaves the velocity obstacle."""
+    dist_sq = rpx * rpx + rpy * rpy
+    comb_r_sq = comb_r * comb_r
+    if dist_sq > comb_r_sq:
+        wx = rvx - inv_th * rpx
+        wy = rvy - inv_th * rpy
+        w_len_sq = wx * wx + wy * wy
+        dot1 = wx * rpx + wy * rpy
+        if dot1 < 0.0 and dot1 * dot1 > comb_r_sq * w_len_sq:
+            # Project on the cut-off circle.
+            w_len = math.sqrt(w_len_sq)
+            ux_, uy_ = wx / w_len, wy / w_len
+            dirs[m, 0] = uy_
+            dirs[m, 1] = -ux_
+            s = comb_r * inv_th - w_len
+            return s * ux_, s * uy_
+        # Project on the nearer leg.
+        leg = math.sqrt(dist_sq - comb_r_sq)
+        if _det(rpx, rpy, wx, wy) > 0.0:
+            dirs[m, 0] = (rpx * leg - rpy * comb_r) / dist_sq
+            dirs[m, 1] = (rpx * comb_r + rpy * leg) / dist_sq
+        else:
+            dirs[m, 0] = -(rpx * leg + rpy * comb_r) / dist_sq
+            dirs[m, 1] = -(-rpx * comb_r + rpy * leg) / dist_sq
+        dot2 = rvx * dirs[m, 0] + rvy * dirs[m, 1]
+        return dot2 * dirs[m, 0] - rvx, dot2 * dirs[m, 1] - rvy
+    # Already overlapping: resolve within one time step.
+    inv_dt = 1.0 / dt
+    wx = rvx - inv_dt * rpx
+    wy = rvy - inv_dt * rpy
+    w_len = math.sqrt(wx * wx + wy * wy)
+    if w_len < 1e-12:
+        wx, wy, w_len = 1.0, 0.0, 1.0  # exactly coincident: pick any direction
+    ux_, uy_ = wx / w_len, wy / w_len
+    dirs[m, 0] = uy_
+    dirs[m, 1] = -ux_
+    s = comb_r * inv_dt - w_len
+    return s * ux_, s * uy_
+
+
+@njit(cache=True)
+def agent_velocity(
+    i: int,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    radius: np.ndarray,
+    pref_x: float,
+    pref_y: float,
+    max_speed: float,
+    sees_row: np.ndarray,
+    neighbor_dist: float,
+    max_neighbors: int,
+    time_horizon: float,
+    dt: float,
+    out: np.ndarray,
+) -> int:
+    """New ORCA velocity of agent i into `out`; returns how many LP lines were feasible.
+
+    Returns -1 when linearProgram2 was feasible, else the index of the first
+    infeasible line (linearProgram3 was used) so tests can see which path ran.
+    """
+    k = min(max_neighbors, pos.shape[0])
+    nb_idx = np.empty(max(k, 1), dtype=np.int64)
+    nb_d2 = np.empty(max(k, 1))
+    count = _neighbours(i, pos, sees_row, neighbor_dist, k, nb_idx, nb_d2)
     pts = np.empty((max(count, 1), 2))
     dirs = np.empty((max(count, 1), 2))
     inv_th = 1.0 / time_horizon
     vix, viy = vel[i, 0], vel[i, 1]
     for m in range(count):
         j = nb_idx[m]
-        rpx = pos[j, 0] - pos[i, 0]
-        rpy = pos[j, 1] - pos[i, 1]
-        rvx = vix - vel[j, 0]
-        rvy = viy - vel[j, 1]
-        dist_sq = rpx * rpx + rpy * rpy
-        comb_r = radius[i] + radius[j]
-        comb_r_sq = comb_r * comb_r
-        if dist_sq > comb_r_sq:
-            wx = rvx - inv_th * rpx
-            wy = rvy - inv_th * rpy
-            w_len_sq = wx * wx + wy * wy
-            dot1 = wx * rpx + wy * rpy
-            if dot1 < 0.0 and dot1 * dot1 > comb_r_sq * w_len_sq:
-                # Project on the cut-off circle.
-                w_len = math.sqrt(w_len_sq)
-                ux_, uy_ = wx / w_len, wy / w_len
-                dirs[m, 0] = uy_
-                dirs[m, 1] = -ux_
-                s = comb_r * inv_th - w_len
-                ux, uy = s * ux_, s * uy_
-            else:
-                # Project on the nearer leg.
-                leg = math.sqrt(dist_sq - comb_r_sq)
-                if _det(rpx, rpy, wx, wy) > 0.0:
-                    dirs[m, 0] = (rpx * leg - rpy * comb_r) / dist_sq
-                    dirs[m, 1] = (rpx * comb_r + rpy * leg) / dist_sq
-                else:
-                    dirs[m, 0] = -(rpx * leg + rpy * comb_r) / dist_sq
-                    dirs[m, 1] = -(-rpx * comb_r + rpy * leg) / dist_sq
-                dot2 = rvx * dirs[m, 0] + rvy * dirs[m, 1]
-                ux = dot2 * dirs[m, 0] - rvx
-                uy = dot2 * dirs[m, 1] - rvy
-        else:
-            # Already overlapping: resolve within one time step.
-            inv_dt = 1.0 / dt
-            wx = rvx - inv_dt * rpx
-            wy = rvy - inv_dt * rpy
-            w_len = math.sqrt(wx * wx + wy * wy)
-            if w_len < 1e-12:
-                wx, wy, w_len = 1.0, 0.0, 1.0  # exactly coincident: pick any direction
-            ux_, uy_ = wx / w_len, wy / w_len
-            dirs[m, 0] = uy_
-            dirs[m, 1] = -ux_
-            s = comb_r * inv_dt - w_len
-            ux, uy = s * ux_, s * uy_
+        ux, uy = _orca_u(
+            pos[j, 0] - pos[i, 0],
+            pos[j, 1] - pos[i, 1],
+            vix - vel[j, 0],
+            viy - vel[j, 1],
+            radius[i] + radius[j],
+            inv_th,
+            dt,
+            dirs,
+            m,
+        )
         share = 0.5 * sees_row[j]  # RVO2's reciprocal half; a weight below 1 takes less
         pts[m, 0] = vix + share * ux
         pts[m, 1] = viy + share * uy
