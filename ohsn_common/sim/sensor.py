@@ -50,28 +50,7 @@ def visible_mask(
         d = math.sqrt(d2)
         if d - r > sensor_range:
             continue  # too far to occlude anyone within range along any ray
-        half = math.asin(min(1.0, r / d))
-        centre = math.atan2(cy, cx)
-        k_lo = math.ceil((centre - half - start) / step)
-        k_hi = math.floor((centre + half - start) / step)
-        for kk in range(k_lo, k_hi + 1):
-            if full:
-                k = kk % n_rays
-            else:
-                if kk < 0 or kk >= n_rays:
-                    continue
-                k = kk
-            ang = start + k * step
-            ux = math.cos(ang)
-            uy = math.sin(ang)
-            b = ux * cx + uy * cy
-            disc = b * b - (d2 - r * r)
-            if disc < 0.0 or b <= 0.0:
-                continue  # numerical edge of the extent
-            t = b - math.sqrt(disc)
-            if t < ray_t[k]:
-                ray_t[k] = t
-                ray_owner[k] = j
+        _cast(j, cx, cy, d, r, start, step, n_rays, full, ray_t, ray_owner)
     out = np.zeros(n, dtype=np.bool_)
     if inside >= 0:
         out[inside] = True
@@ -85,3 +64,44 @@ def visible_mask(
             if cx * cx + cy * cy <= r2:
                 out[j] = True
     return out
+
+
+@njit(cache=True)
+def _cast(
+    j: int,
+    cx: float,
+    cy: float,
+    d: float,
+    r: float,
+    start: float,
+    step: float,
+    n_rays: int,
+    full: bool,
+    ray_t: np.ndarray,
+    ray_owner: np.ndarray,
+) -> None:
+    """Human j (centre c relative to the sensor, at distance d, radius r) against the rays
+    within its angular extent: where it is the nearest hit so far, the ray becomes its."""
+    d2 = cx * cx + cy * cy
+    half = math.asin(min(1.0, r / d))
+    centre = math.atan2(cy, cx)
+    k_lo = math.ceil((centre - half - start) / step)
+    k_hi = math.floor((centre + half - start) / step)
+    for kk in range(k_lo, k_hi + 1):
+        if full:
+            k = kk % n_rays
+        else:
+            if kk < 0 or kk >= n_rays:
+                continue
+            k = kk
+        ang = start + k * step
+        ux = math.cos(ang)
+        uy = math.sin(ang)
+        b = ux * cx + uy * cy
+        disc = b * b - (d2 - r * r)
+        if disc < 0.0 or b <= 0.0:
+            continue  # numerical edge of the extent
+        t = b - math.sqrt(disc)
+        if t < ray_t[k]:
+            ray_t[k] = t
+            ray_owner[k] = j
