@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +54,14 @@ def _finite(name: str, values: npt.ArrayLike, shape: tuple[int | None, ...]) -> 
     if not np.all(np.isfinite(a)):
         raise InvalidInputError(f"{name}: contains NaN or inf")
     return a
+
+
+class _SqpResult(NamedTuple):
+    inputs: np.ndarray | None  # (h, 2) of the last solved QP; None: none solved
+    plan: np.ndarray  # (h+1, 3) the states those inputs roll out to
+    status: str  # PIQP status of the last QP
+    iterations: int  # QPs solved
+    max_slack: float
 
 
 class MpcController:
@@ -173,6 +182,44 @@ class MpcController:
         and linearised around instead of the goal and the previous solution."""
         t_start = time.perf_counter()
         cfg = self.cfg
+        x0, u_prev, goal, p_coop, h, prediction = self._checked(
+            robot, goal, ped_pos, ped_vel, p_coop, horizon, prediction
+        )
+        pred, coop = self.select(x0, prediction, p_coop, h)
+        n = len(pred)
+        n_slots = next(b for b in SLOT_BUCKETS if b >= n)
+        radius = (
+            self.robot_cfg.radius
+            + self.human_radius
+            + cfg.d_safety(coop)[:, None]
+            + cfg.kappa_sigma * pred.sigma
+        )
+        ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
+        traj = np.ascontiguousarray(pred.pos)
+        sqp = self._sqp(self._qp(h, n_slots), x0, u_prev, ref_u, target, w_target, traj, radius,
+                        coop)  # fmt: skip
+        if sqp.inputs is not None:
+            self._prev_u = sqp.inputs
+            cmd = Command(float(sqp.inputs[0, 0]), float(sqp.inputs[0, 1]))
+            return MpcResult(
+                cmd, sqp.plan, sqp.inputs, h, True, "", sqp.status,
+                (time.perf_counter() - t_start) * 1e3, sqp.iterations, n, sqp.max_slack,
+            )  # fmt: skip
+        return self._fallback(x0, robot, h, sqp.status, n, t_start)
+
+    def _checked(
+        self,
+        robot: RobotState,
+        goal: np.ndarray,
+        ped_pos: np.ndarray,
+        ped_vel: np.ndarray,
+        p_coop: np.ndarray,
+        horizon: int,
+        prediction: Prediction | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, Prediction]:
+        """solve's inputs checked (InvalidInputError otherwise): x0, u_prev, goal, p_coop,
+        the horizon as an int, and the prediction (constant velocity when none is given)."""
+        cfg = self.cfg
         x0 = _finite("robot state", [robot.x, robot.y, robot.theta], (3,))
         u_prev = _finite("robot velocity", [robot.v, robot.omega], (2,))
         goal = _finite("goal", goal, (2,))
@@ -193,25 +240,28 @@ class MpcController:
             )
         elif len(prediction) != n_all or not np.all(np.isfinite(prediction.pos)):
             raise InvalidInputError("prediction: one finite trajectory per tracked person needed")
+        return x0, u_prev, goal, p_coop, h, prediction
 
-        pred, coop = self.select(x0, prediction, p_coop, h)
-        n = len(pred)
-        n_slots = next(b for b in SLOT_BUCKETS if b >= n)
-        radius = (
-            self.robot_cfg.radius
-            + self.human_radius
-            + cfg.d_safety(coop)[:, None]
-            + cfg.kappa_sigma * pred.sigma
-        )
-        qp = self._qp(h, n_slots)
-
-        ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
+    def _sqp(
+        self,
+        qp: PiqpQp,
+        x0: np.ndarray,
+        u_prev: np.ndarray,
+        ref_u: np.ndarray,
+        target: np.ndarray,
+        w_target: np.ndarray,
+        traj: np.ndarray,
+        radius: np.ndarray,
+        coop: np.ndarray,
+    ) -> _SqpResult:
+        """Solve, relinearise around the solution, again, up to sqp_iters or convergence."""
+        cfg = self.cfg
+        h, n = ref_u.shape[0], traj.shape[0]
         ref_x = rollout(x0, ref_u, cfg.dt)
         best_u: np.ndarray | None = None
         max_slack = 0.0
         status = "not_run"
         iters = 0
-        traj = np.ascontiguousarray(pred.pos)
         for _ in range(cfg.sqp_iters):
             qp.fill(x0, ref_x, ref_u, u_prev, target, w_target, traj, radius, coop, self._lim,
                     self._w)  # fmt: skip
@@ -229,15 +279,7 @@ class MpcController:
             max_slack = float(z[5 * h : 6 * h].max()) if n else 0.0
             if step < cfg.sqp_tol:
                 break  # converged: relinearising again would change nothing
-
-        if best_u is not None:
-            self._prev_u = best_u
-            cmd = Command(float(best_u[0, 0]), float(best_u[0, 1]))
-            return MpcResult(
-                cmd, ref_x, best_u, h, True, "", status,
-                (time.perf_counter() - t_start) * 1e3, iters, n, max_slack,
-            )  # fmt: skip
-        return self._fallback(x0, robot, h, status, n, t_start)
+        return _SqpResult(best_u, ref_x, status, iters, max_slack)
 
     def _fallback(
         self, x0: np.ndarray, robot: RobotState, h: int, status: str, n: int, t_start: float
