@@ -12,9 +12,13 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rich.progress import ProgressColumn
+    from stable_baselines3.common.vec_env import SubprocVecEnv
 
 
 def seeded_env_fn(make_env: Callable[[int], Any], episode_seed: int, rank: int):
@@ -29,6 +33,28 @@ def seeded_env_fn(make_env: Callable[[int], Any], episode_seed: int, rank: int):
         return env
 
     return _init
+
+
+def subproc_envs(make_env: Callable[[int], Any], episode_seed: int, n_envs: int) -> SubprocVecEnv:
+    """`n_envs` forked workers, each with its own episode stream (seeded_env_fn)."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    return SubprocVecEnv(
+        [seeded_env_fn(make_env, episode_seed, r) for r in range(n_envs)], start_method="fork"
+    )
+
+
+def progress_columns(label: str) -> tuple[ProgressColumn, ...]:
+    """A training run's progress bar: label, bar, steps done of all, train SR, time."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+
+    return (
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+    )
 
 
 def make_callback(

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ohsn_common import paths
 from ohsn_common.coop import model as coop_model
@@ -95,57 +95,8 @@ def train(
     scenes = load_or_generate(dcfg, mcfg)
     train_set, val_set, test_set = split(scenes, dcfg)
     net = coop_model.CoopTransformer(mcfg)
-    opt = torch.optim.AdamW(net.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tcfg.epochs)
     ckpt = paths.cache("coop", "coop_best.pt")
-    history: list[dict[str, float]] = []
-    best, bad_epochs = float("inf"), 0
-
-    cols = (
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-    )
-    with progress_bar(*cols) as progress:
-        ep_bar = progress.add_task("epochs", total=tcfg.epochs, info="")
-        for epoch in range(tcfg.epochs):
-            net.train()
-            n_batches = (len(train_set) + tcfg.batch_size - 1) // tcfg.batch_size
-            b_bar = progress.add_task(f"epoch {epoch + 1}", total=n_batches, info="")
-            losses = []
-            for feats, mask, labels, _ in batches(train_set, tcfg.batch_size, rng):
-                loss = loss_of(net, feats, mask, labels)
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-                opt.step()
-                losses.append(loss.item())
-                progress.update(b_bar, advance=1, info=f"loss {np.mean(losses[-50:]):.4f}")
-            progress.remove_task(b_bar)
-            sched.step()
-            val_loss = validation_loss(net, val_set)
-            vp = predict(net, val_set)
-            near = (val_set.labels >= 0) & (val_set.min_dist < 1.5)
-            auc = classifier_metrics(val_set.labels[near], vp[near])["roc_auc"] or float("nan")
-            history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val_loss,
-                            "val_near_auc": auc})  # fmt: skip
-            improved = val_loss < best - 1e-4
-            if improved:
-                best, bad_epochs = val_loss, 0
-                coop_model.save(net, ckpt, {})
-            else:
-                bad_epochs += 1
-            progress.update(ep_bar, advance=1, info=f"val loss {val_loss:.4f} near AUC {auc:.3f}"
-                            + (" *" if improved else ""))  # fmt: skip
-            # One plain line per epoch as well: a log file gets no live bar.
-            progress.console.print(
-                f"epoch {epoch + 1}: train loss {np.mean(losses):.4f}, val loss {val_loss:.4f}, "
-                f"val near AUC {auc:.3f}{' (best)' if improved else ''}"
-            )
-            out_of_time = time.perf_counter() - t_start > tcfg.time_budget_s
-            if bad_epochs >= tcfg.patience or out_of_time:
-                break
+    history, best = fit(net, train_set, val_set, tcfg, rng, ckpt, t_start)
 
     net = coop_model.load(ckpt)
     names = tuple(sc.name for sc in scenario_list(dcfg))
@@ -175,6 +126,84 @@ def train(
     write_model_card(out.with_suffix(".md"), info)
     out.with_suffix(".json").write_text(json.dumps(info, indent=2))
     return info
+
+
+def fit(
+    net: coop_model.CoopTransformer,
+    train_set: Scenes,
+    val_set: Scenes,
+    tcfg: CoopTrainConfig,
+    rng: np.random.Generator,
+    ckpt: Path,
+    t_start: float,
+) -> tuple[list[dict[str, float]], float]:
+    """Epochs until the validation loss stops improving (patience) or the time budget ends;
+    the best epoch's weights are saved to `ckpt`. Returns the history and the best loss."""
+    opt = torch.optim.AdamW(net.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tcfg.epochs)
+    history: list[dict[str, float]] = []
+    best, bad_epochs = float("inf"), 0
+
+    cols = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+    )
+    with progress_bar(*cols) as progress:
+        ep_bar = progress.add_task("epochs", total=tcfg.epochs, info="")
+        for epoch in range(tcfg.epochs):
+            losses = train_epoch(net, opt, train_set, tcfg.batch_size, rng, progress, epoch)
+            sched.step()
+            val_loss = validation_loss(net, val_set)
+            vp = predict(net, val_set)
+            near = (val_set.labels >= 0) & (val_set.min_dist < 1.5)
+            auc = classifier_metrics(val_set.labels[near], vp[near])["roc_auc"] or float("nan")
+            history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val_loss,
+                            "val_near_auc": auc})  # fmt: skip
+            improved = val_loss < best - 1e-4
+            if improved:
+                best, bad_epochs = val_loss, 0
+                coop_model.save(net, ckpt, {})
+            else:
+                bad_epochs += 1
+            progress.update(ep_bar, advance=1, info=f"val loss {val_loss:.4f} near AUC {auc:.3f}"
+                            + (" *" if improved else ""))  # fmt: skip
+            # One plain line per epoch as well: a log file gets no live bar.
+            progress.console.print(
+                f"epoch {epoch + 1}: train loss {np.mean(losses):.4f}, val loss {val_loss:.4f}, "
+                f"val near AUC {auc:.3f}{' (best)' if improved else ''}"
+            )
+            out_of_time = time.perf_counter() - t_start > tcfg.time_budget_s
+            if bad_epochs >= tcfg.patience or out_of_time:
+                break
+    return history, best
+
+
+def train_epoch(
+    net: coop_model.CoopTransformer,
+    opt: torch.optim.Optimizer,
+    train_set: Scenes,
+    batch_size: int,
+    rng: np.random.Generator,
+    progress: Progress,
+    epoch: int,
+) -> list[float]:
+    """One pass over the training scenes in a random order; the batch losses."""
+    net.train()
+    n_batches = (len(train_set) + batch_size - 1) // batch_size
+    b_bar = progress.add_task(f"epoch {epoch + 1}", total=n_batches, info="")
+    losses = []
+    for feats, mask, labels, _ in batches(train_set, batch_size, rng):
+        loss = loss_of(net, feats, mask, labels)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        losses.append(loss.item())
+        progress.update(b_bar, advance=1, info=f"loss {np.mean(losses[-50:]):.4f}")
+    progress.remove_task(b_bar)
+    return losses
 
 
 def validation_loss(net, scenes: Scenes) -> float:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -21,7 +22,11 @@ import torch
 from ohsn_common import paths
 from ohsn_common.horizon.config import HorizonEnvConfig, HorizonTrainConfig
 from ohsn_common.horizon.network import HorizonPolicyNet, save, sb3_extractor_class
-from ohsn_common.rl import make_callback, seeded_env_fn, summarize_outcomes
+from ohsn_common.rl import make_callback, progress_columns, subproc_envs, summarize_outcomes
+
+if TYPE_CHECKING:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnv
 
 D_MODEL, HEADS, PI = 64, 4, [64]
 
@@ -56,12 +61,7 @@ def evaluate_policy(
 def train(
     env_cfg: HorizonEnvConfig, tcfg: HorizonTrainConfig, out: Path, command: str
 ) -> dict[str, Any]:
-    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
     from ohsn_common.horizon.env import HorizonEnv
-    from ohsn_common.progress import progress as progress_bar
 
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(1)
@@ -69,37 +69,10 @@ def train(
     run_dir = paths.runs("horizon", time.strftime("%Y%m%d-%H%M%S"))
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    venv = SubprocVecEnv(
-        [
-            seeded_env_fn(
-                lambda seed: HorizonEnv(env_cfg, episode_seed=seed), tcfg.train_episode_seed, r
-            )
-            for r in range(tcfg.n_envs)
-        ],
-        start_method="fork",
+    venv = subproc_envs(
+        lambda seed: HorizonEnv(env_cfg, episode_seed=seed), tcfg.train_episode_seed, tcfg.n_envs
     )
-    model = PPO(
-        "MultiInputPolicy",
-        venv,
-        learning_rate=tcfg.lr,
-        n_steps=tcfg.n_steps,
-        batch_size=tcfg.batch_size,
-        n_epochs=tcfg.n_epochs,
-        gamma=tcfg.gamma,
-        gae_lambda=tcfg.gae_lambda,
-        ent_coef=tcfg.ent_coef,
-        clip_range=tcfg.clip_range,
-        seed=tcfg.seed,
-        policy_kwargs={
-            "features_extractor_class": sb3_extractor_class(),
-            "features_extractor_kwargs": {"d": D_MODEL, "heads": HEADS},
-            "net_arch": {"pi": PI, "vf": [64]},
-            "activation_fn": torch.nn.ReLU,
-            "share_features_extractor": True,
-        },
-        verbose=0,
-        device="cpu",
-    )
+    model = _ppo(venv, tcfg)
     history: list[dict[str, Any]] = []
     best: dict[str, Any] = {}
 
@@ -109,23 +82,7 @@ def train(
     def export_best() -> None:
         save(current(), run_dir / "best.pt", {"graph": asdict(env_cfg.graph)})
 
-    cols = (
-        TextColumn("PPO"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-    )
-    with progress_bar(*cols) as progress:
-        bar = progress.add_task("ppo", total=tcfg.total_steps, info="")
-        cb = make_callback(
-            eval_every=tcfg.eval_every, time_budget_s=tcfg.time_budget_s, t0=t0, run_dir=run_dir,
-            scenarios=env_cfg.scenarios,
-            evaluate=lambda: evaluate_policy(current(), env_cfg, tcfg.val_seed, tcfg.eval_episodes),
-            export_best=export_best, save_checkpoint=lambda n: model.save(run_dir / f"ppo_{n}.zip"),
-            progress=progress, bar=bar, history=history, best=best,
-        )  # fmt: skip
-        model.learn(total_timesteps=tcfg.total_steps, callback=cb)
+    _learn(model, env_cfg, tcfg, run_dir, t0, history, best, current, export_best)
     venv.close()
 
     if not best:  # never evaluated (tiny run): evaluate the final policy
@@ -150,6 +107,61 @@ def train(
         "history": history,
     }
     return finish(run_dir, env_cfg, tcfg, out, info)
+
+
+def _ppo(venv: VecEnv, tcfg: HorizonTrainConfig) -> PPO:
+    """PPO with the graph-attention extractor shared by the policy and value heads."""
+    from stable_baselines3 import PPO
+
+    return PPO(
+        "MultiInputPolicy",
+        venv,
+        learning_rate=tcfg.lr,
+        n_steps=tcfg.n_steps,
+        batch_size=tcfg.batch_size,
+        n_epochs=tcfg.n_epochs,
+        gamma=tcfg.gamma,
+        gae_lambda=tcfg.gae_lambda,
+        ent_coef=tcfg.ent_coef,
+        clip_range=tcfg.clip_range,
+        seed=tcfg.seed,
+        policy_kwargs={
+            "features_extractor_class": sb3_extractor_class(),
+            "features_extractor_kwargs": {"d": D_MODEL, "heads": HEADS},
+            "net_arch": {"pi": PI, "vf": [64]},
+            "activation_fn": torch.nn.ReLU,
+            "share_features_extractor": True,
+        },
+        verbose=0,
+        device="cpu",
+    )
+
+
+def _learn(
+    model: PPO,
+    env_cfg: HorizonEnvConfig,
+    tcfg: HorizonTrainConfig,
+    run_dir: Path,
+    t0: float,
+    history: list[dict[str, Any]],
+    best: dict[str, Any],
+    current: Callable[[], HorizonPolicyNet],
+    export_best: Callable[[], None],
+) -> None:
+    """PPO's steps with a progress bar, validating every eval_every steps (rl.make_callback:
+    appends to `history`, keeps `best`, exports it) within the wall-clock budget."""
+    from ohsn_common.progress import progress as progress_bar
+
+    with progress_bar(*progress_columns("PPO")) as progress:
+        bar = progress.add_task("ppo", total=tcfg.total_steps, info="")
+        cb = make_callback(
+            eval_every=tcfg.eval_every, time_budget_s=tcfg.time_budget_s, t0=t0, run_dir=run_dir,
+            scenarios=env_cfg.scenarios,
+            evaluate=lambda: evaluate_policy(current(), env_cfg, tcfg.val_seed, tcfg.eval_episodes),
+            export_best=export_best, save_checkpoint=lambda n: model.save(run_dir / f"ppo_{n}.zip"),
+            progress=progress, bar=bar, history=history, best=best,
+        )  # fmt: skip
+        model.learn(total_timesteps=tcfg.total_steps, callback=cb)
 
 
 def load_checkpoint(path: Path) -> HorizonPolicyNet:

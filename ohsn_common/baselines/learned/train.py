@@ -21,7 +21,7 @@ from ohsn_common import paths
 from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
 from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
 from ohsn_common.errors import OhsnError
-from ohsn_common.rl import make_callback, seeded_env_fn, summarize_outcomes
+from ohsn_common.rl import make_callback, progress_columns, subproc_envs, summarize_outcomes
 
 if TYPE_CHECKING:
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
@@ -91,10 +91,6 @@ def train(
     A resumed run keeps its folder, validation history and best policy, and its
     wall-clock budget counts the time the earlier part took.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
     from ohsn_common.baselines.learned.env import NavEnv
     from ohsn_common.progress import progress as progress_bar
 
@@ -106,37 +102,13 @@ def train(
     history: list[dict[str, Any]] = read_history(run_dir) if resume else []
     best: dict[str, Any] = best_of(history, cfg.scenarios) if history else {}
     t0 = time.perf_counter() - (history[-1]["wall_s"] if history else 0.0)
-    venv = SubprocVecEnv(
-        [
-            seeded_env_fn(lambda seed: NavEnv(cfg, episode_seed=seed), tcfg.train_episode_seed, r)
-            for r in range(tcfg.n_envs)
-        ],
-        start_method="fork",
+    venv = subproc_envs(
+        lambda seed: NavEnv(cfg, episode_seed=seed), tcfg.train_episode_seed, tcfg.n_envs
     )
-    kwargs: dict[str, Any] = {
-        "features_extractor_class": sb3_extractor_class(),
-        "features_extractor_kwargs": {"algo": algo, "d": D_MODEL, "heads": HEADS},
-        "net_arch": {"pi": PI, "vf": [64]},
-        "activation_fn": torch.nn.ReLU,
-    }
-    common: dict[str, Any] = dict(learning_rate=tcfg.lr, n_steps=tcfg.n_steps, batch_size=tcfg.batch_size, n_epochs=tcfg.n_epochs,
-                  gamma=tcfg.gamma, gae_lambda=tcfg.gae_lambda, ent_coef=tcfg.ent_coef, clip_range=tcfg.clip_range,
-                  seed=tcfg.seed, verbose=0, device="cpu")  # fmt: skip
     if checkpoint is not None:
         model = load_checkpoint(algo, checkpoint, venv)
-    elif algo == "dsrnn":
-        from sb3_contrib import RecurrentPPO
-
-        kwargs |= {
-            "lstm_hidden_size": LSTM,
-            "n_lstm_layers": 1,
-            "shared_lstm": False,
-            "enable_critic_lstm": True,
-        }
-        model = RecurrentPPO("MultiInputLstmPolicy", venv, policy_kwargs=kwargs, **common)
     else:
-        kwargs |= {"share_features_extractor": True}
-        model = PPO("MultiInputPolicy", venv, policy_kwargs=kwargs, **common)
+        model = new_model(algo, tcfg, venv)
 
     def current() -> NavPolicyNet:
         return NavPolicyNet.from_sb3(model, algo, D_MODEL, HEADS, PI).eval()
@@ -144,14 +116,7 @@ def train(
     def export_best() -> None:
         save(current(), run_dir / "best.pt", {})
 
-    cols = (
-        TextColumn(algo),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(),
-    )
-    with progress_bar(*cols) as progress:
+    with progress_bar(*progress_columns(algo)) as progress:
         bar = progress.add_task(
             algo, total=tcfg.total_steps, completed=model.num_timesteps, info=""
         )
@@ -169,23 +134,56 @@ def train(
             evaluate(current(), cfg, tcfg.val_seed, tcfg.eval_episodes), steps=model.num_timesteps
         )
         export_best()
-    from ohsn_common.baselines.learned.network import load
-
-    net = load(algo, run_dir / "best.pt")
     info = {
         "command": command, "algo": algo, "env": {"scenarios": cfg.scenarios, "graph": asdict(cfg.graph),
                                                   "reward": cfg.reward.to_dict(), "predictions": cfg.prediction_steps},
         "train": asdict(tcfg), "steps_done": int(model.num_timesteps), "wall_s": time.perf_counter() - t0,
         "best": best, "history": history, "resumed_from": str(checkpoint) if checkpoint else None,
     }  # fmt: skip
-    save(net, out, {"card": {"command": command, "best_steps": best["steps"]}})
+    ship(algo, run_dir, out, info)
+    return info
+
+
+def new_model(algo: str, tcfg: NavTrainConfig, venv: VecEnv) -> OnPolicyAlgorithm:
+    """DS-RNN: RecurrentPPO (the node LSTM, a critic LSTM of its own); GST-RL: PPO with one
+    extractor shared by the policy and value heads."""
+    from stable_baselines3 import PPO
+
+    kwargs: dict[str, Any] = {
+        "features_extractor_class": sb3_extractor_class(),
+        "features_extractor_kwargs": {"algo": algo, "d": D_MODEL, "heads": HEADS},
+        "net_arch": {"pi": PI, "vf": [64]},
+        "activation_fn": torch.nn.ReLU,
+    }
+    common: dict[str, Any] = dict(learning_rate=tcfg.lr, n_steps=tcfg.n_steps, batch_size=tcfg.batch_size, n_epochs=tcfg.n_epochs,
+                  gamma=tcfg.gamma, gae_lambda=tcfg.gae_lambda, ent_coef=tcfg.ent_coef, clip_range=tcfg.clip_range,
+                  seed=tcfg.seed, verbose=0, device="cpu")  # fmt: skip
+    if algo == "dsrnn":
+        from sb3_contrib import RecurrentPPO
+
+        kwargs |= {
+            "lstm_hidden_size": LSTM,
+            "n_lstm_layers": 1,
+            "shared_lstm": False,
+            "enable_critic_lstm": True,
+        }
+        return RecurrentPPO("MultiInputLstmPolicy", venv, policy_kwargs=kwargs, **common)
+    kwargs |= {"share_features_extractor": True}
+    return PPO("MultiInputPolicy", venv, policy_kwargs=kwargs, **common)
+
+
+def ship(algo: str, run_dir: Path, out: Path, info: dict[str, Any]) -> None:
+    """The run's best policy to `out`, with its settings (.json), curve (.png) and model card."""
+    from ohsn_common.baselines.learned.network import load
+
+    net = load(algo, run_dir / "best.pt")
+    save(net, out, {"card": {"command": info["command"], "best_steps": info["best"]["steps"]}})
     if (run_dir / "learning_curve.png").exists():
         out.with_name(f"{algo}_learning_curve.png").write_bytes(
             (run_dir / "learning_curve.png").read_bytes()
         )
     out.with_suffix(".json").write_text(json.dumps(info, indent=2, default=str))
     write_model_card(out.with_suffix(".md"), info)
-    return info
 
 
 def load_checkpoint(algo: str, path: Path, venv: VecEnv) -> OnPolicyAlgorithm:
