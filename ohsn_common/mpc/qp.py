@@ -53,8 +53,10 @@ def _put(rows, cols, vals, k, r, c, v):
     return k + 1
 
 
+# The hot kernel (every SQP iteration of every MPC step): one straight pass that writes the
+# QP's triplets in their fixed order, so it stays one function.
 @njit(cache=True)
-def fill_qp(
+def fill_qp(  # noqa: C901, PLR0915
     h: int,
     n_slots: int,
     x0: np.ndarray,  # (3,) current state
