@@ -309,18 +309,18 @@ def test_encode_of_an_unrepresentable_integer_is_a_decode_error():
 def test_every_fuzz_payload_is_rejected_or_well_formed():
     """The payloads of `ohsn fuzz`, all categories, every key: DecodeError or a valid message
     (only the `future_seq` category is meant to be valid), never another exception."""
-    from ohsn_common import fuzz
+    from ohsn_common import fuzz, hostile
 
     for name, topic in fuzz.fuzz_topics():
-        h = fuzz.Hostile(topic.schema, 1)
-        for i in range(1, 2 * fuzz.HEAVY_EVERY + 2):
-            cat = fuzz.CATEGORIES[i % len(fuzz.CATEGORIES)]
+        h = hostile.Hostile(topic.schema, 1)
+        for i in range(1, 2 * hostile.HEAVY_EVERY + 2):
+            cat = hostile.CATEGORIES[i % len(hostile.CATEGORIES)]
             try:
                 m.decode(h.payload(cat, i), topic.schema)
             except m.DecodeError:
-                assert cat not in fuzz.VALID, (name, cat, i)
+                assert cat not in hostile.VALID, (name, cat, i)
             else:
-                assert cat in fuzz.VALID, (name, cat, i)
+                assert cat in hostile.VALID, (name, cat, i)
 
 
 EXAMPLE_BODIES = {
