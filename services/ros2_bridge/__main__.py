@@ -21,47 +21,47 @@ from services.ros2_bridge.core import ODOM_MAX_AGE_S, CmdGate, Ros2Adapter
 NAME = "ros2_bridge"
 
 
-def bridge(rt: Runtime, args: argparse.Namespace) -> int:
+class Bridge:
     """Bridge keys in, OHSN keys out; cmd_vel back to the bridge as Twist."""
-    ad = Ros2Adapter()
-    gate = CmdGate()
-    people_key = args.ros2_poses or args.ros2_people
-    cmd_key = tp.key(args.robot_id, tp.CMD_VEL)
-    rt.bus.subscribe([people_key, args.ros2_odom, cmd_key], rt.inbox)
-    odom: tuple[RobotState, float] | None = None  # (state, arrival time)
-    rt.state = "running"
-    rt.bus.announce()
-    rt.log.info(
-        "bridging %s + %s -> tracks/odom, cmd_vel -> %s", people_key, args.ros2_odom, args.ros2_cmd
-    )
 
-    def twist(v: float, w: float) -> None:
-        rt.bus.put_raw(args.ros2_cmd, ad.twist(v, w))
+    def __init__(self, rt: Runtime, args: argparse.Namespace) -> None:
+        self.rt, self.args = rt, args
+        self.ad = Ros2Adapter()
+        self.gate = CmdGate()
+        self.people_key = args.ros2_poses or args.ros2_people
+        self.cmd_key = tp.key(args.robot_id, tp.CMD_VEL)
+        self.odom: tuple[RobotState, float] | None = None  # (state, arrival time)
 
-    def handle(r) -> None:
-        nonlocal odom
-        if r.key == cmd_key:
-            cmd = rt.decode(r, m.VELOCITY_CMD)
-            out = gate.command(cmd, r.t_recv) if cmd is not None else None
-            if cmd is not None and out is None:
-                rt.count("out_of_window")  # stale, or not an answer to our own tracks
-            if out is not None:
-                twist(out[0], out[1])
-                rt.count("twists")
-                if out[2]:
-                    rt.count("clamped")
-            return
+    def twist(self, v: float, w: float) -> None:
+        self.rt.bus.put_raw(self.args.ros2_cmd, self.ad.twist(v, w))
+
+    def on_command(self, r) -> None:
+        """A VelocityCmd: forwarded (clamped) only if it answers one of our own recent Tracks."""
+        rt = self.rt
+        cmd = rt.decode(r, m.VELOCITY_CMD)
+        out = self.gate.command(cmd, r.t_recv) if cmd is not None else None
+        if cmd is not None and out is None:
+            rt.count("out_of_window")  # stale, or not an answer to our own tracks
+        if out is not None:
+            self.twist(out[0], out[1])
+            rt.count("twists")
+            if out[2]:
+                rt.count("clamped")
+
+    def on_robot_data(self, r) -> None:
+        """Odometry is kept; people become Tracks, sent with the odometry of the same instant."""
+        rt, args = self.rt, self.args
         try:
             if r.key == args.ros2_odom:
-                odom = (ad.odometry(r.payload)[0], r.t_recv)
+                self.odom = (self.ad.odometry(r.payload)[0], r.t_recv)
                 return
-            obs = ad.poses(r.payload) if args.ros2_poses else ad.people(r.payload)
+            obs = self.ad.poses(r.payload) if args.ros2_poses else self.ad.people(r.payload)
         except Exception as exc:  # a bad CDR payload from the robot: count it, keep serving
             rt.count("rejected")
             rt.warn("cdr", "undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
             return
         body = wire.tracks_body(obs)
-        if odom is None or time.monotonic() - odom[1] > ODOM_MAX_AGE_S:
+        if self.odom is None or time.monotonic() - self.odom[1] > ODOM_MAX_AGE_S:
             rt.count("tracks_without_odom")  # no pairing: the MPC will stop the robot
             rt.publish(tp.TRACKS, m.TRACKS, body)
             return
@@ -69,31 +69,38 @@ def bridge(rt: Runtime, args: argparse.Namespace) -> int:
             rt.publish(
                 tp.GOAL, m.GOAL, {"x": args.goal[0], "y": args.goal[1], "ttl_s": args.goal_ttl}
             )
-        rt.publish(tp.ODOM, m.ODOMETRY, wire.odom_body(odom[0], obs.t))
+        rt.publish(tp.ODOM, m.ODOMETRY, wire.odom_body(self.odom[0], obs.t))
         seq = rt.publish(tp.TRACKS, m.TRACKS, body)
         if seq is not None:
-            gate.tracks_sent(seq, obs.t, time.monotonic())
+            self.gate.tracks_sent(seq, obs.t, time.monotonic())
             rt.count("tracks")
 
-    while not rt.stop.is_set():
-        rt.inbox.wait(min(0.05, gate.next_due(time.monotonic())))
-        for r in rt.inbox.pop_all():
-            try:
-                handle(r)
-            except Exception as exc:  # never die on input; the base still gets its zeros
-                rt.step_failed("ros2 bridge", exc)
-        if gate.zero_due(time.monotonic()):
-            twist(0.0, 0.0)
-            rt.count("zero_twists")
-        rt.beat()
-    twist(0.0, 0.0)  # leaving: the base must not keep the last command
-    return 0
+    def run(self) -> int:
+        rt, args = self.rt, self.args
+        rt.bus.subscribe([self.people_key, args.ros2_odom, self.cmd_key], rt.inbox)
+        rt.state = "running"
+        rt.bus.announce()
+        rt.log.info("bridging %s + %s -> tracks/odom, cmd_vel -> %s", self.people_key,
+                    args.ros2_odom, args.ros2_cmd)  # fmt: skip
+        while not rt.stop.is_set():
+            rt.inbox.wait(min(0.05, self.gate.next_due(time.monotonic())))
+            for r in rt.inbox.pop_all():
+                try:
+                    self.on_command(r) if r.key == self.cmd_key else self.on_robot_data(r)
+                except Exception as exc:  # never die on input; the base still gets its zeros
+                    rt.step_failed("ros2 bridge", exc)
+            if self.gate.zero_due(time.monotonic()):
+                self.twist(0.0, 0.0)
+                rt.count("zero_twists")
+            rt.beat()
+        self.twist(0.0, 0.0)  # leaving: the base must not keep the last command
+        return 0
 
 
 def main(args: argparse.Namespace) -> int:
     rt = Runtime(NAME, args)
     try:
-        return bridge(rt, args)
+        return Bridge(rt, args).run()
     finally:
         rt.close()
 
