@@ -18,7 +18,7 @@ def tracks(n=3):
 
 def test_round_trip_preserves_bits():
     body = tracks()
-    raw = m.encode(m.TRACKS, body, seq=7, stamp_ns=123, source="perception")
+    raw = m.encode(m.TRACKS, body, seq=7, stamp_ns=123, source="sim_source")
     msg = m.decode(raw, m.TRACKS)
     assert msg.header.seq == 7 and msg.header.schema == "ohsn.Tracks/1"
     np.testing.assert_array_equal(msg["pos"], body["pos"])  # float64 bit-exact
@@ -140,9 +140,11 @@ def test_keys():
 def test_protocol_document_is_current():
     from pathlib import Path
 
+    from services.protocol_doc import protocol_markdown
+
     doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
-    assert doc.read_text() == m.protocol_markdown(), (
-        "regenerate: python -m ohsn_common.messages > docs/protocol.md"
+    assert doc.read_text() == protocol_markdown(), (
+        "regenerate: python -m services.protocol_doc > docs/protocol.md"
     )
 
 
@@ -307,18 +309,18 @@ def test_encode_of_an_unrepresentable_integer_is_a_decode_error():
 def test_every_fuzz_payload_is_rejected_or_well_formed():
     """The payloads of `ohsn fuzz`, all categories, every key: DecodeError or a valid message
     (only the `future_seq` category is meant to be valid), never another exception."""
-    from ohsn_common import fuzz
+    from ohsn_common import fuzz, hostile
 
     for name, topic in fuzz.fuzz_topics():
-        h = fuzz.Hostile(topic.schema, 1)
-        for i in range(1, 2 * fuzz.HEAVY_EVERY + 2):
-            cat = fuzz.CATEGORIES[i % len(fuzz.CATEGORIES)]
+        h = hostile.Hostile(topic.schema, 1)
+        for i in range(1, 2 * hostile.HEAVY_EVERY + 2):
+            cat = hostile.CATEGORIES[i % len(hostile.CATEGORIES)]
             try:
                 m.decode(h.payload(cat, i), topic.schema)
             except m.DecodeError:
-                assert cat not in fuzz.VALID, (name, cat, i)
+                assert cat not in hostile.VALID, (name, cat, i)
             else:
-                assert cat in fuzz.VALID, (name, cat, i)
+                assert cat in hostile.VALID, (name, cat, i)
 
 
 EXAMPLE_BODIES = {

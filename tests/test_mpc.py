@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from ohsn_common.bench.runner import run_episode
+from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.mpc import qp as qpmod
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import SLOT_BUCKETS, InvalidInputError, MpcController, rollout
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
+from ohsn_common.sim.kinematics import unicycle_step
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
-from ohsn_common.sim.world import unicycle_step
 from ohsn_common.state import Observation, RobotState
 
 RC = RobotConfig()

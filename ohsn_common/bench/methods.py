@@ -9,14 +9,28 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from ohsn_common.baselines.base import RobotPolicy
+from ohsn_common import paths
 from ohsn_common.errors import OhsnError
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR
 from ohsn_common.sim.config import Scenario
 
 Factory = Callable[[Scenario], RobotPolicy]
+
+
+@dataclass(frozen=True)
+class Described:
+    """A factory with the fields it declares about itself for results.json (method_info)."""
+
+    build: Factory
+    info: dict[str, Any]
+
+    def __call__(self, sc: Scenario) -> RobotPolicy:
+        return self.build(sc)
 
 
 def _orca(sc: Scenario) -> RobotPolicy:
@@ -37,10 +51,12 @@ def _stay(sc: Scenario) -> RobotPolicy:
     return StayRobot()
 
 
-FIXED: dict[str, Factory] = {"orca": _orca, "sf": _sf, "stay": _stay}
+# Every method known by its exact name (Table I rows, `ours` with its learned horizon included);
+# `mpc-h<k>...` and the other patterns are parsed in `factory`.
+NAMED: dict[str, Factory] = {"orca": _orca, "sf": _sf, "stay": _stay}
 
 # The rows of Table I, in the paper's order; `--methods all` expands to these.
-TABLE_I: list[str] = ["orca", "sf"]
+TABLE_I_ROWS: list[str] = ["orca", "sf"]
 
 
 def _coop_source(kind: str):
@@ -92,9 +108,9 @@ def _mpc(m: re.Match[str]) -> Factory:
             raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
         return mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight)
 
-    build.info = {"horizon": h, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
-                  "foresight": foresight}  # fmt: skip
-    return build
+    return Described(
+        build, {"horizon": h, "coop_source": coop, "predictor": predictor, "foresight": foresight}
+    )
 
 
 FIXED_HORIZON_FILE = Path(__file__).resolve().parents[1] / "weights" / "fixed_horizon.json"
@@ -102,13 +118,35 @@ FIXED_HORIZON_FILE = Path(__file__).resolve().parents[1] / "weights" / "fixed_ho
 
 def best_fixed_horizon() -> int:
     """The single fixed horizon of ablation (i), chosen by `ohsn sweep-horizon --ship`."""
+    path = paths.shipped(FIXED_HORIZON_FILE)  # an installed package: the user's --ship, if any
     try:
-        return int(json.loads(FIXED_HORIZON_FILE.read_text())["horizon"])
+        return int(json.loads(path.read_text())["horizon"])
     except (OSError, ValueError, KeyError) as exc:
         raise OhsnError(
-            f"{FIXED_HORIZON_FILE}: no best fixed horizon ({exc}); run "
+            f"{path}: no best fixed horizon ({exc}); run "
             "`ohsn sweep-horizon --seed 100 --ship` to choose it on development seeds"
         ) from None
+
+
+def ship_fixed_horizon(record: dict) -> str:
+    """`ohsn sweep-horizon --ship`: record the best single horizon; the message to print.
+
+    What a user expects of --ship is that ours-fixed-h then uses that horizon. In a source
+    checkout that means the tracked weights/fixed_horizon.json, which is how the shipped
+    file is made (reviewed and committed with the sweep). An installed package is never
+    written (pip owns it, an upgrade would undo it, it may be read-only and shared): the
+    file goes to $OHSN_HOME/weights/, where best_fixed_horizon() looks first.
+    """
+    target = paths.ship_path(FIXED_HORIZON_FILE)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(record, indent=2) + "\n")
+    h = record["horizon"]
+    if target == FIXED_HORIZON_FILE:
+        return f"ours-fixed-h will use h = {h} (wrote {target})"
+    return (
+        f"ours-fixed-h will use h = {h} when run with this {paths.HOME_ENV} (wrote {target}; "
+        "an installed package is never written, its shipped choice stays as it was)"
+    )
 
 
 def _ours(m: re.Match[str]) -> Factory:
@@ -119,8 +157,9 @@ def _ours(m: re.Match[str]) -> Factory:
     predictor, foresight = _variant(m, 2)
 
     def build(sc: Scenario) -> RobotPolicy:
-        from ohsn_common.mpc.policy import FixedHorizon
+        from ohsn_common.mpc.policy import FixedHorizon, HorizonSource
 
+        source: HorizonSource
         if horizon == "learned":
             from ohsn_common.horizon.infer import LearnedHorizon
 
@@ -129,9 +168,10 @@ def _ours(m: re.Match[str]) -> Factory:
             source = FixedHorizon(best_fixed_horizon())
         return mpc_policy(sc, source, coop, predictor, foresight)
 
-    build.info = {"horizon": horizon, "coop_source": coop, "predictor": predictor,  # type: ignore[attr-defined]
-                  "foresight": foresight}  # fmt: skip
-    return build
+    return Described(
+        build,
+        {"horizon": horizon, "coop_source": coop, "predictor": predictor, "foresight": foresight},
+    )
 
 
 def _learned(algo: str) -> Factory:
@@ -140,19 +180,19 @@ def _learned(algo: str) -> Factory:
 
         return LearnedNavPolicy(algo, sc)
 
-    build.info = {  # type: ignore[attr-defined]
+    info: dict[str, dict[str, Any]] = {
         "dsrnn": {"network": "attention over spatial edges + node LSTM (RecurrentPPO)"},
         "gstrl": {
             "network": "human-human + robot-human attention",
             "predictor": "constant velocity, 5 steps",
         },
-    }[algo]
-    return build
+    }
+    return Described(build, info[algo])
 
 
-FIXED["dsrnn"] = _learned("dsrnn")
-FIXED["gstrl"] = _learned("gstrl")
-TABLE_I.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
+NAMED["dsrnn"] = _learned("dsrnn")
+NAMED["gstrl"] = _learned("gstrl")
+TABLE_I_ROWS.extend(["dsrnn", "gstrl", "ours", "ours-fixed-h", "ours-no-coop"])
 
 
 _PREDICTOR_SUFFIX = r"(-cv|-social|-learned|-future)?(-nofs|-fs)?"
@@ -164,12 +204,12 @@ _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] 
 
 def known_methods() -> str:
     patterns = ", ".join(p.pattern.strip("^$") for p, _ in _PARAMETRISED)
-    return ", ".join(FIXED) + (f"; patterns: {patterns}" if patterns else "")
+    return ", ".join(NAMED) + (f"; patterns: {patterns}" if patterns else "")
 
 
 def factory(name: str) -> Factory:
-    if name in FIXED:
-        return FIXED[name]
+    if name in NAMED:
+        return NAMED[name]
     for pattern, build in _PARAMETRISED:
         m = pattern.match(name)
         if m:
@@ -183,7 +223,7 @@ def expand(spec: str) -> list[str]:
     for part in (p.strip() for p in spec.split(",")):
         if not part:
             continue
-        for name in TABLE_I if part == "all" else [part]:
+        for name in TABLE_I_ROWS if part == "all" else [part]:
             factory(name)
             if name not in names:
                 names.append(name)

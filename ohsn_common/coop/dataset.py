@@ -16,37 +16,20 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
-from pathlib import Path
 
 import numpy as np
 
-from ohsn_common.baselines.base import RobotPolicy
+from ohsn_common import paths
+from ohsn_common.baselines.wander import WanderRobot
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig
 from ohsn_common.coop.features import TrackHistory, min_robot_distance
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.scenarios import EPISODE_PROTOCOL, load_scenario, make_episode
 from ohsn_common.sim.world import World
-from ohsn_common.state import Command, Observation, RobotState
 
-CACHE_DIR = Path(".cache") / "coop"
 MAX_AGENTS = 21  # robot + 20 people; scenes with more visible people keep the nearest 20
-
-
-class WanderRobot(RobotPolicy):
-    """A robot that meanders: smoothly varying speed and turn rate, some stops."""
-
-    name = "wander"
-
-    def __init__(self, rng: np.random.Generator) -> None:
-        self.rng = rng
-        self.v = 0.5
-        self.w = 0.0
-
-    def act(self, robot: RobotState, goal: np.ndarray, obs: Observation) -> Command:
-        self.v = float(np.clip(self.v + self.rng.normal(0, 0.2), -0.3, 1.0))
-        self.w = float(np.clip(0.8 * self.w + self.rng.normal(0, 0.6), -2.0, 2.0))
-        return Command(self.v, self.w)
 
 
 def behaviour_policy(name: str, scenario, rng: np.random.Generator) -> RobotPolicy:
@@ -202,7 +185,7 @@ def cache_key(dcfg: CoopDataConfig, mcfg: CoopModelConfig) -> str:
 
 
 def load_or_generate(dcfg: CoopDataConfig, mcfg: CoopModelConfig, workers: int = 2) -> Scenes:
-    path = CACHE_DIR / f"scenes-{cache_key(dcfg, mcfg)}.npz"
+    path = paths.cache("coop", f"scenes-{cache_key(dcfg, mcfg)}.npz")
     if path.exists():
         with np.load(path) as z:
             return Scenes(*(z[f] for f in Scenes.__dataclass_fields__))
@@ -220,4 +203,5 @@ def split(scenes: Scenes, dcfg: CoopDataConfig) -> tuple[Scenes, Scenes, Scenes]
     n_tr = math.floor(dcfg.split[0] * len(perm))
     n_va = math.floor(dcfg.split[1] * len(perm))
     parts = (perm[:n_tr], perm[n_tr : n_tr + n_va], perm[n_tr + n_va :])
-    return tuple(scenes.select(np.isin(scenes.episode, p)) for p in parts)  # type: ignore[return-value]
+    train, val, test = (scenes.select(np.isin(scenes.episode, p)) for p in parts)
+    return train, val, test

@@ -7,16 +7,16 @@ those probabilities, the world advances, the reward of eqs 7–12 is paid.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ohsn_common.bench.runner import truth_of
 from ohsn_common.horizon.config import HorizonEnvConfig
-from ohsn_common.horizon.observation import GraphObservation, ped_features, robot_features
 from ohsn_common.horizon.reward import step_reward
+from ohsn_common.interfaces.episode import truth_of
+from ohsn_common.interfaces.graph import GraphObservation, ped_features, robot_features
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.planner import make_planner
 from ohsn_common.mpc.policy import CoopSource, NoCoop, OracleCoop
@@ -37,7 +37,8 @@ def make_coop(kind: str) -> CoopSource:
 
 
 class HorizonEnv(gym.Env):
-    metadata: ClassVar[dict] = {"render_modes": []}
+    # gymnasium.Env declares metadata an instance attribute (no ClassVar); override it alike.
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
     def __init__(
         self,

@@ -37,7 +37,7 @@ class TrackLog:
         rows = np.array([col[int(i)] for i in ids], dtype=np.int64)
         end = min(k + steps + 1, len(self.truth))
         pos = np.stack([self.truth[j][rows] for j in range(k, end)], axis=1)
-        ok = np.stack([self.present[j][rows] for j in range(k, end)], axis=1).all(axis=1)
+        ok = np.asarray(np.stack([self.present[j][rows] for j in range(k, end)], 1).all(axis=1))
         if end - k < steps + 1:
             ok[:] = False
             pos = np.concatenate([pos, np.repeat(pos[:, -1:], steps + 1 - (end - k), 1)], 1)
@@ -52,7 +52,7 @@ class TrackLog:
 def simulated_log(sc: Scenario, seed: int, index: int, policy) -> TrackLog:
     """An episode of `policy` in `sc` (to the end of both collision rules)."""
     world = World(make_episode(sc, seed, index))
-    from ohsn_common.bench.runner import truth_of
+    from ohsn_common.interfaces.episode import truth_of
 
     policy.reset(truth_of(world) if policy.uses_truth else None)
     log = TrackLog(f"{sc.name}#{index}", sc.dt, ids=world.crowd.ids.copy())

@@ -13,9 +13,9 @@ import torch
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.bench import methods
-from ohsn_common.bench.runner import Trace, run_episode
-from ohsn_common.sim.scenarios import BUILTIN, make_episode
-from tests.integration.stack import Stack, decode_all, wait_alive
+from ohsn_common.interfaces.episode import Trace, run_episode
+from ohsn_common.sim.scenarios import BUILTIN, load_scenario, make_episode
+from tests.integration.stack import Launched, Stack, decode_all, wait_alive
 
 STAGES = ["coop_inference", "horizon_policy", "mpc"]
 
@@ -35,10 +35,10 @@ def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.ODOM)], inbox)
     results = tmp_path / "results.json"
-    sim = stack.start("perception", "--source", "sim", "--clock", "lockstep", "--scenario", "mid",
+    sim = stack.start("sim_source", "--clock", "lockstep", "--scenario", "mid",
                       "--seed", "0", "--episodes", "2", "--results", str(results),
                       "--wait-for", ",".join(STAGES))  # fmt: skip
-    assert sim.wait(300) == 0, stack.log("perception")
+    assert sim.wait(300) == 0, stack.log("sim_source")
     time.sleep(0.3)
     odom = [msg for _, msg in decode_all(inbox, stack.key(tp.ODOM), m.ODOMETRY)]
     probe.close()
@@ -63,15 +63,62 @@ def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
     np.testing.assert_allclose(got, expected, atol=1e-6, rtol=0)
 
 
-def _split(poses, episodes):
+def _split(poses, episodes, dt=0.25):
     """Per episode its poses: every step until both collision rules are done (the CrowdNav rule
     may run on after a swept contact)."""
     out, k = [], 0
     for e in episodes:
-        steps = round(e["crowdnav_time_s"] / 0.25)
+        steps = round(e["crowdnav_time_s"] / dt)
         out.append(poses[k : k + steps + 1])
         k += steps + 1
     return out
+
+
+# Every parameter the deployed services used to take from code defaults, changed: the time
+# step, the robot's limits, the people's radius (the old services collide in episode 0).
+NON_DEFAULT_SCENARIO = """name = "slow"
+dt = 0.2
+time_limit = 30.0
+[robot]
+v_max = 0.8
+accel_max = 1.5
+[humans]
+cooperative = 3
+non_cooperative = 7
+radius = 0.35
+"""
+
+
+def test_ohsn_up_on_a_non_default_scenario_equals_the_in_process_run(tmp_path):
+    """Issue 14: `ohsn up local --scenario X.toml` (lockstep) hands the services the scenario's
+    dt, robot and humans.radius, so its episode is the one `ohsn bench` runs in process."""
+    scenario = tmp_path / "slow.toml"
+    scenario.write_text(NON_DEFAULT_SCENARIO)
+    up = Launched(tmp_path, "lockstep", "itparams", "--scenario", str(scenario),
+                  "--episodes", "1", "--seed", "0", "--fixed-horizon", "6")  # fmt: skip
+    try:
+        probe, inbox = up.bus()
+        probe.subscribe([tp.key(up.robot_id, tp.ODOM)], inbox)
+        assert up.proc.wait(300) == 0, up.log()[-3000:]
+        odom = [msg for _, msg in decode_all(inbox, tp.key(up.robot_id, tp.ODOM), m.ODOMETRY)]
+        probe.close()
+    finally:
+        up.close()
+    assert "robot, humans.radius, orca and dt from the scenario slow" in up.log()
+    d = json.loads((up.run_dir() / "results.json").read_text())["episodes"][0]
+
+    torch.set_num_threads(1)
+    sc = load_scenario(str(scenario))
+    trace = Trace()
+    rec = run_episode(methods.build("mpc-h6", sc), make_episode(sc, 0, 0), trace=trace)
+    assert (d["outcome"], d["steps"]) == (rec.outcome, rec.steps)
+    for key in ("path_length_m", "time_s", "min_separation_m", "crowdnav_time_s"):
+        assert abs(d[key] - getattr(rec, key)) < 1e-6, key
+    # Pose by pose, as far as the probe saw them (it may join after the first steps).
+    expected = np.array(_split([p[:2] for p in trace.robot], [d], sc.dt)[0][:-1])
+    got = np.array([[o["x"], o["y"]] for o in odom])
+    assert len(expected) // 2 <= len(got) <= len(expected)
+    np.testing.assert_allclose(got, expected[len(expected) - len(got) :], atol=1e-6, rtol=0)
 
 
 def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
@@ -82,7 +129,7 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.CMD_VEL), stack.key("health/*")], inbox)
     assert wait_alive(probe, STAGES, 60) >= set(STAGES), "stages did not come up"
-    stack.start("perception", "--source", "sim", "--clock", "realtime", "--scenario", "high", "--forever",
+    stack.start("sim_source", "--clock", "realtime", "--scenario", "high", "--forever",
                 "--wait-for", ",".join(STAGES))  # fmt: skip
     cmd_key = stack.key(tp.CMD_VEL)
 
@@ -103,20 +150,7 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
 
     assert cmds(60, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal", stack.log("mpc")
 
-    # `ohsn fuzz`, attached: 2000 hostile messages of every category on every subscribed key.
-    from ohsn_common import fuzz
-
-    rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
-                    "connect": stack.endpoint, "robot_id": stack.robot_id,
-                    "services": ["router", *STAGES, "perception"]})  # fmt: skip
-    for name, p in stack.procs.items():
-        assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
-    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
-    for svc in (*STAGES, "perception"):
-        s = rep["services"][svc]
-        assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
-        assert s["counters"].get("step_errors", 0) == 0, (svc, s)
-    assert rep["cmd_vel_ratio"] >= 0.8, rep["cmd_vel_hz"]
+    fuzz_attached(stack)
     assert cmds(5, lambda c: c["mode"] == "nominal")[-1][1]["mode"] == "nominal"
 
     # A dead inference service: fallback within 0.5 s, and the robot keeps moving.
@@ -141,8 +175,8 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
         cmds(5, lambda c: c["mode"] == "coop_stale")[-1][1]["mode"] == "coop_stale"
     )  # it recovers
 
-    # A dead perception source: the robot stops within 3 control periods.
-    t_kill = stack.kill("perception")
+    # A dead source: the robot stops within 3 control periods.
+    t_kill = stack.kill("sim_source")
     seen = cmds(5, lambda c: c["mode"] == "stopped")
     t_stop = seen[-1][0] - t_kill
     assert seen[-1][1]["mode"] == "stopped" and seen[-1][1]["v"] == 0.0
@@ -158,16 +192,33 @@ def test_realtime_stack_survives_hostile_input_and_falls_back(stack):
         )
 
 
+def fuzz_attached(stack):
+    """`ohsn fuzz`, attached: 2000 hostile messages of every category on every subscribed key."""
+    from ohsn_common import fuzz
+
+    rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
+                    "connect": stack.endpoint, "robot_id": stack.robot_id,
+                    "services": ["router", *STAGES, "sim_source"]})  # fmt: skip
+    for name, p in stack.procs.items():
+        assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
+    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
+    for svc in (*STAGES, "sim_source"):
+        s = rep["services"][svc]
+        assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
+        assert s["counters"].get("step_errors", 0) == 0, (svc, s)
+    assert rep["cmd_vel_ratio"] >= 0.8, rep["cmd_vel_hz"]
+
+
 def test_ros2_source_bridges_cdr_both_ways(stack):
-    from services.perception.ros2 import Ros2Adapter
+    from services.ros2_bridge.core import Ros2Adapter
     from tests.test_ros2 import people_cdr
 
     stack.start("router")
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.TRACKS), stack.key(tp.ODOM), "robotA/cmd_vel"], inbox)
-    stack.start("perception", "--source", "ros2", "--ros2-people", "robotA/people", "--ros2-odom", "robotA/odom",
+    stack.start("ros2_bridge", "--ros2-people", "robotA/people", "--ros2-odom", "robotA/odom",
                 "--ros2-cmd", "robotA/cmd_vel", "--goal", "5", "0")  # fmt: skip
-    assert wait_alive(probe, ["perception"], 60) >= {"perception"}
+    assert wait_alive(probe, ["ros2_bridge"], 60) >= {"ros2_bridge"}
     ad = Ros2Adapter()
     from tests.test_ros2 import header, point
 
@@ -212,5 +263,5 @@ def test_ros2_source_bridges_cdr_both_ways(stack):
             if r.key == "robotA/cmd_vel":
                 twist = ad.ts.deserialize_cdr(r.payload, "geometry_msgs/msg/Twist")
     assert twist is not None and (twist.linear.x, twist.angular.z) == pytest.approx((0.3, -0.1))
-    assert stack.procs["perception"].poll() is None
+    assert stack.procs["ros2_bridge"].poll() is None
     probe.close()

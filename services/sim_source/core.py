@@ -1,4 +1,4 @@
-"""The simulator as a perception source: episodes in, messages out, commands consumed.
+"""The simulator as the robot's source, pure: episodes in, messages out, commands consumed.
 
 Pure core: `begin()` and `step(cmd)` return the messages to publish, in the
 order they must go out (odometry before tracks, so a Tracks message always
@@ -16,7 +16,7 @@ import numpy as np
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common import wire
-from ohsn_common.bench.runner import EpisodeMeter
+from ohsn_common.interfaces.episode import EpisodeMeter
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode, make_episode
