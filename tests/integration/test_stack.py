@@ -235,13 +235,18 @@ def test_ros2_source_bridges_cdr_both_ways(stack):
     odom = T["nav_msgs/msg/Odometry"](
         header=header(ad.ts, 1.0), child_frame_id="base", pose=pose, twist=tw
     )
-    probe.put_raw("robotA/odom", bytes(ad.ts.serialize_cdr(odom, "nav_msgs/msg/Odometry")))
-    time.sleep(0.2)
-    probe.put_raw("robotA/people", people_cdr(ad, 1.25, [("p1", (2, 1), (0, -0.5))]))
-    probe.put_raw("robotA/people", b"not cdr at all")  # counted, not fatal
     deadline = time.monotonic() + 10
-    got = {}
+    got: dict = {}
+    next_put = 0.0
     while time.monotonic() < deadline and len(got) < 2:
+        if (
+            time.monotonic() >= next_put
+        ):  # again until it is through: a put before the route is lost
+            next_put = time.monotonic() + 1.0
+            probe.put_raw("robotA/odom", bytes(ad.ts.serialize_cdr(odom, "nav_msgs/msg/Odometry")))
+            time.sleep(0.2)
+            probe.put_raw("robotA/people", people_cdr(ad, 1.25, [("p1", (2, 1), (0, -0.5))]))
+            probe.put_raw("robotA/people", b"not cdr at all")  # counted, not fatal
         inbox.wait(0.1)
         for r in inbox.pop_all():
             if r.key == stack.key(tp.TRACKS):
