@@ -227,6 +227,7 @@ COUNTERS: dict[str, str] = {
     "zero_twists": "ros2_bridge: zero Twists sent because no fresh command came for 0.45 s",
     "recorded": "recorder: messages written to the recording",
     "not_recorded": "recorder: undecodable payloads over 4 KiB, counted but not kept",
+    "view_errors": "recorder: messages kept raw whose viewer entities could not be drawn",
     "inbox_kb": "gauge: bytes waiting in the inbox, KiB (at most 16 MiB; the recorder's 64 MiB)",
     "rss_kb": "gauge: resident memory of the process, KiB (includes Zenoh's 16 MiB "
     "shared-memory pool once a message over 3 KiB went through on this host)",

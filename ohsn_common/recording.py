@@ -55,6 +55,7 @@ SEGMENT_S = 600.0  # a new segment every 10 minutes ...
 SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
+SIM_TIME_MAX_S = 8e9  # s: sim_time stays inside int64 nanoseconds (a robot's t is Unix time, ~1.8e9)
 MAX_SERVICES = 64  # services whose health states are drawn
 CONTROL_NAMES = {t.topic for t in tp.CONTROL}
 ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
@@ -128,6 +129,7 @@ class Recorder:
         self._entities: set[str] = set()
         self.count = 0
         self.rejected = 0
+        self.view_errors = 0  # messages recorded raw whose viewer entities could not be logged
 
     def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[int, int, int]:
         return self.log_many([(key, payload, wall_ns)])
@@ -151,10 +153,10 @@ class Recorder:
                 continue
             raw.setdefault(self._entity(key), []).append((key, payload, wall_ns))
             if msg is not None and topic is not None:
-                self.rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
-                if "t" in msg.body:
-                    self.rec.set_time("sim_time", duration=self._sim_time(topic, msg))
-                self._typed(topic, msg)
+                try:
+                    self._view(topic, msg, wall_ns)
+                except Exception:  # the viewer's entities are a convenience; the raw row above
+                    self.view_errors += 1  # is the record, and it must not be lost with them
         rr, pa = _rr(), self._pa
         for entity, rows in raw.items():
             keys, payloads, walls = zip(*rows)
@@ -169,6 +171,13 @@ class Recorder:
         self.rejected += bad
         return n, bad, dropped
 
+    def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int) -> None:
+        """The typed entities the blueprint shows, on both timelines."""
+        self.rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
+        if "t" in msg.body:
+            self.rec.set_time("sim_time", duration=self._sim_time(topic, msg))
+        self._typed(topic, msg)
+
     def _sim_time(self, topic: tp.Topic, msg: m.Message) -> float:
         """The run's simulated time, s: a simulated episode restarts t at 0, so each one is put
         after the one before (overlapping on one timeline, episodes would zigzag through the
@@ -177,7 +186,9 @@ class Recorder:
             self._t0 = self._t_end
         elif topic is tp.EPISODE and msg["event"] == "done":
             return self._t_end  # sent after the last episode, with t = 0
-        now = self._t0 + float(msg["t"])  # t <= T_MAX_S
+        # t <= T_MAX_S, but a peer may send any number of episode starts: stay within what
+        # the timeline can hold (int64 nanoseconds).
+        now = min(self._t0 + float(msg["t"]), SIM_TIME_MAX_S)
         self._t_end = max(self._t_end, now)
         return now
 
@@ -260,20 +271,26 @@ class SegmentedRecorder:
         self.segment_s, self.segment_rows = segment_s, segment_rows
         self.paths: list[Path] = []
         self.count = 0
+        self._view_errors_closed: list[int] = []
         self._open()
 
     def _open(self) -> None:
-        self.current = Recorder(next_segment(self.base), self.robot_id)
+        self.current: Recorder = Recorder(next_segment(self.base), self.robot_id)
         self.paths.append(self.current.path)
         self._until = time.monotonic() + self.segment_s
 
     def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
         if time.monotonic() >= self._until or self.current.count >= self.segment_rows:
             self.current.close()
+            self._view_errors_closed.append(self.current.view_errors)
             self._open()
         out = self.current.log_many(items)
         self.count += out[0]
         return out
+
+    @property
+    def view_errors(self) -> int:
+        return sum(self._view_errors_closed, self.current.view_errors)
 
     def close(self) -> None:
         self.current.close()

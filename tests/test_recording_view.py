@@ -102,3 +102,18 @@ def test_each_simulated_episode_follows_the_one_before_on_sim_time(tmp_path):
             times.setdefault(chunk.entity_path, []).extend(t / 1e9 for t in col)
     assert sorted(times["/plots/speed"]) == [0.0, 0.25, 0.5, 0.5, 0.75]
     assert sorted(times["/log/episodes"]) == [0.0, 0.5, 0.75]  # start, start, done
+
+
+def test_a_flood_of_episode_starts_never_costs_a_recorded_message(tmp_path):
+    """Each start moves sim_time past the last t: a peer's starts at t = T_MAX once overflowed
+    the timeline and the whole batch, raw rows included, was lost."""
+    from ohsn_common.recording import SIM_TIME_MAX_S, Recorder, read_raw
+
+    rec = Recorder(tmp_path / "run.rrd", "r1")
+    start = {"scenario": "x", "seed": 0, "outcome": "", "metrics": {}, "event": "start",
+             "index": 0, "t": m.T_MAX_S}  # fmt: skip
+    items = [(tp.key("r1", tp.EPISODE), m.encode(m.EPISODE, start, k, 0, "x"), k) for k in range(8)]
+    assert rec.log_many(items) == (8, 0, 0)
+    assert rec._t_end <= SIM_TIME_MAX_S
+    rec.close()
+    assert len(read_raw(tmp_path / "run.rrd")) == 8

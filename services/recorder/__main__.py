@@ -38,6 +38,7 @@ def main(args: argparse.Namespace) -> int:
     threading.Thread(target=repair, name="repair", daemon=True).start()
 
     def record(items) -> None:
+        view_errors = recorder.view_errors
         try:
             kept, bad, dropped = recorder.log_many((r.key, r.payload, r.wall_ns) for r in items)
         except Exception as exc:  # a batch rerun cannot take: count it, keep recording
@@ -46,6 +47,7 @@ def main(args: argparse.Namespace) -> int:
         rt.count("recorded", kept)
         rt.count("rejected", bad)
         rt.count("not_recorded", dropped)
+        rt.count("view_errors", recorder.view_errors - view_errors)
 
     try:
         # A fixed cadence, not "whenever something came": each call writes one chunk per
