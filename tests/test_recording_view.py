@@ -56,7 +56,8 @@ def test_the_sensing_circle_is_the_sensor_range_around_the_robot():
 def test_every_segment_opens_with_the_blueprint(tmp_path):
     from rerun.chunk import RrdReader
 
-    from ohsn_common.recording import SegmentedRecorder, read_raw
+    from ohsn_common.recording import SegmentedRecorder
+    from ohsn_common.replay import read_raw
 
     rec = SegmentedRecorder(tmp_path / "run.rrd", "r1", segment_rows=1)
     odom = {"t": 1.0, "x": 1.0, "y": 2.0, "theta": 0.0, "v": 0.5, "omega": 0.0}
@@ -107,7 +108,8 @@ def test_each_simulated_episode_follows_the_one_before_on_sim_time(tmp_path):
 def test_a_flood_of_episode_starts_never_costs_a_recorded_message(tmp_path):
     """Each start moves sim_time past the last t: a peer's starts at t = T_MAX once overflowed
     the timeline and the whole batch, raw rows included, was lost."""
-    from ohsn_common.recording import SIM_TIME_MAX_S, Recorder, read_raw
+    from ohsn_common.recording import SIM_TIME_MAX_S, Recorder
+    from ohsn_common.replay import read_raw
 
     rec = Recorder(tmp_path / "run.rrd", "r1")
     start = {"scenario": "x", "seed": 0, "outcome": "", "metrics": {}, "event": "start",

@@ -155,7 +155,8 @@ def test_the_recorder_moves_to_a_new_segment_and_every_segment_verifies(tmp_path
     import subprocess
     import time
 
-    from ohsn_common.recording import SegmentedRecorder, read_raw, rerun_cli
+    from ohsn_common.recording import SegmentedRecorder, rerun_cli
+    from ohsn_common.replay import read_raw
 
     base = tmp_path / "run.rrd"
     rec = SegmentedRecorder(base, "r1", segment_s=0.3)
@@ -180,7 +181,7 @@ def test_the_recorder_moves_to_a_new_segment_and_every_segment_verifies(tmp_path
 
 
 def test_replay_leaves_control_topics_out_unless_asked(tmp_path):
-    from ohsn_common.recording import CONTROL_NAMES, replay
+    from ohsn_common.replay import CONTROL_NAMES, replay
 
     assert {"control/cmd_vel", "goal", "mpc/plan"} == CONTROL_NAMES
     with pytest.raises(OhsnError, match="control topics"):

@@ -145,7 +145,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import threading
 
     from ohsn_common.bus import Bus, zenoh_config
-    from ohsn_common.recording import read_raw, replay
+    from ohsn_common.replay import read_raw, replay
 
     topics = args.topics.split(",") if args.topics else None
     n_rows = len(read_raw(args.file, topics))  # a bad file fails here, with its reason

@@ -8,7 +8,8 @@ import time
 
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common.recording import read_raw, rerun_cli
+from ohsn_common.recording import rerun_cli
+from ohsn_common.replay import read_raw
 from tests.integration.stack import Stack, wait_alive
 
 STAGES = ["coop_inference", "horizon_policy", "mpc"]
