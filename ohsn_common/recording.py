@@ -53,9 +53,8 @@ SEGMENT_S = 600.0  # a new segment every 10 minutes ...
 SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
-SIM_TIME_MAX_S = (
-    8e9  # s: sim_time stays inside int64 nanoseconds (a robot's t is Unix time, ~1.8e9)
-)
+# s: sim_time stays inside int64 nanoseconds (a robot's t is Unix time, ~1.8e9 s)
+SIM_TIME_MAX_S = 8e9
 MAX_SERVICES = 64  # services whose health states are drawn
 ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
 log = logging.getLogger("recording")
