@@ -90,7 +90,7 @@ def _print_bench_stack(res: dict, args: argparse.Namespace) -> None:
         f"tracks -> cmd_vel over Zenoh ({link}), 4 processes, {args.clock}: p50 {lat['p50_ms']:.2f} ms, "
         f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms; {lat['answered']} of "
         f"{lat['tracks_sent']} tracks answered (loss {100 * lat['loss']:.2f} %); "
-        "targets p50 <= 5 ms, p99 <= 15 ms"
+        "targets p50 <= 3 ms, p99 <= 10 ms (docs/design.md §6)"
     )
 
 
