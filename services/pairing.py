@@ -19,9 +19,9 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common import wire
 from ohsn_common.messages import Message
 
 PAIR_WAIT_S = 1.0  # a Tracks message without its Odometry after this long is dropped
@@ -240,7 +240,7 @@ class TracksWithOdom:
                 self.rt.count("out_of_window")
                 return
         elif topic is tp.GOAL:
-            deadline = wire.goal_deadline(msg, r.t_recv, r.wall_ns)
+            deadline = bodies.goal_deadline(msg, r.t_recv, r.wall_ns)
             if deadline <= r.t_recv:
                 self.rt.count("out_of_window")  # expired, or stamped in the future
                 return

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common import wire
 from ohsn_common.coop.infer import CoopEstimator
 from services.common import Runtime, add_common_args, run_main
 from services.pairing import TracksWithOdom
@@ -37,9 +37,9 @@ def main(args: argparse.Namespace) -> int:
 
     def serve() -> None:
         for tracks, odom, _ in pairs.ready():
-            obs = wire.observation_of(tracks)
+            obs = bodies.observation_of(tracks)
             try:
-                p = estimator.step(wire.robot_of(odom), obs)
+                p = estimator.step(bodies.robot_of(odom), obs)
             except Exception as exc:  # a bug met by some input: conservative answer, keep serving
                 rt.step_failed("Stage I step", exc)
                 p = np.zeros(len(obs))

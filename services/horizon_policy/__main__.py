@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common import wire
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.policy import FixedHorizon
 from ohsn_common.params import ServiceParams, add_params_arg, load_params
@@ -37,9 +37,9 @@ def horizon_for(source, tracks: m.Message, odom: m.Message, goal, coop, h_defaul
     lockstep it waits for an answer)."""
     if goal is None:
         return h_default
-    obs = wire.observation_of(tracks)
-    p = wire.coop_for(obs, coop)
-    return int(source.horizon(wire.robot_of(odom), wire.goal_of(goal), obs, np.asarray(p)))
+    obs = bodies.observation_of(tracks)
+    p = bodies.coop_for(obs, coop)
+    return int(source.horizon(bodies.robot_of(odom), bodies.goal_of(goal), obs, np.asarray(p)))
 
 
 def main(args: argparse.Namespace) -> int:

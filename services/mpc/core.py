@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ohsn_common import wire
+from ohsn_common import bodies
 from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.messages import Message
 from ohsn_common.mpc.controller import InvalidInputError
@@ -82,13 +82,13 @@ class MpcNode:
         pair = seq if lockstep else None
         coop_ok = self.usable(coop, now, cfg.coop_max_age_s, "coop_inference", pair)
         horizon_ok = self.usable(horizon, now, cfg.horizon_max_age_s, "horizon_policy", pair)
-        obs = wire.observation_of(tracks)
-        p = wire.coop_for(obs, coop.msg if coop_ok and coop else None)
+        obs = bodies.observation_of(tracks)
+        p = bodies.coop_for(obs, coop.msg if coop_ok and coop else None)
         h = int(horizon.msg["h"]) if horizon_ok and horizon else self.h_default
         h = min(max(h, 1), self.mpc.cfg.h_max)
         mode = self._mode(coop_ok, horizon_ok)
         try:
-            r = self.planner.step(wire.robot_of(odom), wire.goal_of(goal), obs, p, h).result
+            r = self.planner.step(bodies.robot_of(odom), bodies.goal_of(goal), obs, p, h).result
         except InvalidInputError:
             return self.stop(t, seq, "invalid_input", odom)
         if not r.ok:

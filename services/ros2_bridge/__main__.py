@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import time
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common import wire
 from ohsn_common.state import RobotState
 from services.common import Runtime, add_common_args, run_main
 from services.ros2_bridge.core import ODOM_MAX_AGE_S, CmdGate, Ros2Adapter
@@ -60,7 +60,7 @@ class Bridge:
             rt.count("rejected")
             rt.warn("cdr", "undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
             return
-        body = wire.tracks_body(obs)
+        body = bodies.tracks_body(obs)
         if self.odom is None or time.monotonic() - self.odom[1] > ODOM_MAX_AGE_S:
             rt.count("tracks_without_odom")  # no pairing: the MPC will stop the robot
             rt.publish(tp.TRACKS, m.TRACKS, body)
@@ -69,7 +69,7 @@ class Bridge:
             rt.publish(
                 tp.GOAL, m.GOAL, {"x": args.goal[0], "y": args.goal[1], "ttl_s": args.goal_ttl}
             )
-        rt.publish(tp.ODOM, m.ODOMETRY, wire.odom_body(self.odom[0], obs.t))
+        rt.publish(tp.ODOM, m.ODOMETRY, bodies.odom_body(self.odom[0], obs.t))
         seq = rt.publish(tp.TRACKS, m.TRACKS, body)
         if seq is not None:
             self.gate.tracks_sent(seq, obs.t, time.monotonic())

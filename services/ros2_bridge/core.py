@@ -16,8 +16,8 @@ import math
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
-from ohsn_common import wire
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
 
@@ -127,7 +127,7 @@ class Ros2Adapter:
             float(p.x), float(p.y), yaw_of(q), float(tw.linear.x), float(tw.angular.z)
         )
         t = stamp_s(msg.header)
-        body = wire.odom_body(robot, t)
+        body = bodies.odom_body(robot, t)
         for f in m.ODOMETRY.fields:
             if not (math.isfinite(body[f.name]) and f.lo <= body[f.name] <= f.hi):
                 raise ValueError(f"odometry {f.name} is not finite or implausible")

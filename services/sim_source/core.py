@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common import wire
 from ohsn_common.interfaces.episode import EpisodeMeter
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord
@@ -76,10 +76,10 @@ class SimSource:
         truth = {"t": w.t, "ids": c.ids, "pos": c.pos, "vel": c.vel, "cooperative": c.cooperative,
                  "present": c.present}  # fmt: skip
         return [
-            Out(tp.GOAL, m.GOAL, wire.goal_body(w.goal, self.goal_ttl_s)),
+            Out(tp.GOAL, m.GOAL, bodies.goal_body(w.goal, self.goal_ttl_s)),
             Out(tp.TRUTH, m.SIM_TRUTH, truth),
-            Out(tp.ODOM, m.ODOMETRY, wire.odom_body(w.robot, w.t)),
-            Out(tp.TRACKS, m.TRACKS, wire.tracks_body(w.observe())),
+            Out(tp.ODOM, m.ODOMETRY, bodies.odom_body(w.robot, w.t)),
+            Out(tp.TRACKS, m.TRACKS, bodies.tracks_body(w.observe())),
         ]
 
     def step(self, cmd: Command, stats: dict[str, Any] | None = None) -> list[Out]:

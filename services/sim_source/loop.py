@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common import wire
 from ohsn_common.state import Command
 from services.pairing import Peers
 from services.sim_source.core import Out, SimSource
@@ -108,7 +108,7 @@ class SimLoop:
                 next_tick += self.dt
                 last = self.last_cmd
                 fresh = last is not None and now - last[1] <= 3 * self.dt
-                cmd = wire.cmd_of(last[0]) if fresh and last else Command(0.0, 0.0)
+                cmd = bodies.cmd_of(last[0]) if fresh and last else Command(0.0, 0.0)
             if cmd is not None and self.step(cmd):
                 on_episode()
 
@@ -137,7 +137,7 @@ class SimLoop:
             while seq not in self.plans and rt.clock() < deadline:  # the plan follows
                 rt.inbox.wait(0.005)
                 self.ingest(rt.inbox.pop_all())
-            return wire.cmd_of(self.cmds[seq])
+            return bodies.cmd_of(self.cmds[seq])
         t_sent = self.sent.rows[seq][1]
         up_since, alive = self.mpc.up_since["mpc"], self.mpc.alive["mpc"]
         if up_since < math.inf and not alive:  # the simulation waits for a dead MPC

@@ -131,8 +131,9 @@ def test_partition_and_delay_between_two_hosts(hosts, tmp_path):
              "--delay-ms", "50"], cwd=ROOT))  # fmt: skip
         time.sleep(0.5)
         workstation("ws-delayed", f"tls/127.0.0.1:{PROXY_PORT}")  # 127.0.0.1 is in robot.pem
-        t0 = wait_nominal(probe_out, time.monotonic(), 90, logs)
-        time.sleep(6.0)
+        # Steady state: the first second after the delayed link is nominal is its catch-up.
+        t0 = wait_nominal(probe_out, time.monotonic(), 90, logs) + 1.0
+        time.sleep(9.0)
         rows = read_probe(probe_out)  # the window's commands from t0; the estimates from before
         tracks_t = {r["seq"]: r["t"] for r in rows if r["topic"] == "perception/tracks"}
         newest = {"coop/probs": -1, "horizon/h": -1}
