@@ -266,7 +266,9 @@ def test_ros2_source_bridges_cdr_both_ways(stack):
         inbox.wait(0.1)
         for r in inbox.pop_all():
             if r.key == "robotA/cmd_vel":
-                twist = ad.ts.deserialize_cdr(r.payload, "geometry_msgs/msg/Twist")
+                tw = ad.ts.deserialize_cdr(r.payload, "geometry_msgs/msg/Twist")
+                if (tw.linear.x, tw.angular.z) != (0.0, 0.0):  # not the bridge's idle zeros
+                    twist = tw
     assert twist is not None and (twist.linear.x, twist.angular.z) == pytest.approx((0.3, -0.1))
     assert stack.procs["ros2_bridge"].poll() is None
     probe.close()
