@@ -89,7 +89,7 @@ class Runtime:
         signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
         signal.signal(signal.SIGINT, lambda *_: self.stop.set())
         self.counters: Counter[str] = Counter()
-        self.inbox = Inbox(inbox_depth)
+        self.inbox = Inbox(inbox_depth, max_bytes=inbox_bytes)
         conf = zenoh_config(args.zenoh, args.connect, args.listen, secure_settings(name, args))
         self.bus = Bus(name, args.robot_id, conf)
         self.robot_id = args.robot_id

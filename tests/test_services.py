@@ -186,3 +186,23 @@ def test_replay_leaves_control_topics_out_unless_asked(tmp_path):
     assert {"control/cmd_vel", "goal", "mpc/plan"} == CONTROL_NAMES
     with pytest.raises(OhsnError, match="control topics"):
         replay(tmp_path / "x.rrd", None, "r1", ["perception/tracks", "goal"], 1.0, None)
+
+
+def test_a_runtime_bounds_its_inbox_as_asked():
+    """The recorder asks for a deeper, larger inbox than the stages (a real Zenoh session)."""
+    import argparse
+    import signal
+
+    from services.common import add_common_args
+
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    args = add_common_args(argparse.ArgumentParser()).parse_args(
+        ["--listen", "tcp/127.0.0.1:0", "--connect", "tcp/127.0.0.1:9"]  # nobody there
+    )
+    rt = Runtime("recorder", args, inbox_depth=4096, inbox_bytes=64 << 20)
+    try:
+        assert (rt.inbox.depth, rt.inbox.max_bytes) == (4096, 64 << 20)
+    finally:
+        rt.close()
+        for s, h in handlers.items():
+            signal.signal(s, h)
