@@ -126,7 +126,6 @@ class Recorder:
         self._t0 = self._t_end = 0.0  # sim_time: the current episode's start, the latest time
         self._entities: set[str] = set()
         self.count = 0
-        self.rejected = 0
         self.view_errors = 0  # messages recorded raw whose viewer entities could not be logged
 
     def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[int, int, int]:
@@ -166,7 +165,6 @@ class Recorder:
             )  # fmt: skip
         n = sum(len(r) for r in raw.values())
         self.count += n
-        self.rejected += bad
         return n, bad, dropped
 
     def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int) -> None:

@@ -325,10 +325,7 @@ class Steps:
         if new:
             self.last_pair = new[-1]
         self.waiting += new
-        lockstep = self.pairs.lockstep
-        if not lockstep and len(self.waiting) > 1:
-            self.rt.count("tracks_skipped", len(self.waiting) - 1)
-            self.waiting = self.waiting[-1:]  # realtime: only the freshest tracks matter
+        lockstep = self.pairs.lockstep  # realtime: ready() hands out only the newest pair
         while len(self.waiting) > MAX_PENDING:  # lockstep, far behind (a replay faster than us)
             self.waiting.pop(0)
             self.rt.count("lockstep_gave_up")

@@ -85,7 +85,8 @@ def cmd_bench_mpc(args: argparse.Namespace) -> int:
         print_json(res)
     else:
         print(format_rows(res))
-        print(f"targets at h = 10: median <= 1 ms, p99 <= 3 ms; figure: {res.get('figure')}")
+        print("targets at h = 10 (docs/design.md §6): whole step median <= 2 ms, p99 <= 5 ms; "
+              f"QP alone median <= 1 ms, p99 <= 3 ms; figure: {res.get('figure')}")  # fmt: skip
     return 0
 
 

@@ -94,12 +94,7 @@ def train(
     model.save(run_dir / f"ppo_{model.num_timesteps}.zip")
     info = {
         "command": command,
-        "env": {
-            "scenarios": env_cfg.scenarios,
-            "coop": env_cfg.coop,
-            "graph": asdict(env_cfg.graph),
-            "reward": env_cfg.reward.to_dict(),
-        },
+        "env": _env_record(env_cfg),
         "train": asdict(tcfg),
         "steps_done": int(model.num_timesteps),
         "wall_s": time.perf_counter() - t0,
@@ -107,6 +102,17 @@ def train(
         "history": history,
     }
     return finish(run_dir, env_cfg, tcfg, out, info)
+
+
+def _policy_kwargs() -> dict[str, Any]:
+    """The network PPO trains, and that a checkpoint is loaded back into."""
+    return {
+        "features_extractor_class": sb3_extractor_class(),
+        "features_extractor_kwargs": {"d": D_MODEL, "heads": HEADS},
+        "net_arch": {"pi": PI, "vf": [64]},
+        "activation_fn": torch.nn.ReLU,
+        "share_features_extractor": True,
+    }
 
 
 def _ppo(venv: VecEnv, tcfg: HorizonTrainConfig) -> PPO:
@@ -125,13 +131,7 @@ def _ppo(venv: VecEnv, tcfg: HorizonTrainConfig) -> PPO:
         ent_coef=tcfg.ent_coef,
         clip_range=tcfg.clip_range,
         seed=tcfg.seed,
-        policy_kwargs={
-            "features_extractor_class": sb3_extractor_class(),
-            "features_extractor_kwargs": {"d": D_MODEL, "heads": HEADS},
-            "net_arch": {"pi": PI, "vf": [64]},
-            "activation_fn": torch.nn.ReLU,
-            "share_features_extractor": True,
-        },
+        policy_kwargs=_policy_kwargs(),
         verbose=0,
         device="cpu",
     )
@@ -164,13 +164,20 @@ def _learn(
         model.learn(total_timesteps=tcfg.total_steps, callback=cb)
 
 
+def _env_record(env_cfg: HorizonEnvConfig) -> dict[str, Any]:
+    """What the training record (and the model card) says of the environment."""
+    return {
+        "scenarios": env_cfg.scenarios,
+        "coop": env_cfg.coop,
+        "graph": asdict(env_cfg.graph),
+        "reward": env_cfg.reward.to_dict(),
+    }
+
+
 def load_checkpoint(path: Path) -> HorizonPolicyNet:
     from stable_baselines3 import PPO
 
-    kwargs = {"features_extractor_class": sb3_extractor_class(),
-              "features_extractor_kwargs": {"d": D_MODEL, "heads": HEADS},
-              "net_arch": {"pi": PI, "vf": [64]}, "activation_fn": torch.nn.ReLU, "share_features_extractor": True}  # fmt: skip
-    model = PPO.load(path, custom_objects={"policy_kwargs": kwargs}, device="cpu")
+    model = PPO.load(path, custom_objects={"policy_kwargs": _policy_kwargs()}, device="cpu")
     return HorizonPolicyNet.from_sb3(model, D_MODEL, HEADS, PI).eval()
 
 
@@ -332,12 +339,7 @@ def record_from_log(run_dir: Path) -> dict[str, Any]:
     env_cfg, tcfg = HorizonEnvConfig(), HorizonTrainConfig()
     return {
         "command": f"ohsn train horizon (stopped at step {steps[-1]}; record rebuilt from its log.csv)",
-        "env": {
-            "scenarios": env_cfg.scenarios,
-            "coop": env_cfg.coop,
-            "graph": asdict(env_cfg.graph),
-            "reward": env_cfg.reward.to_dict(),
-        },
+        "env": _env_record(env_cfg),
         "train": asdict(tcfg),
         "steps_done": steps[-1],
         "wall_s": rows[-1]["wall_s"],

@@ -13,8 +13,6 @@ from ohsn_common.params import FROM_SCENARIO, ServiceParams, for_scenario, set_f
 if TYPE_CHECKING:
     from ohsn_common.launch.launcher import Profile
 
-DEFAULT_SCENARIO = "mid"  # sim_source's own default; passed explicitly, so params and world agree
-
 
 def last_flag(args: list[str], name: str, default: str | None = None) -> str | None:
     """The value a service's parser will see for `name` in `args` (the last one wins)."""
@@ -31,12 +29,13 @@ def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParam
     so a bad one stops the profile before anything starts, and opts["scenario"] is set to it:
     the simulator then runs exactly the world the parameters came from.
     """
-    from ohsn_common.sim.scenarios import load_scenario
+    from ohsn_common.sim.scenarios import DEFAULT_SCENARIO, load_scenario
 
     own = set_fields(profile.params)
     source = next((s for s in profile.services if s.name == "sim_source"), None)
     if source is None:  # a real robot (ros2_bridge): the profile's tables are the robot
         return profile.params, f"parameters: {', '.join(own) or 'the defaults'} from the profile"
+    # sim_source's default, passed to it explicitly, so that parameters and world agree
     spec = str(opts.get("scenario") or last_flag(source.args, "--scenario", DEFAULT_SCENARIO))
     sc = load_scenario(spec, _frame_period(opts, source.args))
     opts["scenario"] = spec

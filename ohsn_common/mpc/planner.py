@@ -53,12 +53,10 @@ class Planner:
         return bool(self.predictor and self.predictor.uses_truth)
 
     def reset(self, truth=None) -> None:
-        self.mpc.reset()
+        """A new episode: no plan to continue from, and the predictor's histories forgotten."""
+        self.forget()
         if self.predictor is not None:
             self.predictor.reset(truth)
-        if self.foresight is not None:
-            self.foresight.reset()
-        self._last = None
 
     def robot_plan(self, robot: RobotState) -> np.ndarray:
         """Where the robot intends to go (for people who make room for it): its last plan."""

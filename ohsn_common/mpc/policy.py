@@ -10,9 +10,7 @@ import numpy as np
 from ohsn_common.interfaces.policy import RobotPolicy, Truth
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import InvalidInputError
-from ohsn_common.mpc.foresight import Foresight
 from ohsn_common.mpc.planner import Planner, Step
-from ohsn_common.predict.base import Predictor
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.kinematics import braking_speed
 from ohsn_common.state import Command, Observation, RobotState
@@ -93,17 +91,14 @@ class MpcPolicy(RobotPolicy):
         scenario: Scenario,
         horizon: HorizonSource,
         coop: CoopSource,
-        cfg: MpcConfig | None = None,
-        predictor: Predictor | None = None,
-        foresight: Foresight | None = None,
         planner: Planner | None = None,
     ) -> None:
+        """Without a planner: the paper's MPC (constant velocity, no foresight)."""
         self.sc = scenario
-        if planner is None:
-            cfg = cfg or MpcConfig(dt=scenario.dt)
-            planner = Planner(scenario.robot, scenario.humans.radius, cfg, predictor, foresight)
-        self.planner = planner
-        self.cfg = planner.cfg
+        self.planner = planner or Planner(
+            scenario.robot, scenario.humans.radius, MpcConfig(dt=scenario.dt)
+        )
+        self.cfg = self.planner.cfg
         self.horizon_source = horizon
         self.coop = coop
         self.uses_truth = coop.uses_truth or self.planner.uses_truth

@@ -35,6 +35,7 @@ from ohsn_common.sim.recorded import RecordedCrowd, Recording, load_recording
 # Bumped whenever episode generation changes (caches of simulated data key on it).
 # 2: fair starts, episodes seeded by scenario content.
 EPISODE_PROTOCOL = 2
+DEFAULT_SCENARIO = "mid"  # what the simulator source runs when no scenario is named
 
 BUILTIN: dict[str, Scenario] = {
     "low": Scenario(name="low", humans=HumanConfig(cooperative=0, non_cooperative=20)),

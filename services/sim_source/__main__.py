@@ -19,7 +19,7 @@ from typing import Any
 from ohsn_common.errors import OhsnError, short_reason
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, summarize
-from ohsn_common.sim.scenarios import load_scenario
+from ohsn_common.sim.scenarios import DEFAULT_SCENARIO, load_scenario
 from services.common import Runtime, add_common_args, run_main
 from services.sim_source.core import SimSource
 from services.sim_source.loop import SimLoop
@@ -110,7 +110,9 @@ def parser() -> argparse.ArgumentParser:
     p = add_common_args(argparse.ArgumentParser(prog="python -m services.sim_source", description=__doc__,
                                                 formatter_class=argparse.RawDescriptionHelpFormatter))  # fmt: skip
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--scenario", default="mid", help="a name, a .toml or an ETH/UCY .txt")
+    p.add_argument(
+        "--scenario", default=DEFAULT_SCENARIO, help="a name, a .toml or an ETH/UCY .txt"
+    )
     p.add_argument(
         "--frame-period", type=float, help="ETH/UCY .txt: seconds per frame id of the file"
     )
