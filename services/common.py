@@ -20,6 +20,7 @@ from ohsn_common import messages as m
 from ohsn_common import security
 from ohsn_common.bus import Bus, Inbox, Received, zenoh_config
 from ohsn_common.errors import OhsnError
+from ohsn_common.launch.cpus import parse_cpu_flag, pin_self
 
 HEARTBEAT_PERIOD_S = 0.5
 
@@ -38,6 +39,12 @@ def add_common_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         type=Path,
         metavar="DIR",
         help="mutual TLS with the certificates of `ohsn certs init DIR` (the router: + the ACL)",
+    )
+    p.add_argument(
+        "--cpus",
+        type=parse_cpu_flag,
+        metavar="LIST",
+        help="run on these CPUs only, e.g. 0 or 0,2 (Linux; `ohsn up` sets it from the profile)",
     )
     p.add_argument("--log-level", default="INFO")
     return p
@@ -177,6 +184,7 @@ def run_main(
     """`python -m services.<name>`: parse flags, run, turn user mistakes into one clear line."""
     args = parser.parse_args()
     try:
+        pin_self(args.cpus)  # before Zenoh or torch start threads: they inherit it
         code = main(args)
     except OhsnError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr, flush=True)

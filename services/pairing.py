@@ -74,7 +74,12 @@ class AnswerTable:
 
     def centre(self, kind: str, seq: int) -> None:
         self.centres[kind] = seq
-        for k in [k for k in self.rows if not self.accepts(k)]:
+        lo, hi = min(self.centres.values()), max(self.centres.values())
+        if hi - lo <= BEHIND + AHEAD + 1:  # the windows overlap: one interval (the usual case,
+            stale = [k for k in self.rows if not lo - BEHIND <= k <= hi + AHEAD]  # and cheap)
+        else:
+            stale = [k for k in self.rows if not self.accepts(k)]
+        for k in stale:
             del self.rows[k]
         if self.latest is not None and not self.accepts(self.latest.msg["tracks_seq"]):
             self.latest = None

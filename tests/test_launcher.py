@@ -256,3 +256,51 @@ def test_a_service_that_must_not_restart_stops_the_profile(tmp_path, capsys):
     assert 'mpc exited with code 1 and has restart = "never"' in capsys.readouterr().err
     assert crash.restarts == 0
     launcher.stop_all([crash, main])
+
+
+def test_the_control_path_gets_its_own_cpu_and_the_rest_share_the_others(tmp_path, monkeypatch):
+    monkeypatch.setattr(launcher, "available_cpus", lambda: frozenset({0, 1, 2, 3}))
+    cmds = commands("local", tmp_path)
+    assert flag(cmds["mpc"], "--cpus") == ["0"] and flag(cmds["sim_source"], "--cpus") == ["0"]
+    for name in ("router", "recorder", "coop_inference", "horizon_policy"):
+        assert flag(cmds[name], "--cpus") == ["1,2,3"], name
+    monkeypatch.setattr(launcher, "available_cpus", lambda: frozenset({0}))  # nothing left over
+    assert not any("--cpus" in c for c in commands("local", tmp_path).values())
+
+
+def test_cpu_placement_is_explained_and_never_fails_a_profile():
+    from ohsn_common.launch.cpus import place
+
+    claims = [("mpc", (0,)), ("sim_source", (0,)), ("coop_inference", None)]
+    placed, line = place(claims, {0, 1})
+    assert placed == {"mpc": (0,), "sim_source": (0,), "coop_inference": (1,)}
+    assert line == "CPUs: mpc, sim_source on CPU 0; coop_inference on CPU 1"
+    assert place(claims, {0}) == ({}, "CPUs: not pinned (the claims take all of CPU 0, none is "
+                                      "left for coop_inference)")  # fmt: skip
+    assert place([("mpc", (7,))], {0, 1}) == (
+        {}, "CPUs: not pinned (the profile claims CPU 7, not one of CPUs 0-1 here)")  # fmt: skip
+    assert place([("mpc", None)], {0, 1}) == ({}, "")  # no claims: the OS places everything
+
+
+@pytest.mark.parametrize("value", ["0", "[]", "[-1]", "[true]", '["0"]', "[0.5]"])
+def test_a_bad_cpus_entry_names_the_field(tmp_path, value):
+    with pytest.raises(ConfigError, match=r"service\[2\]\.cpus must be a non-empty list of CPU"):
+        load_profile(profile_file(tmp_path, "", restart=f"cpus = {value}"))
+    ok = load_profile(profile_file(tmp_path, "", restart="cpus = [1, 0, 1]"))
+    assert ok.services[2].cpus == (0, 1)
+
+
+def test_a_service_runs_on_the_cpus_it_is_given(tmp_path):
+    """--cpus pins the process before Zenoh starts its threads, so every thread inherits it."""
+    import subprocess
+
+    code = ("import os, sys; from services.common import add_common_args, run_main; "
+            "import argparse; p = add_common_args(argparse.ArgumentParser()); "
+            "run_main('t', p, lambda a: print(sorted(os.sched_getaffinity(0))))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code, "--cpus", "0"], capture_output=True,
+                         text=True, timeout=60)  # fmt: skip
+    assert out.returncode == 0 and out.stdout.strip() == "[0]", out.stderr
+    bad = subprocess.run([sys.executable, "-c", code, "--cpus", "4095"], capture_output=True,
+                         text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "--cpus 4095: this process may only use" in bad.stderr
+    assert "Traceback" not in bad.stderr

@@ -43,6 +43,20 @@ def test_answer_table_accepts_a_window_around_the_tracks_and_is_capped():
     assert len(tb.rows) <= AnswerTable.CAP
 
 
+def test_moving_a_centre_keeps_exactly_the_answers_some_window_accepts():
+    """centre() has a fast path for overlapping windows: it must keep what accepts() keeps."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        tb = AnswerTable()
+        base = int(rng.integers(80, 400))
+        tb.centre("received", base)
+        for k in rng.integers(base - 70, base + 10, size=40):
+            tb.add(Stamped(horizon(int(k)), 0.0))
+        before = set(tb.rows)
+        tb.centre("paired", base + int(rng.integers(-150, 150)))
+        assert set(tb.rows) == {k for k in before if tb.accepts(k)}
+
+
 def test_answer_table_follows_a_restarted_perception():
     """After a restart the sequence starts again at 0: the newest received Tracks opens the window
     for the new answers, before the first new pair; the old rows go."""

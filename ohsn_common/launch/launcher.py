@@ -32,6 +32,7 @@ from ohsn_common.bus import DEPLOY_DIR
 from ohsn_common.dataconf import load_toml
 from ohsn_common.errors import ConfigError, OhsnError
 from ohsn_common.launch import links
+from ohsn_common.launch.cpus import CONTROL_CPUS, available_cpus, check_cpus, place
 from ohsn_common.launch.resolve import resolve_params
 from ohsn_common.params import TABLES, ServiceParams, params_from, write
 from ohsn_common.topics import check_robot_id
@@ -45,7 +46,7 @@ RENAMED = {
 }
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
 PARAMS_AWARE = ("horizon_policy", "mpc")  # they take --params FILE (ohsn_common/params.py)
-SERVICE_KEYS = ("name", "args", "main", "offboard", "restart")
+SERVICE_KEYS = ("name", "args", "main", "offboard", "restart", "cpus")
 RESTART = ("always", "never")
 STOP_GRACE_S = 3.0
 BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
@@ -59,6 +60,7 @@ class ServiceSpec:
     main: bool = False
     offboard: bool = False  # runs as a workstation's service does: a client of the off-board link
     restart: str = "always"  # or "never": its exit stops the profile
+    cpus: tuple[int, ...] | None = None  # its own CPUs; None: those nobody claimed (cpus.py)
 
 
 @dataclass
@@ -125,8 +127,9 @@ def service_spec(where: str, s: Any) -> ServiceSpec:
             raise ConfigError(f"{where}.{key} must be true or false")
     if s.get("restart", "always") not in RESTART:
         raise ConfigError(f"{where}.restart must be one of {', '.join(RESTART)}")
+    cpus = check_cpus(s["cpus"], f"{where}.cpus") if "cpus" in s else None
     return ServiceSpec(s["name"], list(args), s.get("main", False), s.get("offboard", False),
-                       s.get("restart", "always"))  # fmt: skip
+                       s.get("restart", "always"), cpus)  # fmt: skip
 
 
 @dataclass
@@ -177,16 +180,23 @@ def link_args(spec: ServiceSpec, profile: Profile, plan: links.Links) -> list[st
     return out + (["--secure", str(plan.secure)] if plan.secure else [])
 
 
+def started_specs(profile: Profile, plan: links.Links) -> list[ServiceSpec]:
+    """The services this launcher starts: no router when joining one on purpose (--connect)."""
+    return [s for s in profile.services if s.name != "router" or plan.start_router]
+
+
 def build_commands(
     profile: Profile, opts: dict[str, Any], run_dir: Path, plan: links.Links | None = None
 ) -> list[Proc]:
     plan = plan or plan_links(profile, opts)
+    specs = started_specs(profile, plan)
+    placed, _ = place([(s.name, s.cpus) for s in specs], available_cpus())
     procs = []
-    for spec in profile.services:
-        if spec.name == "router" and not plan.start_router:
-            continue  # joining a router on purpose (--connect)
+    for spec in specs:
         cmd = [sys.executable, "-m", f"services.{spec.name}", "--robot-id", opts["robot_id"]]
         cmd += link_args(spec, profile, plan) + spec.args
+        if spec.name in placed:
+            cmd += ["--cpus", ",".join(map(str, placed[spec.name]))]
         if spec.name in LOCKSTEP_AWARE and opts["clock"] == "lockstep":
             cmd.append("--lockstep")
         if spec.name in PARAMS_AWARE and opts.get("params"):
@@ -243,8 +253,8 @@ def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
     opts["clock"] = opts.get("clock") or "realtime"
     profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", opts["clock"], [
         ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
-        ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", []),
-        ServiceSpec("sim_source", [], main=True),
+        ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", [], cpus=CONTROL_CPUS),
+        ServiceSpec("sim_source", [], main=True, cpus=CONTROL_CPUS),
     ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
     code, run_dir = run_profile(profile, opts, record=False)
     results = run_dir / "results.json"
@@ -292,6 +302,9 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
         f"profile {profile.name} ({opts['clock']} clock), robot {opts['robot_id']}; logs in {run_dir}/"
     )
     say(plan.banner())
+    _, placement = place([(s.name, s.cpus) for s in started_specs(profile, plan)], available_cpus())
+    if placement:
+        say(placement)
     say(f"{params_note} (all of them: {opts['params']})")
     try:
         for p in procs:
