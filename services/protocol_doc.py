@@ -23,7 +23,7 @@ def _transport() -> list[str]:
     lines = [
         "# OHSN wire protocol",
         "",
-        "Generated from `ohsn_common/messages.py` and `ohsn_common/topics.py`, with the pairing and "
+        "Generated from `ohsn_common/schemas.py`, `ohsn_common/messages.py` and `ohsn_common/topics.py`, with the pairing and "
         "timing constants of the services (`python -m services.protocol_doc > docs/protocol.md`). "
         "Everything a client in another language needs: keys, encoding, limits, every schema with "
         "units and ranges, how messages pair, what stale input does, goal expiry, the heartbeat "

@@ -8,6 +8,7 @@ import scipy.sparse as sp
 
 from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.mpc import qp as qpmod
+from ohsn_common.mpc import solver
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import SLOT_BUCKETS, InvalidInputError, MpcController, rollout
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
@@ -162,7 +163,7 @@ def test_solver_failure_falls_back_to_shifted_plan_then_brakes(monkeypatch):
     good = mpc.solve(robot, goal, none, none, np.zeros(0), 4)
     assert good.ok
     monkeypatch.setattr(
-        qpmod.PiqpQp, "solve", lambda self: (False, np.zeros(self.nv), "PIQP_MAX_ITER_REACHED")
+        solver.PiqpQp, "solve", lambda self: (False, np.zeros(self.nv), "PIQP_MAX_ITER_REACHED")
     )
     seq = [mpc.solve(robot, goal, none, none, np.zeros(0), 4) for _ in range(5)]
     kinds = [r.fallback for r in seq]
@@ -183,10 +184,10 @@ def test_forced_iteration_limit_is_caught_not_trusted():
 def test_pattern_guard_rejects_a_changed_sparsity_pattern():
     rows = np.array([0, 1, 1])
     cols = np.array([0, 0, 1])
-    m = qpmod._Csc(rows, cols, np.array([1.0, 2.0, 3.0]), (2, 2))
+    m = solver._Csc(rows, cols, np.array([1.0, 2.0, 3.0]), (2, 2))
     m.set(rows, cols, np.array([4.0, 5.0, 6.0]))
     np.testing.assert_array_equal(m.m.toarray(), [[4, 0], [5, 6]])
-    with pytest.raises(qpmod.PatternChangedError):
+    with pytest.raises(solver.PatternChangedError):
         m.set(np.array([0, 1, 0]), np.array([0, 1, 1]), np.ones(3))
 
 

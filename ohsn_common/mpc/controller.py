@@ -18,7 +18,8 @@ import numpy.typing as npt
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.foresight import ForesightPlan
-from ohsn_common.mpc.qp import PiqpQp, weights_vector
+from ohsn_common.mpc.qp import weights_vector
+from ohsn_common.mpc.solver import PiqpQp
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import braking_speed, rollout
