@@ -152,6 +152,31 @@ def plot_curve(history: list[dict[str, Any]], scenarios, path: Path) -> None:
     plt.close(fig)
 
 
+def card_seed_line(train: dict[str, Any]) -> str:
+    """The model cards' line on seeds: training, validation, and the benchmark's own."""
+    return (f"- seed: {train['seed']}; training episodes from seed {train['train_episode_seed']}, "
+            f"validation seed {train['val_seed']} ({train['eval_episodes']} episodes per scenario); "
+            "benchmarks use seed 0")  # fmt: skip
+
+
+def card_curve(info: dict[str, Any], image: str, with_horizon: bool = False) -> list[str]:
+    """The model cards' validation curve: the picture, then a row per evaluation."""
+    sc = info["env"]["scenarios"]
+    header = "| steps | wall s | train SR | val SR mean | " + " | ".join(f"val SR {s}" for s in sc)
+    if with_horizon:
+        header += " | " + " | ".join(f"mean h {s}" for s in sc)
+    columns = 4 + len(sc) * (2 if with_horizon else 1)
+    lines = ["", "## Validation curve", "", f"![learning curve]({image})", "", header + " |",
+             "|" + "---|" * columns]  # fmt: skip
+    for h in info["history"]:
+        row = f"| {h['steps']} | {h['wall_s']} | {h['train_sr']:.2f} | {h['val_sr_mean']:.3f} | "
+        row += " | ".join(f"{h[f'val_sr_{s}']:.2f}" for s in sc)
+        if with_horizon:
+            row += " | " + " | ".join(f"{h[f'val_h_{s}']:.1f}" for s in sc)
+        lines.append(row + " |")
+    return lines
+
+
 def summarize_outcomes(
     outcomes: dict[str, Counter[str]],
     episodes: int,

@@ -22,7 +22,14 @@ import torch
 from ohsn_common import paths
 from ohsn_common.horizon.config import HorizonEnvConfig, HorizonTrainConfig
 from ohsn_common.horizon.network import HorizonPolicyNet, save, sb3_extractor_class
-from ohsn_common.rl import make_callback, progress_columns, subproc_envs, summarize_outcomes
+from ohsn_common.rl import (
+    card_curve,
+    card_seed_line,
+    make_callback,
+    progress_columns,
+    subproc_envs,
+    summarize_outcomes,
+)
 
 if TYPE_CHECKING:
     from stable_baselines3 import PPO
@@ -246,9 +253,7 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         "# Stage II horizon policy (PPO) — model card",
         "",
         f"- command: `{info['command']}`",
-        f"- seed: {info['train']['seed']}; training episodes from seed {info['train']['train_episode_seed']}, "
-        f"validation seed {info['train']['val_seed']} ({info['train']['eval_episodes']} episodes per scenario); "
-        "benchmarks use seed 0",
+        card_seed_line(info["train"]),
         f"- steps: {info['steps_done']} of {info['train']['total_steps']} planned, {info['train']['n_envs']} envs, "
         f"wall {info['wall_s'] / 60:.1f} min; exported policy: checkpoint of step {b['steps']}, the best of the "
         f"final selection below",
@@ -276,18 +281,7 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
                   "|" + "---|" * (2 + len(sc))]  # fmt: skip
         lines += [f"| {r['steps']} | {r['sr_mean']:.3f} | " + " | ".join(f"{r[s]['sr']:.2f}" for s in sc) + " |"
                   for r in sel["table"]]  # fmt: skip
-    lines += ["", "## Validation curve", "", "![learning curve](horizon_learning_curve.png)", "",
-              "| steps | wall s | train SR | val SR mean | " + " | ".join(f"val SR {s}" for s in sc)
-              + " | " + " | ".join(f"mean h {s}" for s in sc) + " |",
-              "|" + "---|" * (4 + 2 * len(sc))]  # fmt: skip
-    for h in info["history"]:
-        lines.append(
-            f"| {h['steps']} | {h['wall_s']} | {h['train_sr']:.2f} | {h['val_sr_mean']:.3f} | "
-            + " | ".join(f"{h[f'val_sr_{s}']:.2f}" for s in sc)
-            + " | "
-            + " | ".join(f"{h[f'val_h_{s}']:.1f}" for s in sc)
-            + " |"
-        )
+    lines += card_curve(info, "horizon_learning_curve.png", with_horizon=True)
     path.write_text("\n".join(lines) + "\n")
 
 

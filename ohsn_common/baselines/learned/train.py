@@ -21,7 +21,14 @@ from ohsn_common import paths
 from ohsn_common.baselines.learned.config import NavEnvConfig, NavTrainConfig
 from ohsn_common.baselines.learned.network import NavPolicyNet, save, sb3_extractor_class
 from ohsn_common.errors import OhsnError
-from ohsn_common.rl import make_callback, progress_columns, subproc_envs, summarize_outcomes
+from ohsn_common.rl import (
+    card_curve,
+    card_seed_line,
+    make_callback,
+    progress_columns,
+    subproc_envs,
+    summarize_outcomes,
+)
 
 if TYPE_CHECKING:
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
@@ -213,9 +220,7 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         f"# {TITLES[algo]} — model card",
         "",
         f"- command: `{info['command']}`",
-        f"- seed: {info['train']['seed']}; training episodes from seed {info['train']['train_episode_seed']}, "
-        f"validation seed {info['train']['val_seed']} ({info['train']['eval_episodes']} episodes per scenario); "
-        "benchmarks use seed 0",
+        card_seed_line(info["train"]),
         f"- budget: {info['steps_done']} environment steps ({info['train']['n_envs']} envs) in "
         f"{info['wall_s'] / 60:.1f} min; the originals trained 10–20 M steps on many cores",
         *(
@@ -236,10 +241,5 @@ def write_model_card(path: Path, info: dict[str, Any]) -> None:
         "|---|---|---|---|",
     ]
     lines += [f"| {s} | {b[s]['sr']:.3f} | {b[s]['cr']:.3f} | {b[s]['or']:.3f} |" for s in sc]
-    lines += ["", "## Validation curve", "", f"![learning curve]({algo}_learning_curve.png)", "",
-              "| steps | wall s | train SR | val SR mean | " + " | ".join(f"val SR {s}" for s in sc) + " |",
-              "|" + "---|" * (4 + len(sc))]  # fmt: skip
-    for h in info["history"]:
-        lines.append(f"| {h['steps']} | {h['wall_s']} | {h['train_sr']:.2f} | {h['val_sr_mean']:.3f} | "
-                     + " | ".join(f"{h[f'val_sr_{s}']:.2f}" for s in sc) + " |")  # fmt: skip
+    lines += card_curve(info, f"{algo}_learning_curve.png")
     path.write_text("\n".join(lines) + "\n")
