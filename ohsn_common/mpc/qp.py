@@ -50,53 +50,49 @@ def _put(rows, cols, vals, k, r, c, v):
     return k + 1
 
 
-# The hot kernel (every SQP iteration of every MPC step): one straight pass that writes the
-# QP's triplets in their fixed order, so it stays one function.
-@njit(cache=True)
-def fill_qp(  # noqa: C901, PLR0915
-    h: int,
-    n_slots: int,
-    x0: np.ndarray,  # (3,) current state
-    ref_x: np.ndarray,  # (h+1, 3) reference states (ref_x[0] == x0)
-    ref_u: np.ndarray,  # (h, 2) reference inputs
-    u_prev: np.ndarray,  # (2,) input applied last step
-    target: np.ndarray,  # (h, 2) where x_{k+1} should be (the goal, or a foresight plan)
-    w_target: np.ndarray,  # (h,) weight of |p_{k+1} - target_k|² (terminal weight included)
-    ped_traj: np.ndarray,  # (n, h+1, 2) predicted positions, n <= n_slots, nearest first
-    ped_radius: np.ndarray,  # (n, h+1) r_r + r_i + d_safety(c_i) (+ prediction margin) per step
-    ped_coop: np.ndarray,  # (n,) P(cooperative)
-    lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
-    w: np.ndarray,  # cost and CBF weights, see weights_vector()
-    p_rows,
-    p_cols,
-    p_vals,
-    c,
-    a_rows,
-    a_cols,
-    a_vals,
-    b,
-    g_rows,
-    g_cols,
-    g_vals,
-    h_l,
-    h_u,
-    x_l,
-    x_u,
-) -> np.ndarray:
-    """Write the QP of one SQP iteration; returns the counts (nnz P, nnz A, nnz G, rows G)."""
-    dt = w[0]
+@njit(cache=True, inline="always")
+def _social_cost(hxx, hxy, hyy, cx, cy, px, py, qx, qy, coop, eta, sig_c, sig_n):
+    """Add the convexified Gaussian social cost of one person at one step, around the reference
+    p̄, to the position block (hxx, hxy, hyy, cx, cy); returns the block."""
+    rx = px - qx
+    ry = py - qy
+    d2 = rx * rx + ry * ry
+    for comp in range(2):
+        if comp == 0:
+            wt = eta * coop
+            s2 = sig_c * sig_c
+        else:
+            wt = eta * (1.0 - coop)
+            s2 = sig_n * sig_n
+        if wt <= 0.0 or d2 > 16.0 * s2:
+            continue  # exp(-16) is below anything that matters
+        e = wt * math.exp(-d2 / s2)
+        gx = -2.0 * e * rx / s2
+        gy = -2.0 * e * ry / s2
+        lam = e * (4.0 * d2 / (s2 * s2) - 2.0 / s2)  # radial curvature
+        hx = hy = hxy_ = 0.0
+        if lam > 0.0 and d2 > 1e-12:
+            hx = lam * rx * rx / d2
+            hy = lam * ry * ry / d2
+            hxy_ = lam * rx * ry / d2
+        hxx += hx
+        hyy += hy
+        hxy += hxy_
+        # gradᵀ(p - p̄) + ½(p - p̄)ᵀH(p - p̄)  ->  c += grad - H p̄
+        cx += gx - (hx * px + hxy_ * py)
+        cy += gy - (hxy_ * px + hy * py)
+    return hxx, hxy, hyy, cx, cy
+
+
+@njit(cache=True, inline="always")
+def _fill_cost(h, ref_x, u_prev, target, w_target, ped_traj, ped_coop, w, p_rows, p_cols,
+               p_vals, c, x_l, x_u):  # fmt: skip
+    """P (upper triangle) and c: input effort and smoothness, target tracking, social cost,
+    the heading's proximal term, the slacks' price; the slacks' bounds. Returns nnz P."""
     r_v, r_w, r_dv, r_dw = w[3], w[4], w[5], w[6]
     eta, sig_c, sig_n = w[7], w[8], w[9]
-    gamma, slack_lin, slack_quad, theta_prox, trust = w[10], w[11], w[12], w[13], w[14]
-    slack_decay = w[15]
+    slack_lin, slack_quad, theta_prox, slack_decay = w[11], w[12], w[13], w[15]
     n = ped_traj.shape[0]
-    nv = 6 * h
-    for i in range(nv):
-        c[i] = 0.0
-        x_l[i] = -INF
-        x_u[i] = INF
-
-    # ---- cost P (upper triangle) and c ----
     kp = 0
     for k in range(h):
         iv = 5 * k
@@ -125,35 +121,10 @@ def fill_qp(  # noqa: C901, PLR0915
         px = ref_x[k + 1, 0]
         py = ref_x[k + 1, 1]
         for i in range(n):
-            qx = ped_traj[i, k + 1, 0]
-            qy = ped_traj[i, k + 1, 1]
-            rx = px - qx
-            ry = py - qy
-            d2 = rx * rx + ry * ry
-            for comp in range(2):
-                if comp == 0:
-                    wt = eta * ped_coop[i]
-                    s2 = sig_c * sig_c
-                else:
-                    wt = eta * (1.0 - ped_coop[i])
-                    s2 = sig_n * sig_n
-                if wt <= 0.0 or d2 > 16.0 * s2:
-                    continue  # exp(-16) is below anything that matters
-                e = wt * math.exp(-d2 / s2)
-                gx = -2.0 * e * rx / s2
-                gy = -2.0 * e * ry / s2
-                lam = e * (4.0 * d2 / (s2 * s2) - 2.0 / s2)  # radial curvature
-                hx = hy = hxy_ = 0.0
-                if lam > 0.0 and d2 > 1e-12:
-                    hx = lam * rx * rx / d2
-                    hy = lam * ry * ry / d2
-                    hxy_ = lam * rx * ry / d2
-                hxx += hx
-                hyy += hy
-                hxy += hxy_
-                # gradᵀ(p - p̄) + ½(p - p̄)ᵀH(p - p̄)  ->  c += grad - H p̄
-                cx += gx - (hx * px + hxy_ * py)
-                cy += gy - (hxy_ * px + hy * py)
+            hxx, hxy, hyy, cx, cy = _social_cost(
+                hxx, hxy, hyy, cx, cy, px, py, ped_traj[i, k + 1, 0], ped_traj[i, k + 1, 1],
+                ped_coop[i], eta, sig_c, sig_n,
+            )  # fmt: skip
         kp = _put(p_rows, p_cols, p_vals, kp, ipx, ipx, hxx)
         kp = _put(p_rows, p_cols, p_vals, kp, ipx, ipy, hxy)
         kp = _put(p_rows, p_cols, p_vals, kp, ipy, ipy, hyy)
@@ -168,8 +139,12 @@ def fill_qp(  # noqa: C901, PLR0915
         c[j] = slack_lin * slack_decay**k
         x_l[j] = 0.0
         x_u[j] = INF if n > 0 else 0.0
+    return kp
 
-    # ---- dynamics A z = b (midpoint unicycle linearised at the reference) ----
+
+@njit(cache=True, inline="always")
+def _fill_dynamics(h, x0, ref_x, ref_u, dt, a_rows, a_cols, a_vals, b):
+    """A z = b: the midpoint unicycle linearised at the reference. Returns nnz A."""
     ka = 0
     for k in range(h):
         iv = 5 * k
@@ -206,9 +181,57 @@ def fill_qp(  # noqa: C901, PLR0915
             b[r0 + 1] += x0[1] + vb * dt * cs * x0[2]
             b[r0 + 2] += x0[2]
 
-    # ---- inequalities: acceleration rows, then CBF rows ----
-    v_min, v_max, w_max, acc = lim[0], lim[1], lim[2], lim[3]
-    dv = acc * dt
+    return ka
+
+
+@njit(cache=True, inline="always")
+def _cbf_row(i, k, x0, ref_x, ped_traj, ped_radius, one_m_g):
+    """The DTCBF row of person i at step k, linearised at the reference:
+    n_{k+1}ᵀ p_{k+1} - (1-γ) n_kᵀ p_k + s_k >= rhs. Returns (ex, ey, fx, fy, rhs): the
+    coefficients of p_{k+1} and of p_k (zero at k = 0, where p_0 is data) and the right side."""
+    nqx, nqy, fx, fy = 0.0, 0.0, 0.0, 0.0
+    rad = ped_radius[i, k + 1]
+    q1x = ped_traj[i, k + 1, 0]
+    q1y = ped_traj[i, k + 1, 1]
+    dx = ref_x[k + 1, 0] - q1x
+    dy = ref_x[k + 1, 1] - q1y
+    dn = math.sqrt(dx * dx + dy * dy)
+    if dn < 1e-9:  # reference on the person's centre: push away from where we are
+        dx = x0[0] - q1x
+        dy = x0[1] - q1y
+        dn = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+    ex = dx / dn
+    ey = dy / dn
+    rhs = rad + ex * q1x + ey * q1y
+    if k == 0:
+        h0 = (
+            math.sqrt((x0[0] - ped_traj[i, 0, 0]) ** 2 + (x0[1] - ped_traj[i, 0, 1]) ** 2)
+            - ped_radius[i, 0]
+        )
+        rhs += one_m_g * h0
+    else:
+        q0x = ped_traj[i, k, 0]
+        q0y = ped_traj[i, k, 1]
+        gx = ref_x[k, 0] - q0x
+        gy = ref_x[k, 1] - q0y
+        gn = math.sqrt(gx * gx + gy * gy)
+        if gn < 1e-9:
+            gx, gy, gn = ex, ey, 1.0
+        nqx = gx / gn
+        nqy = gy / gn
+        fx = -one_m_g * nqx
+        fy = -one_m_g * nqy
+        rhs -= one_m_g * (ped_radius[i, k] + nqx * q0x + nqy * q0y)
+    return ex, ey, fx, fy, rhs
+
+
+@njit(cache=True, inline="always")
+def _fill_inequalities(h, n_slots, x0, ref_x, ped_traj, ped_radius, lim, dt, gamma, g_rows,
+                       g_cols, g_vals, h_l, h_u):  # fmt: skip
+    """G z within [h_l, h_u]: the acceleration rows, then the DTCBF rows of every pedestrian
+    slot (an unused slot's rows are trivially true). Returns (nnz G, rows G)."""
+    n = ped_traj.shape[0]
+    dv = lim[3] * dt
     kg = 0
     row = 0
     for k in range(1, h):
@@ -222,48 +245,12 @@ def fill_qp(  # noqa: C901, PLR0915
         active = i < n
         for k in range(h):
             j_s = 5 * h + k
-            # n_{k+1}ᵀ p_{k+1} - (1-γ) n_kᵀ p_k + s_i >= rhs
-            ex, ey, nqx, nqy = 0.0, 0.0, 0.0, 0.0
-            fx, fy = 0.0, 0.0
             # An unused slot's row reads s_k >= -1: always true, O(1) so it does not
             # distort PIQP's residual scaling, and finite because PIQP warns on
             # every solve about rows unbounded both ways.
-            rhs = -1.0
+            ex, ey, fx, fy, rhs = 0.0, 0.0, 0.0, 0.0, -1.0
             if active:
-                rad = ped_radius[i, k + 1]
-                q1x = ped_traj[i, k + 1, 0]
-                q1y = ped_traj[i, k + 1, 1]
-                dx = ref_x[k + 1, 0] - q1x
-                dy = ref_x[k + 1, 1] - q1y
-                dn = math.sqrt(dx * dx + dy * dy)
-                if dn < 1e-9:  # reference on the person's centre: push away from where we are
-                    dx = x0[0] - q1x
-                    dy = x0[1] - q1y
-                    dn = max(math.sqrt(dx * dx + dy * dy), 1e-9)
-                ex = dx / dn
-                ey = dy / dn
-                rhs = rad + ex * q1x + ey * q1y
-                if k == 0:
-                    h0 = (
-                        math.sqrt(
-                            (x0[0] - ped_traj[i, 0, 0]) ** 2 + (x0[1] - ped_traj[i, 0, 1]) ** 2
-                        )
-                        - ped_radius[i, 0]
-                    )
-                    rhs += one_m_g * h0
-                else:
-                    q0x = ped_traj[i, k, 0]
-                    q0y = ped_traj[i, k, 1]
-                    gx = ref_x[k, 0] - q0x
-                    gy = ref_x[k, 1] - q0y
-                    gn = math.sqrt(gx * gx + gy * gy)
-                    if gn < 1e-9:
-                        gx, gy, gn = ex, ey, 1.0
-                    nqx = gx / gn
-                    nqy = gy / gn
-                    fx = -one_m_g * nqx
-                    fy = -one_m_g * nqy
-                    rhs -= one_m_g * (ped_radius[i, k] + nqx * q0x + nqy * q0y)
+                ex, ey, fx, fy, rhs = _cbf_row(i, k, x0, ref_x, ped_traj, ped_radius, one_m_g)
             if k > 0:
                 kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k - 3, fx)
                 kg = _put(g_rows, g_cols, g_vals, kg, row, 5 * k - 2, fy)
@@ -274,7 +261,13 @@ def fill_qp(  # noqa: C901, PLR0915
             h_u[row] = INF
             row += 1
 
-    # ---- input bounds; heading trust region ----
+    return kg, row
+
+
+@njit(cache=True, inline="always")
+def _fill_bounds(h, ref_x, u_prev, lim, dt, trust, x_l, x_u):
+    """Input bounds, the first input's acceleration limit, and the heading trust region."""
+    v_min, v_max, w_max, dv = lim[0], lim[1], lim[2], lim[3] * dt
     # The dynamics are linear in position but not in heading: outside a band
     # around the reference heading the linear model (and so every CBF row) is
     # fiction, and the SQP step can jump to a plan the robot cannot fly.
@@ -288,6 +281,56 @@ def fill_qp(  # noqa: C901, PLR0915
         x_u[5 * k + 1] = w_max
     x_l[0] = max(v_min, min(v_max, u_prev[0] - dv))
     x_u[0] = min(v_max, max(v_min, u_prev[0] + dv))
+
+
+# The hot kernel (every SQP iteration of every MPC step), in four sections that write the QP's
+# triplets in their fixed order: cost, dynamics, inequalities, bounds. The sections are inlined
+# (inline="always"): as plain calls the fill took 12.0 us instead of 8.6 (h = 10, 20 slots);
+# inlined 9.2. The accumulators go through _social_cost so the sums keep their order: the
+# values are bit for bit those of the single function this replaced.
+@njit(cache=True)
+def fill_qp(
+    h: int,
+    n_slots: int,
+    x0: np.ndarray,  # (3,) current state
+    ref_x: np.ndarray,  # (h+1, 3) reference states (ref_x[0] == x0)
+    ref_u: np.ndarray,  # (h, 2) reference inputs
+    u_prev: np.ndarray,  # (2,) input applied last step
+    target: np.ndarray,  # (h, 2) where x_{k+1} should be (the goal, or a foresight plan)
+    w_target: np.ndarray,  # (h,) weight of |p_{k+1} - target_k|² (terminal weight included)
+    ped_traj: np.ndarray,  # (n, h+1, 2) predicted positions, n <= n_slots, nearest first
+    ped_radius: np.ndarray,  # (n, h+1) r_r + r_i + d_safety(c_i) (+ prediction margin) per step
+    ped_coop: np.ndarray,  # (n,) P(cooperative)
+    lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
+    w: np.ndarray,  # cost and CBF weights, see weights_vector()
+    p_rows,
+    p_cols,
+    p_vals,
+    c,
+    a_rows,
+    a_cols,
+    a_vals,
+    b,
+    g_rows,
+    g_cols,
+    g_vals,
+    h_l,
+    h_u,
+    x_l,
+    x_u,
+) -> np.ndarray:
+    """Write the QP of one SQP iteration; returns the counts (nnz P, nnz A, nnz G, rows G)."""
+    for i in range(6 * h):
+        c[i] = 0.0
+        x_l[i] = -INF
+        x_u[i] = INF
+    dt, gamma, trust = w[0], w[10], w[14]
+    kp = _fill_cost(h, ref_x, u_prev, target, w_target, ped_traj, ped_coop, w, p_rows, p_cols,
+                    p_vals, c, x_l, x_u)  # fmt: skip
+    ka = _fill_dynamics(h, x0, ref_x, ref_u, dt, a_rows, a_cols, a_vals, b)
+    kg, row = _fill_inequalities(h, n_slots, x0, ref_x, ped_traj, ped_radius, lim, dt, gamma,
+                                 g_rows, g_cols, g_vals, h_l, h_u)  # fmt: skip
+    _fill_bounds(h, ref_x, u_prev, lim, dt, trust, x_l, x_u)
     return np.array([kp, ka, kg, row])
 
 
