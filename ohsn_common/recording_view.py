@@ -58,10 +58,21 @@ def blueprint(half: float | None = None) -> Any:
     side = rrb.Vertical(*plots, logs, row_shares=[1, 1, 1, 1.5])
     return rrb.Blueprint(
         rrb.Horizontal(world, side, column_shares=[3, 2]),
-        # Collapsed: one line with the timeline and its slider leaves the world view the room.
-        rrb.TimePanel(timeline="sim_time", play_state="paused", state="collapsed"),
+        time_panel(rrb),
         collapse_panels=True,
     )
+
+
+def time_panel(rrb: Any) -> Any:
+    """The time panel on the simulation clock, collapsed: one line with the timeline and its
+    slider leaves the world view the room. Paused where this rerun-sdk can say so (0.46 dropped
+    TimePanel's play_state)."""
+    import inspect
+
+    kwargs = {"timeline": "sim_time", "state": "collapsed"}
+    if "play_state" in inspect.signature(rrb.TimePanel.__init__).parameters:
+        kwargs["play_state"] = "paused"
+    return rrb.TimePanel(**kwargs)
 
 
 def send(rec: Any) -> None:
