@@ -26,24 +26,12 @@ def test_round_trip_preserves_bits():
 
 
 def test_every_schema_round_trips_a_valid_example():
-    examples = {
-        "Odometry": {"t": 0.0, "x": 1.0, "y": 2.0, "theta": 0.1, "v": 0.5, "omega": 0.0},
-        "Goal": {"x": 3.0, "y": -1.0, "ttl_s": 2.0},
-        "CoopProbs": {"t": 0.0, "tracks_seq": 4, "ids": np.arange(2), "p": np.array([0.1, 0.9])},
-        "Horizon": {"t": 0.0, "tracks_seq": 4, "h": 7},
-        "VelocityCmd": {"t": 0.0, "tracks_seq": 4, "v": 0.4, "omega": -0.2, "mode": "nominal"},
-        "MpcPlan": {"t": 0.0, "tracks_seq": 4, "plan": np.zeros((8, 3)), "h": 7, "solve_ms": 0.6,
-                    "ok": True, "fallback": "", "mode": "nominal"},
-        "Heartbeat": {"service": "mpc", "state": "running", "counters": {"rejected": 0, "handled": 12}},
-        "EpisodeEvent": {"t": 3.0, "event": "end", "scenario": "mid", "seed": 0, "index": 1,
-                         "outcome": "success", "metrics": {"time_s": 11.5}},
-        "SimTruth": {"t": 0.0, "ids": np.arange(2), "pos": np.zeros((2, 2)), "vel": np.zeros((2, 2)),
-                     "cooperative": np.array([True, False]), "present": np.array([True, True])},
-        "Tracks": tracks(0),
-    }  # fmt: skip
-    assert set(examples) == {s.name for s in m.SCHEMAS.values()}
+    """The examples the fuzzer builds its hostile traffic on: one per schema, each valid."""
+    from ohsn_common.hostile import EXAMPLES
+
+    assert set(EXAMPLES) == {s.name for s in m.SCHEMAS.values()}
     for s in m.SCHEMAS.values():
-        msg = m.decode(m.encode(s, examples[s.name], 0, 0, "test"))
+        msg = m.decode(m.encode(s, EXAMPLES[s.name], 0, 0, "test"))
         assert msg.header.schema == s.id
 
 

@@ -20,8 +20,6 @@ from collections.abc import Iterable, Sequence
 
 from ohsn_common.errors import ConfigError
 
-CONTROL_CPUS = (0,)  # the shipped profiles' and bench-stack's CPUs for the source and the MPC
-
 
 def check_cpus(value: object, where: str) -> tuple[int, ...]:
     """A profile's `cpus`: a non-empty list of CPU numbers."""

@@ -28,11 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from ohsn_common import paths
-from ohsn_common.bus import DEPLOY_DIR
 from ohsn_common.dataconf import load_toml
 from ohsn_common.errors import ConfigError, OhsnError
 from ohsn_common.launch import links
-from ohsn_common.launch.cpus import CONTROL_CPUS, available_cpus, check_cpus, place
+from ohsn_common.launch.cpus import available_cpus, check_cpus, place
 from ohsn_common.launch.resolve import resolve_params
 from ohsn_common.params import TABLES, ServiceParams, params_from, write
 from ohsn_common.topics import check_robot_id
@@ -79,9 +78,9 @@ class Profile:
 def load_profile(spec: str) -> Profile:
     path = Path(spec)
     if path.suffix != ".toml":
-        path = DEPLOY_DIR / "profiles" / f"{spec}.toml"
+        path = paths.deploy_dir() / "profiles" / f"{spec}.toml"
     if not path.exists():
-        known = sorted(p.stem for p in (DEPLOY_DIR / "profiles").glob("*.toml"))
+        known = sorted(p.stem for p in (paths.deploy_dir() / "profiles").glob("*.toml"))
         raise ConfigError(
             f"no deploy profile {spec!r} (known: {', '.join(known)}; or a path to a .toml)"
         )
@@ -185,14 +184,18 @@ def started_specs(profile: Profile, plan: links.Links) -> list[ServiceSpec]:
     return [s for s in profile.services if s.name != "router" or plan.start_router]
 
 
+def cpu_placement(profile: Profile, plan: links.Links) -> tuple[dict[str, tuple[int, ...]], str]:
+    """Each started service's CPUs, and the banner's line about them (launch/cpus.py)."""
+    return place([(s.name, s.cpus) for s in started_specs(profile, plan)], available_cpus())
+
+
 def build_commands(
     profile: Profile, opts: dict[str, Any], run_dir: Path, plan: links.Links | None = None
 ) -> list[Proc]:
     plan = plan or plan_links(profile, opts)
-    specs = started_specs(profile, plan)
-    placed, _ = place([(s.name, s.cpus) for s in specs], available_cpus())
+    placed, _ = cpu_placement(profile, plan)
     procs = []
-    for spec in specs:
+    for spec in started_specs(profile, plan):
         cmd = [sys.executable, "-m", f"services.{spec.name}", "--robot-id", opts["robot_id"]]
         cmd += link_args(spec, profile, plan) + spec.args
         if spec.name in placed:
@@ -251,10 +254,11 @@ def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
     """
     secure = bool(opts.get("secure"))
     opts["clock"] = opts.get("clock") or "realtime"
+    cpus = {s.name: s.cpus for s in load_profile("local").services}  # measure what users run
     profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", opts["clock"], [
         ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
-        ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", [], cpus=CONTROL_CPUS),
-        ServiceSpec("sim_source", [], main=True, cpus=CONTROL_CPUS),
+        ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", [], cpus=cpus["mpc"]),
+        ServiceSpec("sim_source", [], main=True, cpus=cpus["sim_source"]),
     ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
     code, run_dir = run_profile(profile, opts, record=False)
     results = run_dir / "results.json"
@@ -302,7 +306,7 @@ def run_profile(profile: Profile, opts: dict[str, Any], record: bool = True) -> 
         f"profile {profile.name} ({opts['clock']} clock), robot {opts['robot_id']}; logs in {run_dir}/"
     )
     say(plan.banner())
-    _, placement = place([(s.name, s.cpus) for s in started_specs(profile, plan)], available_cpus())
+    _, placement = cpu_placement(profile, plan)
     if placement:
         say(placement)
     say(f"{params_note} (all of them: {opts['params']})")

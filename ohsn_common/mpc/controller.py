@@ -196,9 +196,8 @@ class MpcController:
             + cfg.kappa_sigma * pred.sigma
         )
         ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
-        traj = np.ascontiguousarray(pred.pos)
-        sqp = self._sqp(self._qp(h, n_slots), x0, u_prev, ref_u, target, w_target, traj, radius,
-                        coop)  # fmt: skip
+        sqp = self._sqp(self._qp(h, n_slots), x0, u_prev, ref_u, target, w_target, pred.pos,
+                        radius, coop)  # fmt: skip
         if sqp.inputs is not None:
             self._prev_u = sqp.inputs
             cmd = Command(float(sqp.inputs[0, 0]), float(sqp.inputs[0, 1]))

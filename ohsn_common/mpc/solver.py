@@ -83,10 +83,11 @@ class PiqpQp:
         w: np.ndarray,
     ) -> None:
         """Write this SQP iteration's QP into the buffers (arguments as for fill_qp)."""
-        # Contiguous, as in warm_up: a foresight plan's slice is not, and numba compiled a
-        # second version of the kernel for it at the first real step (a 2 s stall, once per
-        # install, that cost a realtime stack its first commands).
-        target = np.ascontiguousarray(target)
+        # Contiguous, as in warm_up: numba compiles one kernel per array layout, and a
+        # foresight plan's slice (the target) or a prediction's (the people) is not: the
+        # second compile was a 2 s stall at the first real step, once per install, that cost a
+        # realtime stack its first commands.
+        target, ped_traj = np.ascontiguousarray(target), np.ascontiguousarray(ped_traj)
         counts = fill_qp(
             self.h, self.n_slots, x0, ref_x, ref_u, u_prev, target, w_target, ped_traj,
             ped_radius, ped_coop, lim, w, *self.p, self.c, *self.a, self.b, *self.g,
