@@ -7,9 +7,11 @@ all real work happen in the loop. Every service counts what it rejects.
 
 from __future__ import annotations
 
+import atexit
 import json
 import threading
 import time
+import weakref
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -124,6 +126,22 @@ class Inbox:
         return items
 
 
+# Sessions still open when the program ends. Zenoh runs each subscriber's Python callback in a
+# non-daemon thread, so a session nobody closed holds the interpreter's exit for good (a test
+# that failed before its close() held CI until its deadline). Whatever a program forgets to
+# close is closed as the main thread ends: threading's exit hook runs before the interpreter
+# joins those threads (plain atexit runs after, too late); it is what concurrent.futures uses.
+_OPEN: weakref.WeakSet[Bus] = weakref.WeakSet()
+
+
+def _close_forgotten_sessions() -> None:
+    for bus in list(_OPEN):
+        bus.close()
+
+
+getattr(threading, "_register_atexit", atexit.register)(_close_forgotten_sessions)
+
+
 class Bus:
     def __init__(self, name: str, robot_id: str, conf: Any) -> None:
         self.name = name
@@ -138,6 +156,7 @@ class Bus:
         self._subs: list[Any] = []
         self._token: Any = None
         self.block = False  # puts wait for a congested link instead of dropping (tools only)
+        _OPEN.add(self)
 
     def announce(self, settle_s: float = 0.3) -> None:
         """Declare this service alive; call it once its subscriptions are in place. A moment
@@ -229,6 +248,9 @@ class Bus:
             sub.undeclare()
 
     def close(self) -> None:
+        if self not in _OPEN:
+            return  # closed already
+        _OPEN.discard(self)
         try:
             if self._token is not None:
                 self._token.undeclare()

@@ -173,7 +173,9 @@ def _timing() -> list[str]:
         f"(`mode` = `stopped`) every {fb.period_s:g} s.",
         "",
         "**Lockstep** (simulation: the simulator waits for the robot): every pair is answered, in "
-        "order. A stage waits for the answer to *this* Tracks from a peer only while that answer "
+        "order, except the pairs whose Tracks reached Stage I before it declared its liveliness token "
+        "(a restart's backlog, which no peer waits for): those only extend its histories. A stage "
+        "waits for the answer to *this* Tracks from a peer only while that answer "
         "can still come: the peer is alive, not frozen, was already up when the Tracks arrived, has "
         f"not answered a later Tracks, and at most {pr.LOCKSTEP_WAIT_S:g} s; otherwise it answers "
         "with the fallback (`lockstep_gave_up`). The simulator steps when the command answering its "

@@ -59,6 +59,11 @@ class FakeBus:
         self.watchers.append((set(services), on_change))
 
     def announce(self, settle_s: float = 0.3) -> None:
+        """As the real Bus: the token is declared `settle_s` after the call (what arrives
+        meanwhile is queued, before the token)."""
+        token_at = self.rt.now + settle_s
+        while self.rt.now < token_at:
+            self.rt.advance(token_at - self.rt.now)
         self.announced = True
 
     def publish(self, topic, schema: m.Schema, body: dict[str, Any], key: str | None = None) -> int:

@@ -39,11 +39,27 @@ class CoopEstimator:
         if trace:  # trace the usual crowd sizes now, not in the middle of an episode
             cfg = self.net.cfg
             for size in AGENT_BUCKETS[: AGENT_BUCKETS.index(21) + 1]:
-                with torch.inference_mode():
-                    self._forward(
-                        torch.zeros(1, cfg.window, size, cfg.n_features),
-                        torch.ones(1, cfg.window, size, dtype=torch.bool),
-                    )
+                for _ in range(2):  # TorchScript optimises a graph at its second call (~20 ms)
+                    with torch.inference_mode():
+                        self._forward(
+                            torch.zeros(1, cfg.window, size, cfg.n_features),
+                            torch.ones(1, cfg.window, size, dtype=torch.bool),
+                        )
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Two steps of a made-up crowd through `step`, then forget them. A process's first
+        ORCA-evidence call (the second step) loads numba's compiled code, about 0.4 s: it fell
+        on the second real step, and a restarted Stage I held a lockstep run for most of a
+        second before its first answer."""
+        robot = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
+        ids = np.arange(3)
+        pos = np.array([[2.0, 0.0], [0.0, 2.0], [-2.0, 1.0]])
+        vel = np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, 0.0]])
+        dt = self.net.cfg.dt
+        for k in range(2):
+            self.step(robot, Observation(k * dt, ids, pos + k * dt * vel, vel))
+        self.reset()
 
     def reset(self) -> None:
         self.history.reset()
@@ -66,6 +82,10 @@ class CoopEstimator:
                 fn = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
             self._traced[size] = fn
         return fn(feats, mask)[:, :n]
+
+    def observe(self, robot: RobotState, obs: Observation) -> None:
+        """Update the histories only: an observation nobody waits an answer for."""
+        self.history.update(robot, obs)
 
     def step(self, robot: RobotState, obs: Observation) -> np.ndarray:
         """Update the histories with this observation; P(cooperative) in `obs.ids` order."""

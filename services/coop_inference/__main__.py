@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +32,26 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)  # deterministic, and the MPC shares this machine in `local`
     estimator = CoopEstimator(weights=args.weights)  # fails here, with the fix, if weights are bad
     rt = Runtime(NAME, args)
-    pairs = TracksWithOdom(rt, args.robot_id, lockstep=args.lockstep, on_reset=estimator.reset)
+    run_loop(rt, estimator, args.robot_id, args.lockstep)
+    rt.close()
+    return 0
+
+
+def run_loop(rt: Runtime, estimator: CoopEstimator, robot_id: str, lockstep: bool) -> None:
+    """Answer Tracks + Odometry pairs with CoopProbs until `rt.stop` is set."""
+    pairs = TracksWithOdom(rt, robot_id, lockstep=lockstep, on_reset=estimator.reset)
 
     def serve() -> None:
-        for tracks, odom, _ in pairs.ready():
-            obs = bodies.observation_of(tracks)
+        for tracks, odom, arrived in pairs.ready():
+            obs, robot = bodies.observation_of(tracks), bodies.robot_of(odom)
+            # Lockstep: Tracks that came before our token (a restart's backlog) only extend the
+            # histories; no peer waits for those answers. (Realtime answers the newest pair:
+            # the MPC takes the newest answer that is fresh enough.)
             try:
-                p = estimator.step(bodies.robot_of(odom), obs)
+                if lockstep and arrived < up_since:
+                    estimator.observe(robot, obs)
+                    continue
+                p = estimator.step(robot, obs)
             except Exception as exc:  # a bug met by some input: conservative answer, keep serving
                 rt.step_failed("Stage I step", exc)
                 p = np.zeros(len(obs))
@@ -52,6 +64,7 @@ def main(args: argparse.Namespace) -> int:
 
     rt.state = "running"
     rt.bus.announce()
+    up_since = rt.clock()
     rt.log.info("ready")
     while not rt.stop.is_set():
         rt.inbox.wait(0.05)
@@ -59,9 +72,7 @@ def main(args: argparse.Namespace) -> int:
             serve()
         except Exception as exc:  # never die on input
             rt.step_failed("Stage I loop", exc)
-        rt.beat(time.monotonic())
-    rt.close()
-    return 0
+        rt.beat(rt.clock())
 
 
 def parser() -> argparse.ArgumentParser:

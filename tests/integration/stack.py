@@ -30,6 +30,7 @@ class Stack:
         self.tmp = tmp
         self.procs: dict[str, subprocess.Popen] = {}
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.probes: list[Bus] = []  # the tests' own sessions, closed with the stack
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
         cmd = [sys.executable, "-m", f"services.{name}", "--robot-id", self.robot_id]
@@ -62,12 +63,15 @@ class Stack:
 
     def bus(self, name: str = "itest_probe") -> tuple[Bus, Inbox]:
         bus = Bus(name, self.robot_id, zenoh_config("local", [self.endpoint]))
+        self.probes.append(bus)
         return bus, Inbox(depth=100_000)
 
     def key(self, topic) -> str:
         return tp.key(self.robot_id, topic)
 
     def close(self) -> None:
+        for bus in self.probes:  # also when the test failed before closing its own
+            bus.close()
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -106,6 +110,7 @@ class Launched:
         self.robot_id = robot_id
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.log_path = tmp / "launcher.log"
+        self.probes: list[Bus] = []  # the tests' own sessions, closed with the stack
         cmd = [sys.executable, "-m", "ohsn_common.cli", "up", "local", "--clock", clock,
                "--robot-id", robot_id, "--port", str(self.port), *extra]  # fmt: skip
         env = dict(os.environ, OMP_NUM_THREADS="1")
@@ -127,6 +132,7 @@ class Launched:
         while True:
             try:
                 bus = Bus(name, self.robot_id, zenoh_config("local", [self.endpoint]))
+                self.probes.append(bus)
                 return bus, Inbox(depth=100_000, max_bytes=512 << 20)
             except Exception:
                 if time.monotonic() > deadline:
@@ -137,6 +143,8 @@ class Launched:
         return next((self.tmp / "runs" / "up").iterdir())
 
     def close(self) -> None:
+        for bus in self.probes:  # also when the test failed before closing its own
+            bus.close()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:

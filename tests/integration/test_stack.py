@@ -272,3 +272,39 @@ def test_ros2_source_bridges_cdr_both_ways(stack):
     assert twist is not None and (twist.linear.x, twist.angular.z) == pytest.approx((0.3, -0.1))
     assert stack.procs["ros2_bridge"].poll() is None
     probe.close()
+
+
+FORGETFUL_CLIENT = """
+import sys
+from ohsn_common.bus import Bus, Inbox, zenoh_config
+bus = Bus("forgetful", sys.argv[2], zenoh_config("local", [sys.argv[1]]))
+bus.subscribe(["%s/anything" % sys.argv[2]], Inbox(depth=10))
+bus.watch_alive(["router"], lambda s, up: None)
+print("subscribed", flush=True)
+sys.stdin.readline()  # ends without bus.close()
+"""
+
+
+def test_a_program_that_never_closes_its_session_still_exits(tmp_path):
+    """Zenoh runs subscriber callbacks in non-daemon threads: an unclosed session once held a
+    failed test's interpreter (and CI) forever after its router had shut down."""
+    import subprocess
+    import sys
+
+    st = Stack(tmp_path, "forget")
+    st.start("router")
+    client = subprocess.Popen(
+        [sys.executable, "-c", FORGETFUL_CLIENT, st.endpoint, st.robot_id],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert client.stdout is not None and client.stdin is not None
+        assert client.stdout.readline().strip() == "subscribed"
+        st.close()  # the router shuts down first, gracefully
+        client.stdin.write("\n")
+        client.stdin.close()
+        assert client.wait(20) == 0
+    finally:
+        if client.poll() is None:
+            client.kill()
+            client.wait()
