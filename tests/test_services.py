@@ -206,3 +206,22 @@ def test_a_runtime_bounds_its_inbox_as_asked():
         rt.close()
         for s, h in handlers.items():
             signal.signal(s, h)
+
+
+@pytest.mark.parametrize("stage", [["coop"], ["planner", "cv"], ["planner", "social"]])
+def test_a_stage_built_as_its_service_builds_it_is_warm_for_its_first_steps(stage):
+    """In a new process, numba's kernels load (or, on a fresh install, compile) at their first
+    call: 0.4-1 s that fell on the first real steps (a restarted Stage I held a lockstep run
+    for ~1 s; on a fresh install the MPC's first command came after the simulator gave up).
+    Stage I's constructor and the MPC's `warm_up` now pay it, and leave no state behind."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-m", "tests.first_steps", *stage], cwd=root,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout)
+    assert got["kernels"] and got["fresh"]
+    assert got["loaded_by_steps"] == [], got

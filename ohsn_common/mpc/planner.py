@@ -10,6 +10,7 @@ solution).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,10 +93,31 @@ class Planner:
             assert pred is not None
             margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)
             shifted = self._last.inputs[1:] if self._last is not None and self._last.ok else None
-            x0 = np.array([robot.x, robot.y, robot.theta])
+            x0 = np.array([robot.x, robot.y, robot.theta], dtype=float)  # one kernel signature
             plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted, look)
         self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan)
         return Step(self._last, plan)
+
+    def warm_up(self, max_peds: int = 16) -> float:
+        """The controller's solver patterns, then two whole steps of a made-up crowd, then
+        forgotten; seconds taken. A service calls this before it serves: the predictor's and
+        the foresight's kernels load (or, on a fresh install, compile) at their first call,
+        about 1 s that otherwise fell on the first real step."""
+        t0 = time.perf_counter()
+        self.mpc.warm_up(max_peds)
+        robot = RobotState(0.0, 0.0, 0.0, 0.5, 0.0)
+        ang = np.linspace(-1.0, 1.0, 5)
+        pos = np.column_stack([3.0 + np.cos(ang), 2.0 * np.sin(ang)])
+        vel = np.tile([-0.8, 0.0], (len(ang), 1))
+        p = np.full(len(ang), 0.5)
+        for k in range(2):  # the second continues the first's plan: the warm-started path
+            obs = Observation(
+                k * self.cfg.dt, np.arange(len(ang)), pos + k * self.cfg.dt * vel, vel
+            )
+            self.step(robot, np.array([6.0, 0.0]), obs, p, self.cfg.h_default)
+        self.reset()
+        self.mpc.failures = 0
+        return time.perf_counter() - t0
 
     def forget(self) -> None:
         """After a stop or bad input: no plan to continue from."""

@@ -20,7 +20,7 @@ def main(args: argparse.Namespace) -> int:
     rt = Runtime(NAME, args)
     node = MpcNode(planner_of(args, params), params.mpc.h_default, params.fallback)
     loop = MpcLoop(rt, node, args.robot_id, args.lockstep)  # subscribes
-    rt.log.info("solver patterns ready in %.2f s", node.mpc.warm_up())
+    rt.log.info("solver and planner warmed up in %.2f s", node.planner.warm_up())
     rt.state = "running"
     rt.bus.announce()
     rt.log.info("ready (%s)", "lockstep" if args.lockstep else "realtime")
