@@ -40,6 +40,10 @@ def main(args: argparse.Namespace) -> int:
 def run_loop(rt: Runtime, estimator: CoopEstimator, robot_id: str, lockstep: bool) -> None:
     """Answer Tracks + Odometry pairs with CoopProbs until `rt.stop` is set."""
     pairs = TracksWithOdom(rt, robot_id, lockstep=lockstep, on_reset=estimator.reset)
+    rt.state = "running"
+    rt.bus.announce()  # subscribed (above) and warm (the estimator): peers may wait for us now
+    up_since = rt.clock()
+    rt.log.info("ready")
 
     def serve() -> None:
         for tracks, odom, arrived in pairs.ready():
@@ -62,10 +66,6 @@ def run_loop(rt: Runtime, estimator: CoopEstimator, robot_id: str, lockstep: boo
             rt.publish(tp.COOP, m.COOP_PROBS, body, body | {"p": np.zeros(len(obs))})
             rt.count("published")
 
-    rt.state = "running"
-    rt.bus.announce()
-    up_since = rt.clock()
-    rt.log.info("ready")
     while not rt.stop.is_set():
         rt.inbox.wait(0.05)
         try:

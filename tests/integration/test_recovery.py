@@ -102,7 +102,6 @@ def test_runs_resume_within_a_second_after_a_peer_restarts(launched):
             during = [c for t, c in w.cmds if t_kill < t < t_up]
             assert during and all(c["mode"] != "stopped" for c in during[1:]), peer
     assert "restarted coop_inference" in up.log() and "restarted mpc" in up.log()
-    w.bus.close()
 
 
 def test_a_killed_simulator_continues_its_episodes_and_keeps_the_results(tmp_path):

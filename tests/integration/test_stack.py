@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -288,9 +290,6 @@ sys.stdin.readline()  # ends without bus.close()
 def test_a_program_that_never_closes_its_session_still_exits(tmp_path):
     """Zenoh runs subscriber callbacks in non-daemon threads: an unclosed session once held a
     failed test's interpreter (and CI) forever after its router had shut down."""
-    import subprocess
-    import sys
-
     st = Stack(tmp_path, "forget")
     st.start("router")
     client = subprocess.Popen(
