@@ -161,14 +161,15 @@ class OdomTable:
             self.evicted += 1
 
     def take(self, t: float) -> Message:
-        """The odometry at `t`, for a pair; older rows can no longer pair (time only runs
-        forwards within an episode) and go too, counted."""
-        msg = self.rows[t]
-        old = [k for k in self.rows if k <= t]
-        for k in old:
+        """The odometry at `t`, for a pair. The rows that arrived before it can no longer pair
+        (odometry comes in order: theirs were earlier steps) and go too, counted. Rows that
+        arrived after it stay, whatever their stamps: a new episode starts at t = 0 again."""
+        keys = list(self.rows)  # insertion order is arrival order (`add` re-inserts)
+        older = keys[: keys.index(t)]
+        for k in older:
             del self.rows[k]
-        self.evicted += len(old) - 1
-        return msg
+        self.evicted += len(older)
+        return self.rows.pop(t)
 
 
 class TracksWithOdom:
@@ -179,6 +180,11 @@ class TracksWithOdom:
     (a new simulated episode restarts at t = 0), just before the first pair of
     the new episode is handed out. The time stamps decide, not the episode
     events: messages on different keys may overtake each other.
+
+    Pairs are made message by message in arrival order, so a batch that spans
+    an episode's end (a restarted service's backlog) pairs each stamp with its
+    own episode's: both streams come in order, so whatever waits from before a
+    pair was made can no longer pair, and goes (counted).
 
     `extra` topics are kept too: stage outputs in an AnswerTable each, the goal
     while it is valid (`goal_at`), anything else as its latest message. Heartbeats of
@@ -203,8 +209,9 @@ class TracksWithOdom:
         if peers is not None:
             clock = rt.clock
             rt.bus.watch_alive(peers.alive, lambda name, up: peers.on_alive(name, up, clock()))
-        self.tracks: list[Stamped] = []
+        self.tracks: list[Stamped] = []  # waiting for their Odometry, in arrival order
         self.odom = OdomTable()
+        self.made: list[tuple[Message, Message, float]] = []  # paired since the last `ready`
         self.latest: dict[str, Message] = {}
         self.latest_recv: dict[str, float] = {}
         self.answers = {
@@ -257,24 +264,33 @@ class TracksWithOdom:
                 self.rt.count("unpaired_tracks")
             for table in self.answers.values():
                 table.centre("received", msg.header.seq)
+            if msg["t"] in self.odom.rows:
+                self._pair(len(self.tracks) - 1)
         elif topic is tp.ODOM:
             self.odom.add(msg)
+            i = next((i for i, w in enumerate(self.tracks) if w.msg["t"] == msg["t"]), None)
+            if i is not None:
+                self._pair(i)
         self.latest[topic.topic] = msg
         self.latest_recv[topic.topic] = r.t_recv
+
+    def _pair(self, i: int) -> None:
+        """Pair the i-th waiting Tracks with the odometry of its stamp; the Tracks that came
+        before it can no longer pair (their odometry would have come before this one's)."""
+        s = self.tracks[i]
+        if i:
+            self.rt.count("unpaired_tracks", i)
+        self.tracks = self.tracks[i + 1 :]
+        self.made.append((s.msg, self.odom.take(s.msg["t"]), s.t_recv))
 
     def ready(self) -> Iterator[tuple[Message, Message, float]]:
         """(tracks, odometry, arrival time of the tracks) for each pair made."""
         self._ingest()
         now = self.rt.clock()
-        out: list[tuple[Message, Message, float]] = []
-        keep = []
-        for s in self.tracks:
-            if s.msg["t"] in self.odom.rows:
-                out.append((s.msg, self.odom.take(s.msg["t"]), s.t_recv))
-            elif now - s.t_recv < PAIR_WAIT_S:
-                keep.append(s)
-            else:
-                self.rt.count("unpaired_tracks")
+        out, self.made = self.made, []
+        keep = [s for s in self.tracks if now - s.t_recv < PAIR_WAIT_S]
+        if len(keep) < len(self.tracks):
+            self.rt.count("unpaired_tracks", len(self.tracks) - len(keep))
         self.tracks = keep
         evicted, self.odom.evicted = self.odom.evicted, 0
         if evicted:

@@ -126,15 +126,19 @@ def _pairing() -> list[str]:
         "",
         "## Pairing",
         "",
-        "Messages on different keys may overtake each other; receivers pair them by content, never "
-        "by arrival order. Every table a receiver keeps is keyed by values a peer chose, so each one "
+        "Messages on different keys may overtake each other; receivers pair them by content (stamps "
+        "and sequence numbers), never by which key's message came first. Every table a receiver keeps is keyed by values a peer chose, so each one "
         "is windowed and capped: what falls outside is dropped and counted (`out_of_window`).",
         "",
         "- **Tracks ↔ Odometry**: the same `t`, exactly. The source (the simulator or the ROS 2 "
         f"bridge) publishes the Odometry of a step just before its Tracks. A Tracks waits at most {pr.PAIR_WAIT_S:g} s for its Odometry "
         f"(then `unpaired_tracks`); at most {pr.MAX_PENDING} Tracks and {pr.ODOM_CAP} Odometry "
-        "messages wait (beyond, the oldest arrival goes, counted). Once a pair at `t` is made, "
-        "Odometry stamped at or before `t` can no longer pair and is dropped.",
+        "messages wait (beyond, the oldest arrival goes, counted). Each key's messages come in "
+        "order, so pairs are made message by message in arrival order, and once a pair is made, "
+        "the Tracks and Odometry that arrived before it can no longer pair and are dropped "
+        "(`unpaired_tracks`, `out_of_window`); those that arrived after it stay, whatever their "
+        "stamps (a new episode starts at `t` = 0 again, so a receiver's backlog may hold two "
+        "steps stamped alike).",
         "- **CoopProbs / Horizon ↔ Tracks**: `tracks_seq` is the `header.seq` of the Tracks answered "
         "and `t` its `t`; both must match. An answer is kept only if `tracks_seq` is within "
         f"[c − {pr.BEHIND}, c + {pr.AHEAD}] of c = the newest Tracks paired or the newest Tracks "

@@ -92,10 +92,12 @@ def test_odometry_table_is_capped_and_counts_what_never_paired():
     for k in range(1000):
         od.add(odom(1e6 + k))
     assert len(od.rows) == pairing.ODOM_CAP and od.evicted == 1000 - pairing.ODOM_CAP
-    od.add(odom(1.0))
     od.add(odom(0.75))
+    od.add(odom(1.0))
+    od.add(odom(0.0))  # arrived after 1.0: a new episode's first step
     od.evicted = 0
-    assert od.take(1.0)["t"] == 1.0 and od.evicted == 1  # 0.75 can never pair now
+    assert od.take(1.0)["t"] == 1.0  # what came before 1.0 can never pair now ...
+    assert od.evicted == pairing.ODOM_CAP - 2 and list(od.rows) == [0.0]  # ... what came after can
 
 
 class FakeRt:
@@ -121,6 +123,54 @@ class FakeRt:
 def put(rt, topic, schema, body, seq=0, stamp_ns=None):
     stamp = time.time_ns() if stamp_ns is None else stamp_ns
     rt.inbox.put(tp.key("r1", topic), m.encode(schema, body, seq, stamp, "test"))
+
+
+def perceive(rt, t, seq, episode, odom_first=True):
+    """One simulator step; the odometry's x says which episode it belongs to."""
+    o = {"t": t, "x": float(episode), "y": 0.0, "theta": 0.0, "v": 0.0, "omega": 0.0}
+    tr = {"t": t, "ids": np.arange(0), "pos": np.zeros((0, 2)), "vel": np.zeros((0, 2))}
+    steps = [(tp.ODOM, m.ODOMETRY, o, 0), (tp.TRACKS, m.TRACKS, tr, seq)]
+    for topic, schema, body, s in steps if odom_first else steps[::-1]:
+        put(rt, topic, schema, body, seq=s)
+
+
+def test_a_backlog_across_an_episodes_end_pairs_each_stamp_with_its_own_episode():
+    """A restarted stage reads its backlog in one batch: the end of one episode and the start of
+    the next, with the same stamps again. Each Tracks pairs with its own step's odometry, and
+    none is left waiting to steal a later episode's odometry of the same stamp (it did: the
+    stage then never answered that episode's first step, and a lockstep run stalled)."""
+    rt = FakeRt()
+    p = TracksWithOdom(rt, "r1", lockstep=True)
+    steps = [(0, 2.0 + 0.25 * k) for k in range(5)] + [(1, 0.25 * k) for k in range(5)]
+    for seq, (ep, t) in enumerate(steps):
+        perceive(rt, t, seq, ep, odom_first=seq % 2 == 0)  # either may come first
+    got = [(tr.header.seq, tr["t"], od["t"], od["x"]) for tr, od, _ in p.ready()]
+    assert got == [(seq, t, t, ep) for seq, (ep, t) in enumerate(steps)]
+    # The next episode's first step, its odometry read on its own before its Tracks
+    put(rt, tp.ODOM, m.ODOMETRY, {"t": 0.0, "x": 2.0, "y": 0.0, "theta": 0.0, "v": 0.0,
+                                  "omega": 0.0})  # fmt: skip
+    assert list(p.ready()) == []
+    put(rt, tp.TRACKS, m.TRACKS, {"t": 0.0, "ids": np.arange(0), "pos": np.zeros((0, 2)),
+                                  "vel": np.zeros((0, 2))}, seq=10)  # fmt: skip
+    got = [(tr.header.seq, od["x"]) for tr, od, _ in p.ready()]
+    assert got == [(10, 2.0)] and rt.counters.get("unpaired_tracks", 0) == 0
+
+
+def test_what_waits_from_before_a_pair_goes_counted():
+    """A Tracks whose odometry was lost, and odometry whose Tracks was lost, go at the next pair
+    (both streams come in order): neither can pair with a later episode's step of its stamp."""
+    rt = FakeRt()
+    p = TracksWithOdom(rt, "r1", lockstep=True)
+    put(rt, tp.TRACKS, m.TRACKS, {"t": 0.5, "ids": np.arange(0), "pos": np.zeros((0, 2)),
+                                  "vel": np.zeros((0, 2))}, seq=0)  # fmt: skip
+    put(rt, tp.ODOM, m.ODOMETRY, {"t": 0.75, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0,
+                                  "omega": 0.0})  # fmt: skip
+    perceive(rt, 1.0, 2, 0)
+    assert [tr.header.seq for tr, _, _ in p.ready()] == [2]
+    assert rt.counters["unpaired_tracks"] == 1 and rt.counters["out_of_window"] == 1
+    perceive(rt, 0.5, 3, 1, odom_first=False)
+    perceive(rt, 0.75, 4, 1)
+    assert [(tr.header.seq, od["x"]) for tr, od, _ in p.ready()] == [(3, 1.0), (4, 1.0)]
 
 
 def test_pairing_under_a_flood_of_well_formed_strangers():
