@@ -189,12 +189,10 @@ class Bus:
         pub = self._pubs.get(key)
         if pub is None:
             cc = zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DROP
-            # express for the command only: why, in topics.EXPRESS
             pub = self._pubs[key] = self.session.declare_publisher(
                 key,
                 congestion_control=cc,
                 priority=zenoh.Priority.DATA_HIGH,
-                express=topics.is_express(key),
             )
         pub.put(payload)
 

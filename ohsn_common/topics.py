@@ -48,11 +48,6 @@ TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, HEAL
 BY_TOPIC = {t.topic: t for t in TOPICS}
 # What moves a robot: `ohsn replay` leaves these out unless asked (and never beside a live MPC).
 CONTROL = (CMD_VEL, GOAL, PLAN)
-# Put at once, never held back to share a batch with the next put (Zenoh's `express`): the MPC
-# puts its plan right after its command, and batched, that cost the command ~0.5 ms (bench-stack
-# p50). Only the command: express for every key dropped messages on a loaded machine (each
-# needs a queue slot of its own, and a put that finds none within 1 ms is dropped).
-EXPRESS = (CMD_VEL,)
 
 
 class RobotIdError(ConfigError, ValueError):
@@ -80,10 +75,6 @@ def alive_key(robot_id: str, service: str) -> str:
 
 def all_keys(robot_id: str) -> str:
     return f"ohsn/{check_robot_id(robot_id)}/**"
-
-
-def is_express(key_expr: str) -> bool:
-    return any(key_expr.endswith("/" + t.topic) for t in EXPRESS)
 
 
 def topic_of(robot_id: str, key_expr: str) -> Topic | None:

@@ -339,11 +339,3 @@ def test_every_counter_a_service_uses_is_documented():
     used |= {"clamped", "nonfinite_outputs"}  # MpcNode's Decision.note, counted by name
     assert used and used <= set(m.COUNTERS), sorted(used - set(m.COUNTERS))
     assert {"received", "rejected", "out_of_window", "inbox_dropped", "rss_kb"} <= set(m.COUNTERS)
-
-
-def test_only_the_command_skips_batching():
-    """Express (no batching) costs a queue slot per put; only the command needs it."""
-    assert topics.is_express(topics.key("r1", topics.CMD_VEL))
-    others = [t for t in topics.TOPICS if t is not topics.CMD_VEL]
-    assert not any(topics.is_express(topics.key("r1", t)) for t in others)
-    assert not topics.is_express(topics.health_key("r1", "mpc"))
