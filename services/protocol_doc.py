@@ -127,8 +127,9 @@ def _pairing() -> list[str]:
         "## Pairing",
         "",
         "Messages on different keys may overtake each other; receivers pair them by content (stamps "
-        "and sequence numbers), never by which key's message came first. Every table a receiver keeps is keyed by values a peer chose, so each one "
-        "is windowed and capped: what falls outside is dropped and counted (`out_of_window`).",
+        "and sequence numbers), never by which key's message came first. Every table a receiver "
+        "keeps is keyed by values a peer chose, so each one is windowed and capped: what falls "
+        "outside is dropped and counted (`out_of_window`).",
         "",
         "- **Tracks ↔ Odometry**: the same `t`, exactly. The source (the simulator or the ROS 2 "
         f"bridge) publishes the Odometry of a step just before its Tracks. A Tracks waits at most {pr.PAIR_WAIT_S:g} s for its Odometry "

@@ -125,13 +125,24 @@ def put(rt, topic, schema, body, seq=0, stamp_ns=None):
     rt.inbox.put(tp.key("r1", topic), m.encode(schema, body, seq, stamp, "test"))
 
 
+def put_odom(rt, t, episode=0):
+    """Odometry at `t`; its x says which episode it belongs to."""
+    put(rt, tp.ODOM, m.ODOMETRY, {"t": t, "x": float(episode), "y": 0.0, "theta": 0.0, "v": 0.0,
+                                  "omega": 0.0})  # fmt: skip
+
+
+def put_tracks(rt, t, seq):
+    put(rt, tp.TRACKS, m.TRACKS, {"t": t, "ids": np.arange(0), "pos": np.zeros((0, 2)),
+                                  "vel": np.zeros((0, 2))}, seq=seq)  # fmt: skip
+
+
 def perceive(rt, t, seq, episode, odom_first=True):
-    """One simulator step; the odometry's x says which episode it belongs to."""
-    o = {"t": t, "x": float(episode), "y": 0.0, "theta": 0.0, "v": 0.0, "omega": 0.0}
-    tr = {"t": t, "ids": np.arange(0), "pos": np.zeros((0, 2)), "vel": np.zeros((0, 2))}
-    steps = [(tp.ODOM, m.ODOMETRY, o, 0), (tp.TRACKS, m.TRACKS, tr, seq)]
-    for topic, schema, body, s in steps if odom_first else steps[::-1]:
-        put(rt, topic, schema, body, seq=s)
+    """One simulator step: its Odometry and Tracks, in either order."""
+    if odom_first:
+        put_odom(rt, t, episode)
+    put_tracks(rt, t, seq)
+    if not odom_first:
+        put_odom(rt, t, episode)
 
 
 def test_a_backlog_across_an_episodes_end_pairs_each_stamp_with_its_own_episode():
@@ -147,11 +158,9 @@ def test_a_backlog_across_an_episodes_end_pairs_each_stamp_with_its_own_episode(
     got = [(tr.header.seq, tr["t"], od["t"], od["x"]) for tr, od, _ in p.ready()]
     assert got == [(seq, t, t, ep) for seq, (ep, t) in enumerate(steps)]
     # The next episode's first step, its odometry read on its own before its Tracks
-    put(rt, tp.ODOM, m.ODOMETRY, {"t": 0.0, "x": 2.0, "y": 0.0, "theta": 0.0, "v": 0.0,
-                                  "omega": 0.0})  # fmt: skip
+    put_odom(rt, 0.0, episode=2)
     assert list(p.ready()) == []
-    put(rt, tp.TRACKS, m.TRACKS, {"t": 0.0, "ids": np.arange(0), "pos": np.zeros((0, 2)),
-                                  "vel": np.zeros((0, 2))}, seq=10)  # fmt: skip
+    put_tracks(rt, 0.0, seq=10)
     got = [(tr.header.seq, od["x"]) for tr, od, _ in p.ready()]
     assert got == [(10, 2.0)] and rt.counters.get("unpaired_tracks", 0) == 0
 
@@ -161,10 +170,8 @@ def test_what_waits_from_before_a_pair_goes_counted():
     (both streams come in order): neither can pair with a later episode's step of its stamp."""
     rt = FakeRt()
     p = TracksWithOdom(rt, "r1", lockstep=True)
-    put(rt, tp.TRACKS, m.TRACKS, {"t": 0.5, "ids": np.arange(0), "pos": np.zeros((0, 2)),
-                                  "vel": np.zeros((0, 2))}, seq=0)  # fmt: skip
-    put(rt, tp.ODOM, m.ODOMETRY, {"t": 0.75, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0,
-                                  "omega": 0.0})  # fmt: skip
+    put_tracks(rt, 0.5, seq=0)
+    put_odom(rt, 0.75)
     perceive(rt, 1.0, 2, 0)
     assert [tr.header.seq for tr, _, _ in p.ready()] == [2]
     assert rt.counters["unpaired_tracks"] == 1 and rt.counters["out_of_window"] == 1
@@ -179,16 +186,11 @@ def test_pairing_under_a_flood_of_well_formed_strangers():
     rt = FakeRt()
     p = TracksWithOdom(rt, "r1", lockstep=True, extra=(tp.HORIZON,))
     for k in range(5000):
-        body = {"t": 2e9 + k, "ids": np.arange(0), "pos": np.zeros((0, 2)), "vel": np.zeros((0, 2))}
-        put(rt, tp.TRACKS, m.TRACKS, body, seq=10**12 + k)
-        put(rt, tp.ODOM, m.ODOMETRY, {"t": 3e9 + k, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0,
-                                      "omega": 0.0})  # fmt: skip
+        put_tracks(rt, 2e9 + k, seq=10**12 + k)
+        put_odom(rt, 3e9 + k)
         if k % 100 == 0:
             list(p.ready())
-    put(rt, tp.ODOM, m.ODOMETRY, {"t": 1.0, "x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.0,
-                                  "omega": 0.0})  # fmt: skip
-    put(rt, tp.TRACKS, m.TRACKS, {"t": 1.0, "ids": np.arange(0), "pos": np.zeros((0, 2)),
-                                  "vel": np.zeros((0, 2))}, seq=5)  # fmt: skip
+    perceive(rt, 1.0, 5, 0)
     got = list(p.ready())
     assert [(tr.header.seq, tr["t"]) for tr, _, _ in got] == [(5, 1.0)]
     assert len(p.tracks) <= pairing.MAX_PENDING and len(p.odom.rows) <= pairing.ODOM_CAP

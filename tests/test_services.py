@@ -4,7 +4,10 @@ survives restarts (issue 11)."""
 import json
 import logging
 import math
+import subprocess
+import sys
 from collections import Counter
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -214,10 +217,6 @@ def test_a_stage_built_as_its_service_builds_it_is_warm_for_its_first_steps(stag
     call: 0.4-1 s that fell on the first real steps (a restarted Stage I held a lockstep run
     for ~1 s; on a fresh install the MPC's first command came after the simulator gave up).
     Stage I's constructor and the MPC's `warm_up` now pay it, and leave no state behind."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-m", "tests.first_steps", *stage], cwd=root,
                          capture_output=True, text=True, timeout=300)  # fmt: skip
