@@ -206,6 +206,8 @@ COUNTERS: dict[str, str] = {
     "coop_stale": "horizon_policy: decisions made without a fresh CoopProbs",
     "commands": "mpc: commands published in answer to a Tracks message",
     "stops": "mpc: zero commands sent because tracks or odometry went stale",
+    "rehearsals": "mpc (realtime): steps run again on a twin planner just before the next "
+    "Tracks was due, to have the caches warm for it; nothing was sent",
     "cmd_timeouts": "sim_source (lockstep): steps taken with a zero command because none came",
     "tracks": "ros2_bridge: Tracks published with their Odometry",
     "tracks_without_odom": "ros2_bridge: Tracks published without fresh odometry",

@@ -244,6 +244,32 @@ def test_rollout_matches_world_integrator():
         assert math.isclose(math.remainder(xs[k + 1, 2] - th, 2 * math.pi), 0.0, abs_tol=1e-12)
 
 
+def test_compiled_rollout_is_bitwise_the_python_integrator():
+    """The compiled rollout must move the robot exactly as the plain loop did (the simulator
+    and the planners share it; Table I must not change by a bit)."""
+
+    def python_rollout(x0, u, dt):
+        x = [list(map(float, x0))]
+        for v, w in u:
+            px, py, th = x[-1]
+            tm = th + 0.5 * w * dt
+            x.append([px + v * dt * math.cos(tm), py + v * dt * math.sin(tm), th + w * dt])
+        return np.array(x)
+
+    rng = np.random.default_rng(3)
+    for k in (1, 2, 7, 24):
+        x0 = rng.uniform(-10, 10, 3)
+        u = np.column_stack([rng.uniform(-0.5, 1.5, k), rng.uniform(-2, 2, k)])
+        for dt in (0.25, 0.4, 0.1):
+            ours = rollout(x0, u, dt)
+            assert ours.dtype == np.float64 and ours.shape == (k + 1, 3)
+            assert np.array_equal(ours, python_rollout(x0, u, dt))
+    strided = np.arange(40.0).reshape(10, 4)[:, ::2] / 40  # any layout, any float input
+    assert np.array_equal(
+        rollout([0, 0, 0], strided, 0.25), python_rollout([0, 0, 0], strided, 0.25)
+    )
+
+
 def test_warm_up_builds_every_pattern_and_leaves_no_state_behind():
     def scene(c: MpcController):
         robot = RobotState(0.0, 0.0, 0.3, 0.4, 0.0)

@@ -14,15 +14,16 @@ from ohsn_common.sim.config import RobotConfig
 from services import pairing
 from services.mpc.core import MpcNode
 from services.mpc.loop import WAIT_S, MpcLoop
+from services.mpc.rehearsal import GAPS, LEAD_S
 from tests.fake_runtime import FakeRuntime
 
 PEERS = ("coop_inference", "horizon_policy")
 
 
-def stack(lockstep: bool, until: float = 3.0) -> tuple[FakeRuntime, MpcLoop]:
+def stack(lockstep: bool, until: float = 3.0, rehearse: bool = True) -> tuple[FakeRuntime, MpcLoop]:
     rt = FakeRuntime("mpc", until=until)
     node = MpcNode(Planner(RobotConfig(), 0.3, MpcConfig()), 6, FallbackConfig())
-    loop = MpcLoop(rt, node, rt.robot_id, lockstep)
+    loop = MpcLoop(rt, node, rt.robot_id, lockstep, rehearse)
     for peer in PEERS:
         rt.alive_at(0.0, peer)
     rt.at(0.5, tp.GOAL, m.GOAL, {"x": 6.0, "y": 0.0, "ttl_s": 60.0}, source="operator")
@@ -186,3 +187,39 @@ def test_heartbeats_carry_the_counters():
     beats = rt.published("health/mpc", m.HEARTBEAT)
     assert beats and beats[-1][1]["counters"]["commands"] == 1
     assert [t for t, _ in beats] == pytest.approx([0.0, 0.5, 1.0], abs=WAIT_S + 1e-9)
+
+
+def test_realtime_rehearses_before_each_steady_tracks_and_sends_the_same_commands():
+    def periodic(rehearse: bool):
+        rt, loop = stack(lockstep=False, until=5.0, rehearse=rehearse)
+        when = []
+        if rehearse:
+            real = loop.rehearse
+            loop.rehearse = loop.rehearsal.rehearse = lambda inputs: (
+                when.append(rt.now),
+                real(inputs),
+            )
+        for k in range(16):  # a tracker at 4 Hz; its answers follow 3 ms later
+            perceive(rt, 1.0 + 0.25 * k, k, 0.25 * (k + 1))
+            coop(rt, 1.003 + 0.25 * k, k, 0.25 * (k + 1))
+            horizon(rt, 1.003 + 0.25 * k, k, 0.25 * (k + 1), h=3 + k % 3)
+        return rt, run(rt, loop), when
+
+    rt_a, alone, _ = periodic(rehearse=False)
+    rt_b, rehearsed, when = periodic(rehearse=True)
+    # Each Tracks once the rate is known (GAPS gaps) gets a rehearsal LEAD_S before it is due.
+    expect = [1.0 + 0.25 * k - LEAD_S for k in range(GAPS + 1, 17)]
+    assert when == pytest.approx(expect) and rt_b.counters["rehearsals"] == len(expect)
+    assert rt_a.counters["rehearsals"] == 0
+    # Nothing of it went out, and every command and plan is what it was without it.
+    assert len(rt_b.bus.sent) == len(rt_a.bus.sent) and rt_b.counters["step_errors"] == 0
+    assert len(alone) == len(rehearsed) == 16 + 2  # two blind stops before the first pair
+    for (ta, ca, pa), (tb, cb, pb) in zip(alone, rehearsed):
+        assert ta == tb and ca.body == cb.body
+        if pa is not None:
+            np.testing.assert_array_equal(pa["plan"], pb["plan"])
+
+
+def test_lockstep_never_rehearses():
+    _, loop = stack(lockstep=True)
+    assert loop.rehearsal is None and loop.twin is None

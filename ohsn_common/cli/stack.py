@@ -47,7 +47,7 @@ def cmd_bench_stack(args: argparse.Namespace) -> int:
     opts = {
         "robot_id": "bench", "port": args.port, "connect": None, "episodes": args.episodes, "forever": False,
         "scenario": args.scenario, "seed": args.seed, "first": None, "fixed_horizon": args.fixed_horizon,
-        "clock": args.clock,
+        "clock": args.clock, "no_rehearsal": args.no_rehearsal,
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="ohsn-bench-certs-") as tmp:
         secure = args.secure
@@ -256,6 +256,11 @@ def add_bench_stack(sub: Subparsers) -> None:
     bs.add_argument("--seed", type=int, default=0)
     bs.add_argument("--port", type=int, default=7457)
     bs.add_argument("--fixed-horizon", type=int, help="fixed horizon instead of the learned policy")
+    bs.add_argument(
+        "--no-rehearsal",
+        action="store_true",
+        help="the MPC does not rehearse its steps (to measure what rehearsing gains)",
+    )
     bs.add_argument(
         "--clock",
         choices=["realtime", "lockstep"],

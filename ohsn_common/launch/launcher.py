@@ -257,7 +257,8 @@ def bench_stack(opts: dict[str, Any]) -> dict[str, Any]:
     cpus = {s.name: s.cpus for s in load_profile("local").services}  # measure what users run
     profile = Profile("bench-stack" + ("-secure" if secure else ""), "local", opts["clock"], [
         ServiceSpec("router", []), ServiceSpec("coop_inference", [], offboard=secure),
-        ServiceSpec("horizon_policy", [], offboard=secure), ServiceSpec("mpc", [], cpus=cpus["mpc"]),
+        ServiceSpec("horizon_policy", [], offboard=secure),
+        ServiceSpec("mpc", ["--no-rehearsal"] if opts.get("no_rehearsal") else [], cpus=cpus["mpc"]),
         ServiceSpec("sim_source", [], main=True, cpus=cpus["sim_source"]),
     ], offboard_listen=f"tls/127.0.0.1:{opts['port'] + 1}" if secure else None)  # fmt: skip
     code, run_dir = run_profile(profile, opts, record=False)

@@ -100,6 +100,11 @@ class MpcController:
         self.failures = 0
         return time.perf_counter() - t0
 
+    def share_solvers(self, other: MpcController) -> None:
+        """Use `other`'s solvers (built and to be built): one set of patterns for two controllers
+        that never solve at the same time (Planner.twin)."""
+        self._qps = other._qps
+
     def _qp(self, h: int, n_slots: int) -> PiqpQp:
         key = (h, n_slots)
         qp = self._qps.get(key)

@@ -10,6 +10,7 @@ solution).
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 
@@ -118,6 +119,18 @@ class Planner:
         self.reset()
         self.mpc.failures = 0
         return time.perf_counter() - t0
+
+    def twin(self) -> Planner:
+        """A planner that plans as this one does and shares its solvers and compiled kernels,
+        but none of its state (last plan, warm start, the predictor's histories): what the MPC
+        service rehearses on (services/mpc/rehearsal.py). The solvers may be shared because a
+        solve's answer does not depend on what the solver solved before (PiqpQp.solve)."""
+        predictor = copy.copy(self.predictor)
+        foresight = copy.copy(self.foresight)
+        t = Planner(self.robot_cfg, self.human_radius, self.cfg, predictor, foresight)
+        t.mpc.share_solvers(self.mpc)
+        t.reset()  # the copies' own state: the originals keep theirs
+        return t
 
     def forget(self) -> None:
         """After a stop or bad input: no plan to continue from."""

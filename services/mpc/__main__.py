@@ -19,7 +19,7 @@ def main(args: argparse.Namespace) -> int:
     params = load_params(args)  # a bad file fails here, before Zenoh
     rt = Runtime(NAME, args)
     node = MpcNode(planner_of(args, params), params.mpc.h_default, params.fallback)
-    loop = MpcLoop(rt, node, args.robot_id, args.lockstep)  # subscribes
+    loop = MpcLoop(rt, node, args.robot_id, args.lockstep, not args.no_rehearsal)  # subscribes
     rt.log.info("solver and planner warmed up in %.2f s", node.planner.warm_up())
     rt.state = "running"
     rt.bus.announce()
@@ -48,6 +48,12 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--no-foresight", action="store_true", help="no search: the paper's MPC with --predictor cv"
+    )
+    p.add_argument(
+        "--no-rehearsal",
+        action="store_true",
+        help="realtime: do not rehearse each step before its Tracks is due (services/mpc/"
+        "rehearsal.py); the same commands, later",
     )
     return p
 

@@ -46,6 +46,13 @@ class MpcNode:
         self._v = (rc.v_min, rc.v_max)
         self._w = rc.omega_max
 
+    def twin(self) -> MpcNode:
+        """A node that decides as this one does, on Planner.twin (shared solvers, state of its
+        own), judging the same peers: what the loop rehearses on (rehearsal.py)."""
+        t = MpcNode(self.planner.twin(), self.h_default, self.cfg)
+        t.peers = self.peers
+        return t
+
     def _mode(self, coop_ok: bool, horizon_ok: bool) -> str:
         if coop_ok and horizon_ok:
             return "nominal"

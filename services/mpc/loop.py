@@ -2,9 +2,10 @@
 
 The rules are the pairing helper's (`services/pairing.py`: Tracks with their Odometry,
 stage outputs by `tracks_seq`, the lockstep wait) and the node's (`core.py`: fallbacks,
-limits); this adds the blind stop and the service's counters. It needs of its runtime only
-an inbox, `clock`, `publish`, `count`, `decode` and the bus's subscribe / watch_alive, so
-tests drive it with scripted messages (tests/fake_runtime.py).
+limits); this adds the blind stop, the service's counters and, realtime, the rehearsal of each step
+before its Tracks is due (`rehearsal.py`). It needs of its runtime only an inbox, `clock`,
+`publish`, `count`, `decode` and the bus's subscribe / watch_alive, so tests drive it with
+scripted messages (tests/fake_runtime.py).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from services.mpc.core import Decision, MpcNode
+from services.mpc.rehearsal import Rehearsal
 from services.pairing import Step, Steps, TracksWithOdom
 
 ANSWERS = ((tp.COOP, "coop_inference"), (tp.HORIZON, "horizon_policy"))
@@ -21,7 +23,9 @@ WAIT_S = 0.02  # the longest the loop sleeps for input
 
 
 class MpcLoop:
-    def __init__(self, rt, node: MpcNode, robot_id: str, lockstep: bool) -> None:
+    def __init__(
+        self, rt, node: MpcNode, robot_id: str, lockstep: bool, rehearse: bool = True
+    ) -> None:
         self.rt = rt
         self.node = node
         self.lockstep = lockstep
@@ -31,12 +35,15 @@ class MpcLoop:
         self.steps = Steps(rt, pairs, ANSWERS, node.peers)
         self.last_stop = -math.inf
         self.last_mode = ""
+        self.twin = node.twin() if rehearse and not lockstep else None
+        self.rehearsal = Rehearsal(self.rehearse) if self.twin else None
 
     def run(self) -> None:
         """Serve until the runtime is told to stop; nothing an input does ends it."""
         rt = self.rt
         while not rt.stop.is_set():
-            rt.inbox.wait(WAIT_S)
+            due = self.rehearsal.due_at() if self.rehearsal else None
+            rt.inbox.wait(WAIT_S if due is None else min(WAIT_S, max(0.0, due - rt.clock())))
             now = rt.clock()
             try:
                 self.serve(now)
@@ -60,6 +67,8 @@ class MpcLoop:
             t, seq = (last[0]["t"], last[0].header.seq) if last else (0.0, -1)
             self.send(self.node.stop(t, seq), seq)
             self.rt.count("stops")
+        if self.rehearsal and not self.steps.pending:
+            self.rehearsal.run_if_due(now)
 
     def answer(self, step: Step, now: float) -> None:
         tracks, odom = step.tracks, step.odom
@@ -73,6 +82,24 @@ class MpcLoop:
             d = self.node.brake(tracks["t"], seq, odom)
         self.send(d, seq)
         self.rt.count("commands")
+        if self.rehearsal:
+            self.rehearsal.saw(step.arrived, (tracks, odom, goal, coop, horizon, now))
+
+    def rehearse(self, inputs) -> None:
+        """The last step again on the twin, from decoding its inputs to encoding its outputs;
+        nothing is sent, nothing of the real planner changes (rehearsal.py says why)."""
+        tracks, odom, goal, coop, horizon, now = inputs
+        try:
+            for schema, msg in ((m.TRACKS, tracks), (m.ODOMETRY, odom)):
+                h = msg.header
+                m.encode(schema, msg.body, h.seq, h.stamp_ns, h.source)  # decodes it too
+            assert self.twin is not None
+            d = self.twin.decide(tracks, odom, goal, coop, horizon, now, False)
+            m.encode(m.VELOCITY_CMD, d.cmd, 0, 0, self.rt.name)
+            m.encode(m.MPC_PLAN, d.plan, 0, 0, self.rt.name)
+        except Exception as exc:  # the real step meets the same input and answers it safely
+            self.rt.step_failed("MPC rehearsal", exc)
+        self.rt.count("rehearsals")
 
     def send(self, d: Decision, seq: int) -> None:
         rt = self.rt
