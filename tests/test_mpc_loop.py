@@ -220,6 +220,24 @@ def test_realtime_rehearses_before_each_steady_tracks_and_sends_the_same_command
             np.testing.assert_array_equal(pa["plan"], pb["plan"])
 
 
+def test_realtime_a_step_that_raises_is_counted_once_and_not_rehearsed():
+    rt, loop = stack(lockstep=False, until=5.0)
+    decide = loop.node.decide
+
+    def broken_at_12(tracks, *args):
+        if tracks.header.seq == 12:
+            raise RuntimeError("a bug met by some input")
+        return decide(tracks, *args)
+
+    loop.node.decide = broken_at_12
+    for k in range(16):
+        perceive(rt, 1.0 + 0.25 * k, k, 0.25 * (k + 1))
+    cmds = run(rt, loop)
+    assert [c["mode"] for _, c, _ in cmds if c["tracks_seq"] == 12] == ["fallback"]
+    assert rt.counters["step_errors"] == 1  # the rehearsal did not meet it again
+    assert rt.counters["rehearsals"] == len(range(GAPS + 1, 17)) - 1
+
+
 def test_lockstep_never_rehearses():
     _, loop = stack(lockstep=True)
     assert loop.rehearsal is None and loop.twin is None

@@ -52,6 +52,16 @@ def test_a_rehearsal_that_would_run_into_the_tracks_is_skipped():
     assert r.due_at() is None  # skipped, not postponed
 
 
+def test_a_step_without_inputs_is_not_rehearsed_but_keeps_the_rate():
+    done = []
+    r = Rehearsal(done.append)
+    last = steady(r)
+    r.saw(last + 0.25, None)  # its step failed: nothing worth running again
+    assert r.due_at() is None and not r.run_if_due(last + 0.5 - LEAD_S) and done == []
+    r.saw(last + 0.5, "next")
+    assert r.due_at() == pytest.approx(last + 0.75 - LEAD_S)
+
+
 def test_a_clock_that_starts_over_forgets_the_rate():
     r = Rehearsal(lambda _: None)
     last = steady(r)

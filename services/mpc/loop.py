@@ -75,15 +75,17 @@ class MpcLoop:
         seq = tracks.header.seq
         coop, horizon = step.answers
         goal = self.pairs.goal_at(now)
+        inputs: tuple | None = (tracks, odom, goal, coop, horizon, now)
         try:
             d = self.node.decide(tracks, odom, goal, coop, horizon, now, self.lockstep)
         except Exception as exc:  # a bug met by some input: brake, count, keep serving
             self.rt.step_failed("MPC step", exc)
             d = self.node.brake(tracks["t"], seq, odom)
+            inputs = None  # not worth rehearsing (and not to be counted twice)
         self.send(d, seq)
         self.rt.count("commands")
         if self.rehearsal:
-            self.rehearsal.saw(step.arrived, (tracks, odom, goal, coop, horizon, now))
+            self.rehearsal.saw(step.arrived, inputs)
 
     def rehearse(self, inputs) -> None:
         """The last step again on the twin, from decoding its inputs to encoding its outputs;
@@ -97,8 +99,10 @@ class MpcLoop:
             d = self.twin.decide(tracks, odom, goal, coop, horizon, now, False)
             m.encode(m.VELOCITY_CMD, d.cmd, 0, 0, self.rt.name)
             m.encode(m.MPC_PLAN, d.plan, 0, 0, self.rt.name)
-        except Exception as exc:  # the real step meets the same input and answers it safely
-            self.rt.step_failed("MPC rehearsal", exc)
+        except Exception as exc:  # a bug of ours: the real step answered these very inputs
+            self.rt.warn("rehearsal", "a rehearsal failed (%s: %s)", type(exc).__name__,
+                         str(exc)[:200], exc_info=True)  # fmt: skip
+            return
         self.rt.count("rehearsals")
 
     def send(self, d: Decision, seq: int) -> None:

@@ -47,7 +47,8 @@ class Rehearsal:
         self.count = 0
 
     def saw(self, arrived: float, inputs: Any) -> None:
-        """A Tracks that arrived at `arrived` was answered from `inputs`."""
+        """A Tracks that arrived at `arrived` was answered from `inputs` (None: nothing to
+        rehearse this time; the arrival still counts for the rate)."""
         if self.arrivals and arrived <= self.arrivals[-1]:
             self.arrivals.clear()  # the clock or the source started over
         self.arrivals.append(arrived)
@@ -66,7 +67,7 @@ class Rehearsal:
 
     def due_at(self) -> float | None:
         """When to rehearse for the next Tracks (None: not this time)."""
-        if self.done:
+        if self.done or self.inputs is None:
             return None
         period = self.period()
         if period is None:
