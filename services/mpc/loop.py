@@ -2,10 +2,10 @@
 
 The rules are the pairing helper's (`services/pairing.py`: Tracks with their Odometry,
 stage outputs by `tracks_seq`, the lockstep wait) and the node's (`core.py`: fallbacks,
-limits); this adds the blind stop, the service's counters and, realtime, the rehearsal of each step
-before its Tracks is due (`rehearsal.py`). It needs of its runtime only an inbox, `clock`,
-`publish`, `count`, `decode` and the bus's subscribe / watch_alive, so tests drive it with
-scripted messages (tests/fake_runtime.py).
+limits); this adds the blind stop, the service's counters and, realtime, the rehearsal of
+each step before its Tracks is due (`rehearsal.py`). It needs of its runtime only an inbox,
+`clock`, `publish`, `count`, `decode` and the bus's subscribe / watch_alive, so tests drive
+it with scripted messages (tests/fake_runtime.py).
 """
 
 from __future__ import annotations
