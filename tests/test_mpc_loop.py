@@ -195,7 +195,7 @@ def test_realtime_rehearses_before_each_steady_tracks_and_sends_the_same_command
         when = []
         if rehearse:
             real = loop.rehearse
-            loop.rehearse = loop.rehearsal.rehearse = lambda inputs: (
+            loop.rehearsal.rehearse = lambda inputs: (
                 when.append(rt.now),
                 real(inputs),
             )

@@ -67,7 +67,7 @@ class MpcLoop:
             t, seq = (last[0]["t"], last[0].header.seq) if last else (0.0, -1)
             self.send(self.node.stop(t, seq), seq)
             self.rt.count("stops")
-        if self.rehearsal and not self.steps.pending:
+        if self.rehearsal:
             self.rehearsal.run_if_due(now)
 
     def answer(self, step: Step, now: float) -> None:

@@ -38,13 +38,11 @@ class Rehearsal:
     """When to rehearse: `saw` each answered Tracks, then `run_if_due` whenever the loop wakes
     (and wait no longer than `due_at`). `rehearse(inputs)` does the work."""
 
-    def __init__(self, rehearse: Callable[[Any], None], lead_s: float = LEAD_S) -> None:
+    def __init__(self, rehearse: Callable[[Any], None]) -> None:
         self.rehearse = rehearse
-        self.lead_s = lead_s
         self.arrivals: deque[float] = deque(maxlen=GAPS + 1)
         self.inputs: Any = None
-        self.done = True  # rehearsed (or skipped) since the last Tracks
-        self.count = 0
+        self.at: float | None = None  # when to rehearse for the next Tracks; None: not this time
 
     def saw(self, arrived: float, inputs: Any) -> None:
         """A Tracks that arrived at `arrived` was answered from `inputs` (None: nothing to
@@ -53,7 +51,8 @@ class Rehearsal:
             self.arrivals.clear()  # the clock or the source started over
         self.arrivals.append(arrived)
         self.inputs = inputs
-        self.done = False
+        period = self.period()
+        self.at = arrived + period - LEAD_S if period is not None and inputs is not None else None
 
     def period(self) -> float | None:
         """The Tracks period, if the recent arrivals are steady enough to predict the next."""
@@ -67,22 +66,16 @@ class Rehearsal:
 
     def due_at(self) -> float | None:
         """When to rehearse for the next Tracks (None: not this time)."""
-        if self.done or self.inputs is None:
-            return None
-        period = self.period()
-        if period is None:
-            return None
-        return self.arrivals[-1] + period - self.lead_s
+        return self.at
 
     def run_if_due(self, now: float) -> bool:
         """Rehearse if it is time; whether it did. Too late (the loop was busy past half the
         lead) it skips this Tracks rather than run into its arrival."""
-        at = self.due_at()
+        at = self.at
         if at is None or now < at:
             return False
-        self.done = True
-        if now > at + self.lead_s / 2:
+        self.at = None  # once per Tracks, run or skipped
+        if now > at + LEAD_S / 2:
             return False
         self.rehearse(self.inputs)
-        self.count += 1
         return True
