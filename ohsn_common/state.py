@@ -39,6 +39,9 @@ class Observation:
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (n,)
     pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (n, 2) m, world frame
     vel: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (n, 2) m/s
+    # (n, 3) per axis (x and y alike): var of position (m^2), cov of position and velocity
+    # (m^2/s), var of velocity (m^2/s^2), from the track filter; None: taken as exact.
+    cov: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])

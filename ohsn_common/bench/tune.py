@@ -24,20 +24,23 @@ from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import summarize
 
-SECTIONS = ("mpc", "foresight")
+SECTIONS = ("mpc", "foresight", "tracking")
 
 
 def parse_settings(specs: list[str]) -> list[tuple[str, str, float]]:
     """['foresight.kappa_sigma=0,0.3'] -> [('foresight', 'kappa_sigma', 0.0), (..., 0.3)]."""
     from ohsn_common.mpc.config import MpcConfig
     from ohsn_common.mpc.foresight import ForesightConfig
+    from ohsn_common.tracking.config import TrackFilterConfig
 
-    fields = {"mpc": MpcConfig, "foresight": ForesightConfig}
+    fields = {"mpc": MpcConfig, "foresight": ForesightConfig, "tracking": TrackFilterConfig}
     out = []
     for spec in specs:
         m = re.fullmatch(r"(\w+)\.(\w+)=([-+0-9.eE,]+)", spec.strip())
         if not m or m.group(1) not in SECTIONS:
-            raise OhsnError(f"--set {spec!r}: expected mpc.NAME=V1,V2 or foresight.NAME=V1,V2")
+            raise OhsnError(
+                f"--set {spec!r}: expected mpc.NAME=V1,V2, foresight.NAME=V1,V2 or tracking.NAME=V1,V2"
+            )
         section, name = m.group(1), m.group(2)
         known = {f.name: f for f in dataclasses.fields(fields[section])}
         if name not in known or known[name].type not in ("float", "int", float, int):
@@ -73,9 +76,14 @@ def variant_factory(base: str, section: str, name: str, value: float) -> methods
         mpc_cfg, fs_cfg = MpcConfig(dt=sc.dt), ForesightConfig()
         if section == "mpc":
             mpc_cfg = dataclasses.replace(mpc_cfg, **change)
-        else:
+        elif section == "foresight":
             fs_cfg = dataclasses.replace(fs_cfg, **change)
-        return methods.mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight, mpc_cfg, fs_cfg)
+        policy = methods.mpc_policy(
+            sc, FixedHorizon(h), coop, predictor, foresight, mpc_cfg, fs_cfg
+        )
+        if section == "tracking":
+            policy.tracking = dataclasses.replace(policy.tracking, **change)
+        return policy
 
     return build
 

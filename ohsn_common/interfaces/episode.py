@@ -18,6 +18,8 @@ from ohsn_common.interfaces.policy import RobotPolicy, Truth
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode
 from ohsn_common.sim.world import StepInfo, World
+from ohsn_common.tracking.config import for_sensor
+from ohsn_common.tracking.filter import TrackFilter
 
 
 @dataclass
@@ -152,10 +154,13 @@ def run_episode(
     world = World(episode)
     policy.reset(truth_of(world) if policy.uses_truth else None)
     meter = EpisodeMeter(world)
+    # Every method sees the tracker's reports through the robot's track filter, calibrated to
+    # the simulated tracker (as the services filter a real one's).
+    tracks = TrackFilter(for_sensor(episode.scenario.sensor, policy.tracking))
     if trace is not None:
         trace.add(world)
     while not world.finished:
-        obs = world.observe()
+        obs = tracks.step(world.observe())
         t0 = time.perf_counter()
         cmd = policy.act(world.robot, world.goal, obs)
         elapsed = (time.perf_counter() - t0) * 1e3

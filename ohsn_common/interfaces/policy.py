@@ -18,6 +18,7 @@ import numpy as np
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.geometry import wrap_angle
 from ohsn_common.state import Command, Observation, RobotState
+from ohsn_common.tracking.config import TrackFilterConfig
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,9 @@ class Truth:
 class RobotPolicy(ABC):
     name: str = "policy"
     uses_truth: bool = False  # only oracle methods set this
+    # The robot's track filter between the tracker and the policy (its noise levels are the
+    # tracker's: `tracking.config.for_sensor` in the benchmark, a profile's [tracking] on a robot).
+    tracking: TrackFilterConfig = TrackFilterConfig()
 
     def reset(self, truth: Truth | None = None) -> None:
         """Start of an episode; clears any history the policy keeps."""

@@ -42,6 +42,7 @@ class MpcConfig:
     d_coop: float = 0.0  # m, extra margin for a cooperative person
     d_noncoop: float = 0.25  # m, extra margin for a non-cooperative person
     kappa_sigma: float = 0.0  # m of margin per m of the prediction's error std (it grows with t)
+    kappa_track: float = 0.0  # m of margin per m of the tracks' own error std (track filter)
     # Trust in Stage I: the MPC uses c' = clip((p - t) / (1 - t), 0, 1) with t this threshold,
     # so that an uncertain estimate (p <= t) costs nothing: margins, social cost and predicted
     # yielding are those of a non-cooperative person until Stage I is confident. 0: use p as is.

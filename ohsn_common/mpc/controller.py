@@ -139,7 +139,10 @@ class MpcController:
         traj = pred.pos[:, : h + 1]
         dist = np.hypot(traj[..., 0] - x0[0], traj[..., 1] - x0[1])  # (n, h+1)
         reach = self._v_reach * t
-        margin = cfg.kappa_sigma * pred.sigma[:, : h + 1]
+        margin = (
+            cfg.kappa_sigma * pred.sigma[:, : h + 1]
+            + cfg.kappa_track * pred.track_sigma[:, : h + 1]
+        )
         outer = self.robot_cfg.radius + self.human_radius + cfg.d_safety(0.0) + cfg.reach_buffer
         gap = (dist - reach[None, :] - margin).min(axis=1)
         d0 = dist[:, 0]
@@ -199,6 +202,7 @@ class MpcController:
             + self.human_radius
             + cfg.d_safety(coop)[:, None]
             + cfg.kappa_sigma * pred.sigma
+            + cfg.kappa_track * pred.track_sigma
         )
         ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
         sqp = self._sqp(self._qp(h, n_slots), x0, u_prev, ref_u, target, w_target, pred.pos,

@@ -42,6 +42,7 @@ class ForesightConfig:
     backoffs_s: tuple[float, ...] = (0.75, 1.5)
     clearance: float = 0.1  # m beyond r_r + r_i + d_safety(c_i)
     kappa_sigma: float = 0.0  # m of extra margin per m of prediction error std (measured: 0 best)
+    kappa_track: float = 0.0  # m of extra margin per m of the tracks' own error std
     w_conflict: float = 40.0  # per m of margin penetration (summed over steps and people)
     decay: float = 0.9  # the weight of step k's conflicts is decay**k
     w_goal: float = 1.0  # per m still to go, averaged over the look-ahead
@@ -240,7 +241,9 @@ class Foresight:
             us = np.concatenate([us, u[None]])
             kinds = np.append(kinds, PREVIOUS)
         p = pred.head(steps)
-        need = margin[:, None] + c.clearance + c.kappa_sigma * p.sigma
+        need = (
+            margin[:, None] + c.clearance + c.kappa_sigma * p.sigma + c.kappa_track * p.track_sigma
+        )
         prev = self.previous_plan(steps)
         prev_arr = np.zeros((0, 2)) if prev is None else np.vstack([x0[None, :2], prev])
         cost, first = score_candidates(

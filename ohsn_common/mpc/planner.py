@@ -90,6 +90,7 @@ class Planner:
         if self.predictor is not None:
             steps = max(h, look)
             pred = self.predictor.predict(robot, obs, p_coop, self.robot_plan(robot), steps)
+            pred = pred.with_track_uncertainty(obs.cov)
         if self.foresight is not None:
             assert pred is not None
             margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)

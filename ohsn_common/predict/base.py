@@ -11,7 +11,7 @@ the oracle `future`, which says so (`uses_truth`) and is a yardstick.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -24,6 +24,13 @@ class Prediction:
     pos: np.ndarray  # (n, steps + 1, 2) m, world frame; pos[:, 0] is now
     sigma: np.ndarray  # (n, steps + 1) m, std of the position error; sigma[:, 0] ~ sensor noise
     dt: float  # s between steps
+    # (n, steps + 1) m: the part of the error that comes from the tracks themselves (the track
+    # filter's covariance carried forward at constant velocity); zeros for exact tracks.
+    track_sigma: np.ndarray = field(default_factory=lambda: np.zeros((0, 1)))
+
+    def __post_init__(self) -> None:
+        if self.track_sigma.shape != self.sigma.shape:
+            object.__setattr__(self, "track_sigma", np.zeros(self.sigma.shape))
 
     @property
     def steps(self) -> int:
@@ -35,14 +42,25 @@ class Prediction:
     def head(self, steps: int) -> Prediction:
         """The first `steps` steps (repeating the last one if this prediction is shorter)."""
         if steps <= self.steps:
-            return Prediction(self.pos[:, : steps + 1], self.sigma[:, : steps + 1], self.dt)
+            k = steps + 1
+            return Prediction(self.pos[:, :k], self.sigma[:, :k], self.dt, self.track_sigma[:, :k])
         pad = steps - self.steps
-        pos = np.concatenate([self.pos, np.repeat(self.pos[:, -1:], pad, axis=1)], axis=1)
-        sig = np.concatenate([self.sigma, np.repeat(self.sigma[:, -1:], pad, axis=1)], axis=1)
-        return Prediction(pos, sig, self.dt)
+
+        def padded(a: np.ndarray) -> np.ndarray:
+            return np.concatenate([a, np.repeat(a[:, -1:], pad, axis=1)], axis=1)
+
+        return Prediction(padded(self.pos), padded(self.sigma), self.dt, padded(self.track_sigma))
 
     def select(self, rows: np.ndarray) -> Prediction:
-        return Prediction(self.pos[rows], self.sigma[rows], self.dt)
+        return Prediction(self.pos[rows], self.sigma[rows], self.dt, self.track_sigma[rows])
+
+    def with_track_uncertainty(self, cov: np.ndarray | None) -> Prediction:
+        """This prediction with the tracks' own error (Observation.cov) carried forward."""
+        if cov is None:
+            return self
+        t = self.dt * np.arange(self.steps + 1)
+        var = cov[:, :1] + 2.0 * t[None] * cov[:, 1:2] + t[None] ** 2 * cov[:, 2:3]
+        return Prediction(self.pos, self.sigma, self.dt, np.sqrt(np.maximum(var, 0.0)))
 
 
 def constant_velocity(pos: np.ndarray, vel: np.ndarray, steps: int, dt: float) -> np.ndarray:

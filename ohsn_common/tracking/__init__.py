@@ -1,0 +1,1 @@
+"""Track filtering: what a people tracker reports, smoothed per id, with its uncertainty."""

@@ -1,0 +1,58 @@
+"""The track filter's parameters (a profile's `[tracking]` table; docs/sensing.md).
+
+The measurement noise is the tracker's: set `pos_std` and `vel_std` to what
+your tracker reports (its datasheet, or the spread of a person standing
+still). With the simulator as the source, the scenario's sensor wins, as its
+robot and people do (`for_sensor`): the robot's filter is calibrated to its
+tracker, as a real robot's would be.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from ohsn_common.sim.config import SensorConfig
+
+# A perfect tracker still gets a filter, calibrated to almost nothing: it then passes the
+# tracks through (to ~1e-3 m), so perfect tracks plan as they did without a filter.
+POS_STD_FLOOR_M = 0.01
+VEL_STD_FLOOR = 0.02
+
+
+@dataclass(frozen=True)
+class TrackFilterConfig:
+    pos_std: float = 0.1  # m, the tracker's position error (std per axis)
+    vel_std: float = 0.2  # m/s, the tracker's velocity error (std per axis)
+    # How fast people change their velocity: the spectral density of a white acceleration
+    # (m/s^2 per sqrt(s)); larger follows turns sooner, smaller smooths more.
+    accel_std: float = 1.0
+    # A person the tracker stops reporting is predicted on for this long (a missed detection,
+    # a short occlusion), then dropped. 0: only what the tracker reports this step.
+    coast_s: float = 0.5
+    # A report this unlikely under the track's prediction (Mahalanobis d^2 over position and
+    # velocity, 4 degrees of freedom; 18.5 is the 99.9 % point) is refused and counted ...
+    gate_chi2: float = 18.5
+    # ... unless the tracker insists: this many refusals in a row restart the track there (the
+    # tracker re-assigned the id, or the person really moved).
+    restart_after: int = 3
+
+    def __post_init__(self) -> None:
+        values = (self.pos_std, self.vel_std, self.accel_std, self.gate_chi2)
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise ValueError("pos_std, vel_std, accel_std and gate_chi2 must be positive")
+        if not (math.isfinite(self.coast_s) and self.coast_s >= 0):
+            raise ValueError("coast_s must be >= 0")
+        if self.restart_after < 1:
+            raise ValueError("restart_after must be >= 1")
+
+
+def for_sensor(sensor: SensorConfig, base: TrackFilterConfig | None = None) -> TrackFilterConfig:
+    """The filter calibrated to a simulated tracker: its noise, at least the floors."""
+    base = base or TrackFilterConfig()
+    return dataclasses.replace(
+        base,
+        pos_std=max(sensor.position_noise, POS_STD_FLOOR_M),
+        vel_std=max(sensor.velocity_noise, VEL_STD_FLOOR),
+    )

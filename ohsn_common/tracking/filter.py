@@ -1,0 +1,148 @@
+"""The track filter: a people tracker's reports in, smoothed tracks with their uncertainty out.
+
+It stands between the tracks and everything that uses them (Stage I, Stage II, the MPC
+and its predictors), in-process and in each service alike, so a real tracker's output is
+filtered exactly as in the benchmark. Per track id, a constant-velocity Kalman filter
+(kalman.py):
+- a report that is not finite, or far outside what its track predicts (a 100 m jump), is
+  refused and counted, and the track goes on as predicted; the tracker insisting
+  `restart_after` times in a row restarts the track where it says;
+- a person the tracker stops reporting is predicted on (coasts) for `coast_s`, then dropped;
+- a message stamped at or before the last one changes nothing and is counted.
+The output is an Observation whose `cov` holds each track's (var_p, cov_pv, var_v).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ohsn_common.state import Observation
+from ohsn_common.tracking import kalman
+from ohsn_common.tracking.config import TrackFilterConfig
+
+# What the filter counts (the services add these to their heartbeat counters).
+COUNTS = ("nonfinite_tracks", "gated_tracks", "restarted_tracks", "stale_tracks")
+
+
+class TrackFilter:
+    def __init__(self, cfg: TrackFilterConfig | None = None, capacity: int = 32) -> None:
+        self.cfg = cfg or TrackFilterConfig()
+        self.counts = dict.fromkeys(COUNTS, 0)
+        self._state = np.zeros((capacity, 4))  # x, y, vx, vy
+        self._cov = np.zeros((capacity, 3))  # var_p, cov_pv, var_v (each axis)
+        self._active = np.zeros(capacity, dtype=np.bool_)
+        self._seen = np.zeros(capacity)  # t of the last report taken
+        self._refused = np.zeros(capacity, dtype=np.int64)  # reports refused in a row
+        self._ids = np.zeros(capacity, dtype=np.int64)
+        self._slot: dict[int, int] = {}
+        self._t: float | None = None
+
+    def reset(self) -> None:
+        """A new episode (or a restarted tracker): no track, no time."""
+        self._active[:] = False
+        self._slot.clear()
+        self._t = None
+
+    def step(self, obs: Observation) -> Observation:
+        """The tracks at obs.t: the reported ids (in report order), then the coasting ones."""
+        if self._t is not None and not obs.t > self._t:
+            self.counts["stale_tracks"] += len(obs)
+            return self._output(self._t, [])
+        if self._t is not None:
+            q = self.cfg.accel_std**2
+            kalman.predict(self._state, self._cov, self._active, obs.t - self._t, q)
+        self._t = obs.t
+        reported = self._fuse(obs)
+        self._drop_lost(obs.t)
+        return self._output(obs.t, reported)
+
+    # -- one update ----------------------------------------------------------------------------
+    def _fuse(self, obs: Observation) -> list[int]:
+        """Each finite report into its id's track (a new id starts one); the slots reported."""
+        z = np.concatenate([obs.pos, obs.vel], axis=1).reshape(-1, 4)
+        finite = np.all(np.isfinite(z), axis=1)
+        self.counts["nonfinite_tracks"] += len(obs) - int(np.count_nonzero(finite))
+        reported: list[int] = []
+        taken: set[int] = set()
+        old_slots: list[int] = []
+        old_rows: list[int] = []
+        for k, (tid, ok) in enumerate(zip(obs.ids.tolist(), finite.tolist())):
+            if not ok:
+                continue
+            slot = self._slot.get(tid)
+            if slot is None:
+                slot = self._new_slot(tid)
+                self._start(slot, z[k], obs.t)
+            elif slot in taken:
+                continue  # the same id twice in one message: the first report counts
+            else:
+                old_slots.append(slot)
+                old_rows.append(k)
+            taken.add(slot)
+            reported.append(slot)
+        if old_slots:
+            self._correct(np.array(old_slots), z[old_rows], obs.t)
+        return reported
+
+    def _correct(self, slots: np.ndarray, z: np.ndarray, t: float) -> None:
+        """Kalman updates of existing tracks; refused reports counted, insistent ones restart."""
+        c = self.cfg
+        d2 = np.empty(len(slots))
+        r_p, r_v = c.pos_std**2, c.vel_std**2
+        kalman.update(self._state, self._cov, slots, z, r_p, r_v, c.gate_chi2, d2)
+        taken = d2 <= c.gate_chi2
+        self._seen[slots[taken]] = t
+        self._refused[slots[taken]] = 0
+        if taken.all():
+            return
+        for slot, row in zip(slots[~taken], np.flatnonzero(~taken)):
+            self._refused[slot] += 1
+            if self._refused[slot] >= c.restart_after:
+                self._start(int(slot), z[row], t)
+                self.counts["restarted_tracks"] += 1
+            else:
+                self.counts["gated_tracks"] += 1
+
+    def _start(self, slot: int, z: np.ndarray, t: float) -> None:
+        c = self.cfg
+        self._state[slot] = z
+        self._cov[slot] = (c.pos_std**2, 0.0, c.vel_std**2)
+        self._seen[slot] = t
+        self._refused[slot] = 0
+
+    def _drop_lost(self, t: float) -> None:
+        lost = self._active & (t - self._seen > self.cfg.coast_s + 1e-9)
+        for slot in np.flatnonzero(lost):
+            del self._slot[int(self._ids[slot])]
+        self._active[lost] = False
+
+    def _output(self, t: float, reported: list[int]) -> Observation:
+        rows = np.array(reported, dtype=np.int64)
+        coasting = self._active.copy()
+        coasting[rows] = False
+        if coasting.any():
+            others = np.flatnonzero(coasting)
+            rows = np.concatenate([rows, others[np.argsort(self._ids[others], kind="stable")]])
+        st = self._state[rows]
+        return Observation(t, self._ids[rows].copy(), st[:, :2], st[:, 2:], self._cov[rows].copy())
+
+    # -- slots -----------------------------------------------------------------------------------
+    def _new_slot(self, track_id: int) -> int:
+        free = np.flatnonzero(~self._active)
+        if free.size == 0:
+            self._grow()
+            free = np.flatnonzero(~self._active)
+        slot = int(free[0])
+        self._active[slot] = True
+        self._ids[slot] = track_id
+        self._slot[track_id] = slot
+        return slot
+
+    def _grow(self) -> None:
+        n = self._state.shape[0]
+        self._state = np.concatenate([self._state, np.zeros((n, 4))])
+        self._cov = np.concatenate([self._cov, np.zeros((n, 3))])
+        self._active = np.concatenate([self._active, np.zeros(n, dtype=np.bool_)])
+        self._seen = np.concatenate([self._seen, np.zeros(n)])
+        self._refused = np.concatenate([self._refused, np.zeros(n, dtype=np.int64)])
+        self._ids = np.concatenate([self._ids, np.zeros(n, dtype=np.int64)])
