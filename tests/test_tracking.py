@@ -26,7 +26,7 @@ def noisy(rng, k, pos, vel, ids, sp=0.1, sv=0.2):
 def test_straight_walkers_are_smoothed():
     pos, vel, ids = walkers()
     rng = np.random.default_rng(1)
-    f = TrackFilter(TrackFilterConfig(pos_std=0.1, vel_std=0.2, accel_std=0.2))
+    f = TrackFilter(TrackFilterConfig(pos_std=0.1, vel_std=0.2, steady_accel_std=0.2))
     raw_v, filt_v, raw_p, filt_p = [], [], [], []
     for k in range(200):
         o = noisy(rng, k, pos, vel, ids)

@@ -25,9 +25,12 @@ VEL_STD_FLOOR = 0.02
 class TrackFilterConfig:
     pos_std: float = 0.1  # m, the tracker's position error (std per axis)
     vel_std: float = 0.2  # m/s, the tracker's velocity error (std per axis)
-    # How fast people change their velocity: the spectral density of a white acceleration
-    # (m/s^2 per sqrt(s)); larger follows turns sooner, smaller smooths more.
-    accel_std: float = 1.0
+    # How fast people change their velocity, as the std of a white acceleration (m/s^2 per
+    # sqrt(s)) in each of the filter's two models: walking steadily and manoeuvring. A model
+    # stays in force with probability `p_stay` per step (kalman.py).
+    steady_accel_std: float = 0.1
+    turn_accel_std: float = 1.5
+    p_stay: float = 0.95
     # A person the tracker stops reporting is predicted on for this long (a missed detection,
     # a short occlusion), then dropped. 0: only what the tracker reports this step.
     coast_s: float = 0.5
@@ -39,9 +42,12 @@ class TrackFilterConfig:
     restart_after: int = 3
 
     def __post_init__(self) -> None:
-        values = (self.pos_std, self.vel_std, self.accel_std, self.gate_chi2)
+        values = (self.pos_std, self.vel_std, self.steady_accel_std, self.turn_accel_std,
+                  self.gate_chi2)  # fmt: skip
         if not all(math.isfinite(v) and v > 0 for v in values):
-            raise ValueError("pos_std, vel_std, accel_std and gate_chi2 must be positive")
+            raise ValueError("pos_std, vel_std, the accel_stds and gate_chi2 must be positive")
+        if not 0.5 <= self.p_stay < 1.0:
+            raise ValueError("p_stay must be in [0.5, 1)")
         if not (math.isfinite(self.coast_s) and self.coast_s >= 0):
             raise ValueError("coast_s must be >= 0")
         if self.restart_after < 1:

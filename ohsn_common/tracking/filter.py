@@ -2,8 +2,8 @@
 
 It stands between the tracks and everything that uses them (Stage I, Stage II, the MPC
 and its predictors), in-process and in each service alike, so a real tracker's output is
-filtered exactly as in the benchmark. Per track id, a constant-velocity Kalman filter
-(kalman.py):
+filtered exactly as in the benchmark. Per track id, two constant-velocity Kalman filters
+(steady and manoeuvring) mixed as an interacting multiple model (kalman.py):
 - a report that is not finite, or far outside what its track predicts (a 100 m jump), is
   refused and counted, and the track goes on as predicted; the tracker insisting
   `restart_after` times in a row restarts the track where it says;
@@ -28,8 +28,11 @@ class TrackFilter:
     def __init__(self, cfg: TrackFilterConfig | None = None, capacity: int = 32) -> None:
         self.cfg = cfg or TrackFilterConfig()
         self.counts = dict.fromkeys(COUNTS, 0)
-        self._state = np.zeros((capacity, 4))  # x, y, vx, vy
-        self._cov = np.zeros((capacity, 3))  # var_p, cov_pv, var_v (each axis)
+        c = self.cfg
+        self._q = np.array([c.steady_accel_std**2, c.turn_accel_std**2])
+        self._state = np.zeros((capacity, kalman.MODELS, 4))  # per model: x, y, vx, vy
+        self._cov = np.zeros((capacity, kalman.MODELS, 3))  # var_p, cov_pv, var_v (each axis)
+        self._mu = np.zeros((capacity, kalman.MODELS))  # the models' probabilities
         self._active = np.zeros(capacity, dtype=np.bool_)
         self._seen = np.zeros(capacity)  # t of the last report taken
         self._refused = np.zeros(capacity, dtype=np.int64)  # reports refused in a row
@@ -49,8 +52,10 @@ class TrackFilter:
             self.counts["stale_tracks"] += len(obs)
             return self._output(self._t, [])
         if self._t is not None:
-            q = self.cfg.accel_std**2
-            kalman.predict(self._state, self._cov, self._active, obs.t - self._t, q)
+            dt = obs.t - self._t
+            kalman.predict(
+                self._state, self._cov, self._mu, self._active, dt, self._q, self.cfg.p_stay
+            )
         self._t = obs.t
         reported = self._fuse(obs)
         self._drop_lost(obs.t)
@@ -89,7 +94,7 @@ class TrackFilter:
         c = self.cfg
         d2 = np.empty(len(slots))
         r_p, r_v = c.pos_std**2, c.vel_std**2
-        kalman.update(self._state, self._cov, slots, z, r_p, r_v, c.gate_chi2, d2)
+        kalman.update(self._state, self._cov, self._mu, slots, z, r_p, r_v, c.gate_chi2, d2)
         taken = d2 <= c.gate_chi2
         self._seen[slots[taken]] = t
         self._refused[slots[taken]] = 0
@@ -107,6 +112,7 @@ class TrackFilter:
         c = self.cfg
         self._state[slot] = z
         self._cov[slot] = (c.pos_std**2, 0.0, c.vel_std**2)
+        self._mu[slot] = 1.0 / kalman.MODELS
         self._seen[slot] = t
         self._refused[slot] = 0
 
@@ -123,8 +129,10 @@ class TrackFilter:
         if coasting.any():
             others = np.flatnonzero(coasting)
             rows = np.concatenate([rows, others[np.argsort(self._ids[others], kind="stable")]])
-        st = self._state[rows]
-        return Observation(t, self._ids[rows].copy(), st[:, :2], st[:, 2:], self._cov[rows].copy())
+        st = np.empty((len(rows), 4))
+        cov = np.empty((len(rows), 3))
+        kalman.combine(self._state[rows], self._cov[rows], self._mu[rows], st, cov)
+        return Observation(t, self._ids[rows].copy(), st[:, :2], st[:, 2:], cov)
 
     # -- slots -----------------------------------------------------------------------------------
     def _new_slot(self, track_id: int) -> int:
@@ -140,8 +148,9 @@ class TrackFilter:
 
     def _grow(self) -> None:
         n = self._state.shape[0]
-        self._state = np.concatenate([self._state, np.zeros((n, 4))])
-        self._cov = np.concatenate([self._cov, np.zeros((n, 3))])
+        self._state = np.concatenate([self._state, np.zeros_like(self._state)])
+        self._cov = np.concatenate([self._cov, np.zeros_like(self._cov)])
+        self._mu = np.concatenate([self._mu, np.zeros_like(self._mu)])
         self._active = np.concatenate([self._active, np.zeros(n, dtype=np.bool_)])
         self._seen = np.concatenate([self._seen, np.zeros(n)])
         self._refused = np.concatenate([self._refused, np.zeros(n, dtype=np.int64)])
