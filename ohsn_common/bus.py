@@ -33,6 +33,7 @@ class Received:
     payload: bytes
     t_recv: float  # time.monotonic() at arrival
     wall_ns: int  # time.time_ns() at arrival
+    attachment: bytes | None = None  # the sample's Zenoh attachment (rmw_zenoh's keys have one)
 
 
 def zenoh_config(
@@ -87,7 +88,7 @@ class Inbox:
         self.dropped = 0
         self.oversize = 0
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         with self._cv:
             if len(payload) > m.MAX_PAYLOAD_BYTES:
                 self.oversize += 1
@@ -102,7 +103,7 @@ class Inbox:
             if self._bytes + len(payload) > self.max_bytes:
                 self.dropped += 1  # other keys hold the budget: this one waits for nobody
                 return
-            q.append(Received(key, payload, time.monotonic(), time.time_ns()))
+            q.append(Received(key, payload, time.monotonic(), time.time_ns(), attachment))
             self._bytes += len(payload)
             self._cv.notify_all()
 
@@ -155,6 +156,7 @@ class Bus:
         self._seq: dict[str, int] = {}
         self._subs: list[Any] = []
         self._token: Any = None
+        self._tokens: list[Any] = []  # declare_token's, undeclared at close
         self.block = False  # puts wait for a congested link instead of dropping (tools only)
         _OPEN.add(self)
 
@@ -185,7 +187,8 @@ class Bus:
         self.put_raw(k, payload)
         return seq
 
-    def put_raw(self, key: str, payload: bytes) -> None:
+    def put_raw(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        """`payload` as it is on `key`; `attachment` rides along (rmw_zenoh requires one)."""
         pub = self._pubs.get(key)
         if pub is None:
             cc = zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DROP
@@ -194,15 +197,24 @@ class Bus:
                 congestion_control=cc,
                 priority=zenoh.Priority.DATA_HIGH,
             )
-        pub.put(payload)
+        pub.put(payload, attachment=attachment)
 
     # -- subscribing ------------------------------------------------------------
     def subscribe(self, key_exprs: Iterable[str], inbox: Inbox) -> None:
         def on_sample(sample: zenoh.Sample, _inbox: Inbox = inbox) -> None:
-            _inbox.put(str(sample.key_expr), sample.payload.to_bytes())
+            att = sample.attachment
+            _inbox.put(str(sample.key_expr), sample.payload.to_bytes(),
+                       None if att is None else att.to_bytes())  # fmt: skip
 
         for k in key_exprs:
             self._subs.append(self.session.declare_subscriber(k, on_sample))
+
+    def zid(self) -> str:
+        return str(self.session.info.zid())
+
+    def declare_token(self, key: str) -> None:
+        """A liveliness token on `key` for this session's life (e.g. ROS 2 graph entries)."""
+        self._tokens.append(self.session.liveliness().declare_token(key))
 
     def watch_alive(self, services: Iterable[str], on_change) -> None:
         """on_change(service, alive: bool) from Zenoh's thread; keep it trivial."""
@@ -252,8 +264,9 @@ class Bus:
             return  # closed already
         _OPEN.discard(self)
         try:
-            if self._token is not None:
-                self._token.undeclare()
+            for t in [self._token, *self._tokens]:
+                if t is not None:
+                    t.undeclare()
             for s in self._subs:
                 s.undeclare()
             self.session.close()

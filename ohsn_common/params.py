@@ -1,4 +1,5 @@
-"""The deployed services' parameters: a profile's [robot], [humans], [orca], [mpc], [fallback].
+"""The deployed services' parameters: a profile's [robot], [humans], [orca], [mpc], [fallback],
+[ros2] (read by the ROS 2 bridge only).
 
 Nav2's way: one parameters file, a typed struct per table. A profile sets a
 subset of fields, the code's defaults fill the rest, and the strict loader
@@ -27,6 +28,7 @@ from ohsn_common.dataconf import from_dict, load_toml
 from ohsn_common.errors import ConfigError
 from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.ros2.config import Ros2Config
 from ohsn_common.sim.config import OrcaConfig, RobotConfig, Scenario
 
 
@@ -48,6 +50,7 @@ class ServiceParams:
     orca: OrcaConfig = field(default_factory=OrcaConfig)  # the social predictor's crowd model
     mpc: MpcConfig = field(default_factory=MpcConfig)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)  # the ROS 2 robot (ros2_bridge only)
 
     def world(self) -> Scenario:
         """The planner's model of the world as a Scenario (what make_planner takes): its time
@@ -102,13 +105,25 @@ def set_fields(params: ServiceParams, only: tuple[str, ...] = TABLES) -> list[st
 def dumps(params: ServiceParams) -> str:
     """TOML text that params_from reads back as `params` (every field written: the run folder
     then says exactly what the services used). The values are scalars, and JSON's spelling of a
-    number, a boolean or a plain string is TOML's."""
+    number, a boolean or a plain string is TOML's; a list is written as an array and a nested
+    table (ros2.fixed_frames) inline."""
     lines = ["# The services' parameters as `ohsn up` resolved them (ohsn_common/params.py)."]
     for table in TABLES:
         lines.append(f"\n[{table}]")
         obj = getattr(params, table)
-        lines += [f"{f.name} = {json.dumps(getattr(obj, f.name))}" for f in dataclasses.fields(obj)]
+        lines += [f"{f.name} = {_toml(getattr(obj, f.name))}" for f in dataclasses.fields(obj)]
     return "\n".join(lines) + "\n"
+
+
+def _toml(value: Any) -> str:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        inner = ", ".join(
+            f"{f.name} = {_toml(getattr(value, f.name))}" for f in dataclasses.fields(value)
+        )
+        return "{" + inner + "}"
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return json.dumps(value)
 
 
 def write(params: ServiceParams, path: Path) -> Path:
@@ -121,7 +136,7 @@ def add_params_arg(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "--params",
         type=Path,
         metavar="FILE",
-        help="[robot], [humans], [orca], [mpc], [fallback] tables (`ohsn up` writes its "
+        help="[robot], [humans], [orca], [mpc], [fallback], [ros2] tables (`ohsn up` writes its "
         "run folder's params.toml from the profile); default: the code's defaults",
     )
     return p

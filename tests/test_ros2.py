@@ -1,11 +1,22 @@
-"""The ROS 2 adapter: CDR in (people, poses, odometry), Twist CDR out; no ROS install."""
+"""The ROS 2 adapter: CDR in (people, poses, odometry, goals), Twist / TwistStamped CDR out;
+no ROS install."""
 
 import math
 
 import numpy as np
 import pytest
 
+from ohsn_common.ros2.config import Ros2Config
+from ohsn_common.ros2.people import FrameRejected
 from services.ros2_bridge.core import Ros2Adapter
+
+
+def ros2_params(folder, **ros2):
+    """A --params file with a [ros2] table (default: the robot's topics under "robotA")."""
+    from ohsn_common.params import ServiceParams, write
+
+    fields = {"namespace": "robotA", **ros2}
+    return write(ServiceParams(ros2=Ros2Config(**fields)), folder / "params.toml")
 
 
 @pytest.fixture(scope="module")
@@ -13,21 +24,21 @@ def ad():
     return Ros2Adapter()
 
 
-def header(ts, t):
+def header(ts, t, frame="odom"):
     T = ts.types
     return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int((t % 1) * 1e9)),
-                                    frame_id="map")  # fmt: skip
+                                    frame_id=frame)  # fmt: skip
 
 
 def point(ts, x, y):
     return ts.types["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0)
 
 
-def people_cdr(ad, t, people):
+def people_cdr(ad, t, people, frame="odom"):
     ts = ad.ts
     P = ts.types["people_msgs/msg/Person"]
     msg = ts.types["people_msgs/msg/People"](
-        header=header(ts, t),
+        header=header(ts, t, frame),
         people=[P(name=n, position=point(ts, *p), velocity=point(ts, *v), reliability=1.0, tagnames=[], tags=[])
                 for n, p, v in people],
     )  # fmt: skip
@@ -56,10 +67,11 @@ def test_people_msg_gives_stable_ids_positions_velocities(ad):
     np.testing.assert_allclose(b.vel, [[0, -1], [0.5, 0]])
 
 
-def test_pose_array_tracker_associates_and_differentiates(ad):
-    a = ad.poses(poses_cdr(ad, 1.0, [(0, 0), (5, 5)]))
-    b = ad.poses(poses_cdr(ad, 1.25, [(5.25, 5), (0, 0.25)]))
-    c = ad.poses(poses_cdr(ad, 1.5, [(20, 20)]))  # far from everyone: a new id
+def test_pose_array_tracker_associates_and_differentiates():
+    ad = Ros2Adapter(Ros2Config(people_type="geometry_msgs/msg/PoseArray"))
+    a = ad.people(poses_cdr(ad, 1.0, [(0, 0), (5, 5)]))
+    b = ad.people(poses_cdr(ad, 1.25, [(5.25, 5), (0, 0.25)]))
+    c = ad.people(poses_cdr(ad, 1.5, [(20, 20)]))  # far from everyone: a new id
     assert set(a.ids) == set(b.ids)
     by_id = dict(zip(b.ids.tolist(), b.vel.tolist()))
     np.testing.assert_allclose(by_id[int(a.ids[0])], [0, 1])
@@ -86,8 +98,36 @@ def test_odometry_and_twist(ad):
     robot, t = ad.odometry(bytes(ts.serialize_cdr(odom, "nav_msgs/msg/Odometry")))
     assert (robot.x, robot.y, robot.v, robot.omega, t) == pytest.approx((1, 2, 0.4, -0.3, 3.0))
     assert robot.theta == pytest.approx(yaw)
-    back = ts.deserialize_cdr(ad.twist(0.5, 0.2), "geometry_msgs/msg/Twist")
+    back = ts.deserialize_cdr(ad.command(0.5, 0.2, 0), "geometry_msgs/msg/Twist")
     assert (back.linear.x, back.angular.z) == pytest.approx((0.5, 0.2))
+    odom.header.frame_id = "base_link"  # odometry not in the odometry frame: refused
+    with pytest.raises(FrameRejected):
+        ad.odometry(bytes(ts.serialize_cdr(odom, "nav_msgs/msg/Odometry")))
+
+
+def test_twist_stamped_carries_the_stamp_and_frame():
+    ad = Ros2Adapter(Ros2Config(cmd_type="TwistStamped", cmd_frame="base_footprint"))
+    t_ns = 1_700_000_000_123_456_789
+    back = ad.ts.deserialize_cdr(ad.command(0.4, -0.1, t_ns), "geometry_msgs/msg/TwistStamped")
+    assert (back.header.stamp.sec, back.header.stamp.nanosec) == (1_700_000_000, 123_456_789)
+    assert back.header.frame_id == "base_footprint"
+    assert (back.twist.linear.x, back.twist.angular.z) == pytest.approx((0.4, -0.1))
+
+
+def goal_cdr(ad, x, y, frame="odom"):
+    T = ad.ts.types
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    pose = T["geometry_msgs/msg/Pose"](position=point(ad.ts, x, y), orientation=q)
+    msg = T["geometry_msgs/msg/PoseStamped"](header=header(ad.ts, 1.0, frame), pose=pose)
+    return bytes(ad.ts.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+
+
+def test_goal_pose_in_the_odometry_frame_only(ad):
+    assert ad.goal(goal_cdr(ad, 4.5, -2.0)) == pytest.approx((4.5, -2.0))
+    with pytest.raises(FrameRejected):
+        ad.goal(goal_cdr(ad, 4.5, -2.0, frame="map"))
+    with pytest.raises(ValueError):
+        ad.goal(goal_cdr(ad, math.inf, 0.0))
 
 
 def test_garbage_cdr_raises_for_the_service_to_count(ad):
@@ -158,12 +198,14 @@ def test_gate_sends_zero_within_half_a_second_of_the_last_fresh_command():
 
 
 def test_adapter_drops_implausible_people_and_keeps_ids_bounded(ad):
-    import services.ros2_bridge.core as ros2
+    from ohsn_common.ros2 import tracking
 
     obs = ad.people(people_cdr(ad, 2.0, [("a", (1, 1), (0, 0)), ("b", (math.nan, 0), (0, 0)),
                                           ("c", (1e20, 0), (0, 0)), ("d", (0, 0), (50, 0))]))  # fmt: skip
     assert len(obs) == 1 and obs.pos.tolist() == [[1.0, 1.0]]
-    for k in range(ros2.NAMES_CAP + 100):
-        ad._id_of(f"person{k}")
-    assert len(ad._names) == ros2.NAMES_CAP
-    assert ad._id_of("person0") not in set(ad._names.values()) - {ad._names["person0"]}
+    ids = ad.people_in.ids
+    first = ids.of("person0")
+    for k in range(1, tracking.IDS_CAP + 100):
+        ids.of(f"person{k}")
+    assert len(ids) == tracking.IDS_CAP
+    assert ids.of("person0") != first  # forgotten: a new id, not another person's

@@ -44,7 +44,8 @@ RENAMED = {
     "(a real robot); drop --source. A recording is replayed by `ohsn replay FILE.rrd`",
 }
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
-PARAMS_AWARE = ("horizon_policy", "mpc")  # they take --params FILE (ohsn_common/params.py)
+# They take --params FILE (ohsn_common/params.py).
+PARAMS_AWARE = ("horizon_policy", "mpc", "ros2_bridge")
 SERVICE_KEYS = ("name", "args", "main", "offboard", "restart", "cpus")
 RESTART = ("always", "never")
 STOP_GRACE_S = 3.0

@@ -1,9 +1,11 @@
-"""A real robot as the source, through zenoh-bridge-ros2dds (no ROS install needed).
+"""A real robot as the source, over ROS 2's Zenoh wires (no ROS install needed).
 
-People (`people_msgs/msg/People`, or `geometry_msgs/msg/PoseArray` with `--ros2-poses`) and
-`nav_msgs/msg/Odometry` from the bridge's keys become Tracks with their Odometry (and the
-`--goal`, if given); the MPC's cmd_vel goes back as `geometry_msgs/msg/Twist`, only when it
-answers a Tracks this bridge sent lately, clamped, and zero when no fresh command came.
+The profile's [ros2] table (`--params`) says how: through zenoh-bridge-ros2dds (`transport =
+"bridge"`) or straight to rmw_zenoh nodes (`"rmw_zenoh"`: typed keys, attachments, graph
+tokens). People (the profile's tracker type) and `nav_msgs/msg/Odometry` become Tracks with
+their Odometry; a goal comes from `/goal_pose` (or `--goal`); the MPC's cmd_vel goes back as
+`Twist` or `TwistStamped`, only when it answers a Tracks this bridge sent lately, clamped, and
+zero when no fresh command came. Every sample refused is counted by its reason.
 """
 
 from __future__ import annotations
@@ -11,31 +13,40 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+
 from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
+from ohsn_common.bus import Received
+from ohsn_common.params import add_params_arg, load_params
+from ohsn_common.ros2.people import FrameRejected
 from ohsn_common.state import RobotState
 from services.common import Runtime, add_common_args, run_main
 from services.ros2_bridge.core import ODOM_MAX_AGE_S, CmdGate, Ros2Adapter
+from services.ros2_bridge.link import Link, Rejected
 
 NAME = "ros2_bridge"
 
 
 class Bridge:
-    """Bridge keys in, OHSN keys out; cmd_vel back to the bridge as Twist."""
+    """ROS keys in, OHSN keys out; cmd_vel back to the robot."""
 
     def __init__(self, rt: Runtime, args: argparse.Namespace) -> None:
-        self.rt, self.args = rt, args
-        self.ad = Ros2Adapter()
-        self.gate = CmdGate()
-        self.people_key = args.ros2_poses or args.ros2_people
+        params = load_params(args)
+        self.rt, self.args, self.cfg = rt, args, params.ros2
+        self.ad = Ros2Adapter(self.cfg)
+        self.link = Link(self.cfg)
+        self.gate = CmdGate(params.robot)
         self.cmd_key = tp.key(args.robot_id, tp.CMD_VEL)
         self.odom: tuple[RobotState, float] | None = None  # (state, arrival time)
+        self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, monotonic deadline
 
     def twist(self, v: float, w: float) -> None:
-        self.rt.bus.put_raw(self.args.ros2_cmd, self.ad.twist(v, w))
+        key, attachment = self.link.out()
+        self.rt.bus.put_raw(key, self.ad.command(v, w, time.time_ns()), attachment)
 
-    def on_command(self, r) -> None:
+    def on_command(self, r: Received) -> None:
         """A VelocityCmd: forwarded (clamped) only if it answers one of our own recent Tracks."""
         rt = self.rt
         cmd = rt.decode(r, m.VELOCITY_CMD)
@@ -48,40 +59,66 @@ class Bridge:
             if out[2]:
                 rt.count("clamped")
 
-    def on_robot_data(self, r) -> None:
-        """Odometry is kept; people become Tracks, sent with the odometry of the same instant."""
-        rt, args = self.rt, self.args
+    def on_robot_data(self, r: Received) -> None:
+        """Odometry and goals are kept; people become Tracks, with the odometry of that instant."""
+        rt = self.rt
         try:
-            if r.key == args.ros2_odom:
+            role = self.link.classify(r.key, r.attachment).role
+            if role == "odom":
                 self.odom = (self.ad.odometry(r.payload)[0], r.t_recv)
                 return
-            obs = self.ad.poses(r.payload) if args.ros2_poses else self.ad.people(r.payload)
+            if role == "goal":
+                x, y = self.ad.goal(r.payload)
+                self.goal = (x, y, r.t_recv + self.cfg.goal_ttl_s)
+                rt.count("goals")
+                return
+            obs = self.ad.people(r.payload, self.odom[0] if self.odom else None)
+        except Rejected as exc:  # before decoding: a wrong key, type, hash or attachment
+            rt.count("rejected")
+            rt.count(exc.reason)
+            rt.warn(exc.reason, "refused a ROS 2 sample: %s", str(exc)[:160])
+            return
+        except FrameRejected as exc:
+            rt.count("rejected")
+            rt.count("wrong_frame")
+            rt.warn("frame", "refused a ROS 2 message: %s", str(exc)[:160])
+            return
         except Exception as exc:  # a bad CDR payload from the robot: count it, keep serving
             rt.count("rejected")
+            rt.count("bad_cdr")
             rt.warn("cdr", "undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
             return
-        body = bodies.tracks_body(obs)
+        self.send_tracks(bodies.tracks_body(obs), obs.t, r.t_recv)
+
+    def send_tracks(self, body: dict, t: float, now: float) -> None:
+        rt, args = self.rt, self.args
         if self.odom is None or time.monotonic() - self.odom[1] > ODOM_MAX_AGE_S:
             rt.count("tracks_without_odom")  # no pairing: the MPC will stop the robot
             rt.publish(tp.TRACKS, m.TRACKS, body)
             return
         if args.goal:
+            rt.publish(tp.GOAL, m.GOAL, bodies.goal_body(np.asarray(args.goal), args.goal_ttl))
+        elif self.goal is not None and now < self.goal[2] - 0.05:
+            # re-sent with every Tracks, valid until the ROS goal's own end
             rt.publish(
-                tp.GOAL, m.GOAL, {"x": args.goal[0], "y": args.goal[1], "ttl_s": args.goal_ttl}
+                tp.GOAL, m.GOAL, bodies.goal_body(np.asarray(self.goal[:2]), self.goal[2] - now)
             )
-        rt.publish(tp.ODOM, m.ODOMETRY, bodies.odom_body(self.odom[0], obs.t))
+        rt.publish(tp.ODOM, m.ODOMETRY, bodies.odom_body(self.odom[0], t))
         seq = rt.publish(tp.TRACKS, m.TRACKS, body)
         if seq is not None:
-            self.gate.tracks_sent(seq, obs.t, time.monotonic())
+            self.gate.tracks_sent(seq, t, time.monotonic())
             rt.count("tracks")
 
     def run(self) -> int:
-        rt, args = self.rt, self.args
-        rt.bus.subscribe([self.people_key, args.ros2_odom, self.cmd_key], rt.inbox)
+        rt = self.rt
+        rt.bus.subscribe([*self.link.subscriptions(), self.cmd_key], rt.inbox)
+        for token in self.link.tokens(rt.bus.zid()):
+            rt.bus.declare_token(token)  # rmw_zenoh: `ros2 node list` / `topic list` see us
         rt.state = "running"
         rt.bus.announce()
-        rt.log.info("bridging %s + %s -> tracks/odom, cmd_vel -> %s", self.people_key,
-                    args.ros2_odom, args.ros2_cmd)  # fmt: skip
+        rt.log.info("ROS 2 over %s: %s -> tracks/odom/goal, cmd_vel -> %s (%s)",
+                    self.cfg.transport, ", ".join(self.link.subscriptions()), self.link.cmd_key(),
+                    self.cfg.cmd_type)  # fmt: skip
         while not rt.stop.is_set():
             rt.inbox.wait(min(0.05, self.gate.next_due(time.monotonic())))
             for r in rt.inbox.pop_all():
@@ -98,6 +135,7 @@ class Bridge:
 
 
 def main(args: argparse.Namespace) -> int:
+    load_params(args)  # a bad --params file fails here, before Zenoh
     rt = Runtime(NAME, args)
     try:
         return Bridge(rt, args).run()
@@ -108,16 +146,13 @@ def main(args: argparse.Namespace) -> int:
 def parser() -> argparse.ArgumentParser:
     p = add_common_args(argparse.ArgumentParser(prog="python -m services.ros2_bridge", description=__doc__,
                                                 formatter_class=argparse.RawDescriptionHelpFormatter))  # fmt: skip
-    p.add_argument("--ros2-people", default="people", help="bridge key of people_msgs/People")
+    add_params_arg(p)  # [ros2]: transport, topics, types, frames; [robot]: the gate's limits
     p.add_argument(
-        "--ros2-poses", default="", help="bridge key of geometry_msgs/PoseArray (alternative)"
-    )
-    p.add_argument("--ros2-odom", default="odom", help="bridge key of nav_msgs/Odometry")
-    p.add_argument(
-        "--ros2-cmd", default="cmd_vel", help="bridge key for the geometry_msgs/Twist output"
-    )
-    p.add_argument(
-        "--goal", type=float, nargs=2, metavar=("X", "Y"), help="navigation goal (world frame)"
+        "--goal",
+        type=float,
+        nargs=2,
+        metavar=("X", "Y"),
+        help="navigation goal (odom frame); without it, goals come from the [ros2] goal_topic",
     )
     p.add_argument("--goal-ttl", type=float, default=2.0,
                    help="with --goal: how long each published goal stays valid, s (it is re-sent "

@@ -1,59 +1,33 @@
 """The ROS 2 bridge's pure parts: CDR in and out, and the gate at the last hop to the base.
 
-The bridge puts every ROS 2 topic on a Zenoh key (by default the topic name
-without the leading slash) with CDR payloads. We decode them with rosbags'
-pure-Python type system: people from `people_msgs/msg/People` (its message
-definition is registered below) or `geometry_msgs/msg/PoseArray` (no ids:
-a nearest-neighbour tracker assigns them), odometry from
-`nav_msgs/msg/Odometry`; and our cmd_vel goes back as `geometry_msgs/msg/Twist`.
-People and odometry must be in the same fixed frame (odom or map).
+Whatever the transport (services/ros2_bridge/link.py), payloads are CDR, decoded with
+rosbags' pure-Python type system: people from the profile's tracker type (one adapter per
+type, ohsn_common/ros2/trackers/), odometry from `nav_msgs/msg/Odometry`, goals from
+`geometry_msgs/msg/PoseStamped`; our cmd_vel goes back as `geometry_msgs/msg/Twist` or
+`TwistStamped`. Odometry, people and goals must be in the odometry frame (people may be in a
+configured fixed frame): anything else is rejected (FrameRejected), never used as odom.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
 from ohsn_common import bodies
 from ohsn_common import messages as m
+from ohsn_common.ros2 import types
+from ohsn_common.ros2.config import Ros2Config
+from ohsn_common.ros2.people import FrameRejected, PeopleIn
+from ohsn_common.ros2.trackers import ADAPTERS
+from ohsn_common.ros2.trackers.base import stamp_s
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.state import Observation, RobotState
 
-PERSON_MSG = """string name
-geometry_msgs/Point position
-geometry_msgs/Point velocity
-float64 reliability
-string[] tagnames
-string[] tags
-"""
-PEOPLE_MSG = """std_msgs/Header header
-people_msgs/Person[] people
-"""
-TRACK_GATE_M = (
-    1.0  # PoseArray association: a pose farther than this from every track starts a new one
-)
 ODOM_MAX_AGE_S = 0.75  # three control periods: older odometry is not paired with new tracks
 # Like diff_drive_controller's cmd_vel_timeout (0.5 s), less our loop tick and the transport:
 # the base has a zero Twist within 0.5 s of the last fresh command.
 CMD_VEL_TIMEOUT_S = 0.45
 ZERO_PERIOD_S = 0.25  # while no fresh command comes, zero is repeated at the control rate
-NAMES_CAP = 4096  # people_msgs names remembered (a tracker may invent a new one per person)
 SENT_WINDOW = 64  # Tracks whose commands are still accepted
-
-
-def typestore():
-    ts = get_typestore(Stores.ROS2_HUMBLE)
-    types = {}
-    types.update(get_types_from_msg(PERSON_MSG, "people_msgs/msg/Person"))
-    types.update(get_types_from_msg(PEOPLE_MSG, "people_msgs/msg/People"))
-    ts.register(types)
-    return ts
-
-
-def stamp_s(header) -> float:
-    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
 
 def yaw_of(q) -> float:
@@ -61,66 +35,27 @@ def yaw_of(q) -> float:
 
 
 class Ros2Adapter:
-    """Pure: CDR in, plain values out (and Twist CDR for the base)."""
+    """Pure: CDR in, plain values out (and the command's CDR for the base)."""
 
-    def __init__(self) -> None:
-        self.ts = typestore()
-        self._names: dict[str, int] = {}  # people_msgs name -> id, the most recent NAMES_CAP
-        self._tracks: dict[int, tuple[np.ndarray, float]] = {}  # PoseArray tracker: id -> (pos, t)
-        self._next_id = 0
+    def __init__(self, cfg: Ros2Config | None = None) -> None:
+        self.cfg = cfg or Ros2Config()
+        self.ts = types.typestore(self.cfg.distro)
+        self.tracker = ADAPTERS[self.cfg.people_type]
+        self.people_in = PeopleIn(self.cfg)
 
-    def _id_of(self, name: str) -> int:
-        i = self._names.pop(name, None)
-        if i is None:
-            i, self._next_id = self._next_id, self._next_id + 1
-        self._names[name] = i  # the most recently seen goes last
-        while len(self._names) > NAMES_CAP:
-            del self._names[next(iter(self._names))]
-        return i
+    def _frame(self, what: str, header) -> None:
+        if header.frame_id.lstrip("/") != self.cfg.odom_frame:
+            raise FrameRejected(f"{what} in frame {header.frame_id!r}, not {self.cfg.odom_frame!r}")
 
-    def people(self, raw: bytes) -> Observation:
-        msg = self.ts.deserialize_cdr(raw, "people_msgs/msg/People")
-        ids = np.array([self._id_of(p.name) for p in msg.people], dtype=np.int64)
-        pos = np.array([[p.position.x, p.position.y] for p in msg.people], dtype=float).reshape(
-            -1, 2
-        )
-        vel = np.array([[p.velocity.x, p.velocity.y] for p in msg.people], dtype=float).reshape(
-            -1, 2
-        )
-        return plausible(Observation(stamp_s(msg.header), ids, pos, vel))
-
-    def poses(self, raw: bytes) -> Observation:
-        """PoseArray has no ids: associate greedily with the previous frame, difference for velocity."""
-        msg = self.ts.deserialize_cdr(raw, "geometry_msgs/msg/PoseArray")
-        t = stamp_s(msg.header)
-        pos = np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float).reshape(
-            -1, 2
-        )
-        pos = pos[np.all(np.isfinite(pos), axis=1)]  # a NaN pose would poison the tracker
-        ids = np.full(len(pos), -1, dtype=np.int64)
-        vel = np.zeros_like(pos)
-        free = dict(self._tracks)
-        pairs = sorted(
-            (
-                (float(np.hypot(*(pos[j] - p0))), j, i)
-                for i, (p0, _) in free.items()
-                for j in range(len(pos))
-            ),
-        )
-        for d, j, i in pairs:
-            if d > TRACK_GATE_M or ids[j] >= 0 or i not in free:
-                continue
-            p0, t0 = free.pop(i)
-            ids[j] = i
-            vel[j] = (pos[j] - p0) / max(t - t0, 1e-3)
-        for k in np.flatnonzero(ids < 0):
-            ids[k] = self._next_id
-            self._next_id += 1
-        self._tracks = {int(i): (pos[j], t) for j, i in enumerate(ids)}
-        return plausible(Observation(t, ids, pos, vel))
+    def people(self, raw: bytes, robot: RobotState | None = None) -> Observation:
+        """The profile's tracker message -> people in the odometry frame (`robot`: the latest
+        odometry, for people in a frame mounted on the robot)."""
+        det = self.tracker.decode(self.ts.deserialize_cdr(raw, self.cfg.people_type))
+        return self.people_in.observe(det, robot)
 
     def odometry(self, raw: bytes) -> tuple[RobotState, float]:
-        msg = self.ts.deserialize_cdr(raw, "nav_msgs/msg/Odometry")
+        msg = self.ts.deserialize_cdr(raw, types.ODOM)
+        self._frame("odometry", msg.header)
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         tw = msg.twist.twist
         robot = RobotState(
@@ -133,26 +68,29 @@ class Ros2Adapter:
                 raise ValueError(f"odometry {f.name} is not finite or implausible")
         return robot, t
 
-    def twist(self, v: float, omega: float) -> bytes:
+    def goal(self, raw: bytes) -> tuple[float, float]:
+        """A PoseStamped (RViz's "2D Goal Pose", Nav2) -> the goal's x, y in the odometry frame."""
+        msg = self.ts.deserialize_cdr(raw, types.GOAL)
+        self._frame("goal", msg.header)
+        x, y = float(msg.pose.position.x), float(msg.pose.position.y)
+        f = next(f for f in m.GOAL.fields if f.name == "x")
+        if not all(math.isfinite(c) and f.lo <= c <= f.hi for c in (x, y)):
+            raise ValueError("goal position is not finite or out of range")
+        return x, y
+
+    def command(self, v: float, omega: float, t_ns: int) -> bytes:
+        """Twist, or TwistStamped (stamp = `t_ns`, frame = cmd_frame) as the profile says."""
         T = self.ts.types
         vec = T["geometry_msgs/msg/Vector3"]
-        msg = T["geometry_msgs/msg/Twist"](
+        twist = T["geometry_msgs/msg/Twist"](
             linear=vec(x=float(v), y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=float(omega))
         )
-        return bytes(self.ts.serialize_cdr(msg, "geometry_msgs/msg/Twist"))
-
-
-def plausible(obs: Observation) -> Observation:
-    """Only people the protocol can carry: finite, in range, at most MAX_PEOPLE (a tracker's
-    glitch drops a row, not the whole frame). A bad stamp drops the frame (ValueError)."""
-    if not (math.isfinite(obs.t) and 0.0 <= obs.t <= m.T_MAX_S):
-        raise ValueError("stamp outside the protocol's time range")
-    pos_f, vel_f = (next(f for f in m.TRACKS.fields if f.name == n) for n in ("pos", "vel"))
-    ok = np.all(np.isfinite(obs.pos) & (np.abs(obs.pos) <= pos_f.hi), axis=1) & np.all(
-        np.isfinite(obs.vel) & (np.abs(obs.vel) <= vel_f.hi), axis=1
-    )
-    keep = np.flatnonzero(ok)[: m.MAX_PEOPLE]
-    return Observation(obs.t, obs.ids[keep], obs.pos[keep], obs.vel[keep])
+        name = types.CMD[self.cfg.cmd_type]
+        if self.cfg.cmd_type == "Twist":
+            return bytes(self.ts.serialize_cdr(twist, name))
+        stamp = T["builtin_interfaces/msg/Time"](sec=t_ns // 10**9, nanosec=t_ns % 10**9)
+        header = T["std_msgs/msg/Header"](stamp=stamp, frame_id=self.cfg.cmd_frame)
+        return bytes(self.ts.serialize_cdr(T[name](header=header, twist=twist), name))
 
 
 class CmdGate:

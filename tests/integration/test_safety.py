@@ -16,7 +16,7 @@ from ohsn_common import topics as tp
 from ohsn_common.sim.config import RobotConfig
 from services.ros2_bridge.core import Ros2Adapter
 from tests.integration.stack import Stack, wait_alive
-from tests.test_ros2 import header, people_cdr, point
+from tests.test_ros2 import header, people_cdr, point, ros2_params
 
 STAGES = ["coop_inference", "horizon_policy", "mpc"]
 
@@ -86,8 +86,7 @@ def chain(tmp_path):
     stack.start("coop_inference")
     stack.start("horizon_policy", "--fixed", "4")
     stack.start("mpc")
-    stack.start("ros2_bridge", "--ros2-people", "robotA/people",
-                "--ros2-odom", "robotA/odom", "--ros2-cmd", "robotA/cmd_vel")  # fmt: skip
+    stack.start("ros2_bridge", "--params", str(ros2_params(tmp_path)))
     probe, _ = stack.bus("operator")
     assert wait_alive(probe, [*STAGES, "ros2_bridge"], 90) >= {*STAGES, "ros2_bridge"}
     robot = Robot(stack)

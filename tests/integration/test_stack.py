@@ -211,15 +211,14 @@ def fuzz_attached(stack):
     assert rep["cmd_vel_ratio"] >= 0.8, rep["cmd_vel_hz"]
 
 
-def test_ros2_source_bridges_cdr_both_ways(stack):
+def test_ros2_source_bridges_cdr_both_ways(stack, tmp_path):
     from services.ros2_bridge.core import Ros2Adapter
-    from tests.test_ros2 import people_cdr
+    from tests.test_ros2 import people_cdr, ros2_params
 
     stack.start("router")
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.TRACKS), stack.key(tp.ODOM), "robotA/cmd_vel"], inbox)
-    stack.start("ros2_bridge", "--ros2-people", "robotA/people", "--ros2-odom", "robotA/odom",
-                "--ros2-cmd", "robotA/cmd_vel", "--goal", "5", "0")  # fmt: skip
+    stack.start("ros2_bridge", "--params", str(ros2_params(tmp_path)), "--goal", "5", "0")
     assert wait_alive(probe, ["ros2_bridge"], 60) >= {"ros2_bridge"}
     ad = Ros2Adapter()
     from tests.test_ros2 import header, point

@@ -1,0 +1,100 @@
+"""Which keys carry which ROS topic, for the profile's transport, and what a sample must
+have to be taken: pure (the service's main does the Zenoh calls).
+
+bridge: the key is the ROS name (zenoh-bridge-ros2dds), a sample needs nothing more.
+rmw_zenoh: the key carries the domain, the type and its hash; we listen to every type and
+hash on the topic, so that a sample of a wrong type or hash is seen, rejected and counted,
+and a sample without rmw_zenoh's attachment is rejected and counted too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ohsn_common.ros2 import types, wire
+from ohsn_common.ros2.config import Ros2Config
+
+
+class Rejected(ValueError):
+    """A sample refused before its payload is decoded; `reason` is the counter's name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Topic:
+    role: str  # "odom", "people", "goal", "cmd"
+    fq: str  # the fully qualified name without its leading slash
+    ros_type: str
+    type_hash: str
+
+
+@dataclass
+class Link:
+    cfg: Ros2Config
+    writer: wire.Writer = field(default_factory=wire.Writer)
+
+    def __post_init__(self) -> None:
+        c = self.cfg
+        roles = [("odom", c.odom_topic, types.ODOM), ("people", c.people_topic, c.people_type)]
+        if c.goal_topic:
+            roles.append(("goal", c.goal_topic, types.GOAL))
+        self.inputs = [self._topic(*r) for r in roles]
+        self.cmd = self._topic("cmd", c.cmd_vel_topic, types.CMD[c.cmd_type])
+
+    def _topic(self, role: str, name: str, ros_type: str) -> Topic:
+        return Topic(role, self.cfg.fq(name), ros_type, types.type_hash(ros_type, self.cfg.distro))
+
+    @property
+    def rmw(self) -> bool:
+        return self.cfg.transport == "rmw_zenoh"
+
+    def subscriptions(self) -> list[str]:
+        if not self.rmw:
+            return [t.fq for t in self.inputs]
+        return [wire.data_pattern(self.cfg.domain_id, t.fq) for t in self.inputs]
+
+    def classify(self, key: str, attachment: bytes | None) -> Topic:
+        """The input topic a sample is on; Rejected if it must not be decoded."""
+        if not self.rmw:
+            for t in self.inputs:
+                if key == t.fq:
+                    return t
+            raise Rejected("unknown_key", f"no ROS topic on key {key}")
+        for t in self.inputs:
+            parts = wire.split_key(key, self.cfg.domain_id, t.fq)
+            if parts is None:
+                continue
+            if parts != (wire.dds_type(t.ros_type), t.type_hash):
+                raise Rejected("wrong_type", f"{key}: expected {wire.dds_type(t.ros_type)}/"
+                               f"{t.type_hash}")  # fmt: skip
+            try:
+                wire.unpack_attachment(attachment)
+            except ValueError as exc:
+                raise Rejected("bad_attachment", f"{key}: {exc}") from None
+            return t
+        raise Rejected("unknown_key", f"no ROS topic on key {key}")
+
+    def cmd_key(self) -> str:
+        t = self.cmd
+        if not self.rmw:
+            return t.fq
+        return wire.data_key(self.cfg.domain_id, t.fq, t.ros_type, t.type_hash)
+
+    def out(self) -> tuple[str, bytes | None]:
+        """(key, attachment) for the next command sample."""
+        return self.cmd_key(), self.writer.next() if self.rmw else None
+
+    def tokens(self, zid: str) -> list[str]:
+        """rmw_zenoh graph tokens: our node, our subscriptions (MS), our publisher (MP)."""
+        if not self.rmw:
+            return []
+        ns = "/" + self.cfg.namespace.strip("/")
+        g = wire.Graph(self.cfg.domain_id, zid, ns, self.cfg.node_name)
+        ends = [(t, "MS") for t in self.inputs] + [(self.cmd, "MP")]
+        return [g.node_token()] + [
+            g.endpoint_token(eid, kind, t.fq, t.ros_type, t.type_hash)  # type: ignore[arg-type]
+            for eid, (t, kind) in enumerate(ends, start=1)
+        ]
