@@ -214,6 +214,16 @@ COUNTERS: dict[str, str] = {
     "twists": "ros2_bridge: Twists sent to the base (fresh commands, clamped)",
     "clamped": "commands clamped to the robot's limits before they went out",
     "zero_twists": "ros2_bridge: zero Twists sent because no fresh command came for 0.45 s",
+    "goals": "ros2_bridge: goals taken from the ROS goal topic (geometry_msgs/PoseStamped)",
+    "unknown_key": "ros2_bridge: samples on a key that is none of its ROS topics (also rejected)",
+    "wrong_type": "ros2_bridge (rmw_zenoh): samples whose key has another type or type hash than "
+    "the topic's (also rejected)",
+    "bad_attachment": "ros2_bridge (rmw_zenoh): samples without rmw_zenoh's 33-byte attachment "
+    "(also rejected)",
+    "wrong_frame": "ros2_bridge: people, odometry or goals in a frame that is neither the "
+    "odometry frame nor a configured fixed transform (also rejected)",
+    "bad_cdr": "ros2_bridge: payloads that are not valid CDR of the topic's type, or carry "
+    "implausible values (also rejected)",
     "recorded": "recorder: messages written to the recording",
     "not_recorded": "recorder: undecodable payloads over 4 KiB, counted but not kept",
     "view_errors": "recorder: messages kept raw whose viewer entities could not be drawn",
