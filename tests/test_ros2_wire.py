@@ -146,3 +146,21 @@ def test_graph_tokens_name_our_node_and_endpoints():
                                             PUBLISHED[types.ODOM]]  # fmt: skip
     assert ends[-1].split("/")[5] == "MP" and "%robot1%cmd_vel" in ends[-1]
     assert len({e.split("/")[4] for e in ends}) == 4  # one entity id each
+
+
+def test_a_profile_carries_the_table_to_the_bridge_only(tmp_path):
+    from ohsn_common.launch.launcher import load_profile
+    from tests.test_launcher import commands, flag
+
+    robot = (Path(__file__).resolve().parents[1] / "deploy" / "profiles" / "robot.toml").read_text()
+    prof = tmp_path / "rosbot.toml"
+    prof.write_text(robot + '\n[ros2]\ntransport = "rmw_zenoh"\ncmd_type = "TwistStamped"\n'
+                    'fixed_frames = [{frame = "laser", parent = "base", x = 0.1}]\n')  # fmt: skip
+    p = load_profile(str(prof))
+    assert p.params.ros2.transport == "rmw_zenoh" and p.params.ros2.fixed_frames[0].x == 0.1
+    cmds = commands(str(prof), tmp_path, params=tmp_path / "params.toml")
+    assert flag(cmds["ros2_bridge"], "--params") == [str(tmp_path / "params.toml")]
+    assert "--params" not in cmds["recorder"]
+    prof.write_text(robot + '\n[ros2]\ncmd_type = "Twst"\n')
+    with pytest.raises(ConfigError, match=r"ros2\.cmd_type: must be one of"):
+        load_profile(str(prof))
