@@ -146,3 +146,33 @@ def test_pose_array_frames_and_nan_poses():
     ad = adapter("geometry_msgs/msg/PoseArray")
     obs = ad.people(poses_cdr(ad, 1.0, [(0, 0), (math.nan, 1)]))
     assert len(obs) == 1
+
+
+def test_mangled_cdr_of_every_tracker_is_refused_quickly():
+    """Bytes flipped, cut or random: a clean exception (the service counts it), never a hang
+    or a huge allocation, and what decodes is plausible."""
+    import time
+
+    rng = np.random.default_rng(0)
+    good = {
+        "people_msgs/msg/People": lambda ad: people_cdr(ad, 1.0, [("a", (1, 2), (0, 0))]),
+        "geometry_msgs/msg/PoseArray": lambda ad: poses_cdr(ad, 1.0, [(0, 0), (1, 1)]),
+        "leg_tracker/msg/PersonArray": lambda ad: leg_tracker_cdr(ad, 1.0, [(1, 0, 0)]),
+        "hunav_msgs/msg/Agents": lambda ad: hunav_cdr(ad, 1.0, [(1, 1, 0, 0, 0, 0)]),
+        "spencer_tracking_msgs/msg/TrackedPersons": lambda ad: spencer_cdr(ad, 1.0, [(1, 0, 0, 0, 0)]),
+        "vision_msgs/msg/Detection3DArray": lambda ad: vision_cdr(ad, 1.0, [("a", 0, 0)]),
+    }  # fmt: skip
+    for people_type, make in good.items():
+        ad = adapter(people_type)
+        raw = make(ad)
+        for k in range(150):
+            b = bytearray(raw if k % 3 else rng.integers(0, 256, 64, dtype=np.uint8).tobytes())
+            for _ in range(3):
+                b[rng.integers(0, len(b))] = rng.integers(0, 256)
+            t0 = time.perf_counter()
+            try:
+                obs = ad.people(bytes(b[: len(b) - k % 7]))
+                assert np.all(np.isfinite(obs.pos)) and np.all(np.abs(obs.vel) < 100)
+            except Exception:
+                pass
+            assert time.perf_counter() - t0 < 1.0, people_type

@@ -15,6 +15,8 @@ from ohsn_common.ros2.trackers import Detections
 from ohsn_common.ros2.tracking import IdMap, NearestNeighbourTracker, VelocityEstimator
 from ohsn_common.state import Observation, RobotState
 
+POS_MAX = next(f for f in m.TRACKS.fields if f.name == "pos").hi
+
 
 class FrameRejected(ValueError):
     """People in a frame we cannot put into the odometry frame."""
@@ -69,7 +71,8 @@ class PeopleIn:
 
     def observe(self, det: Detections, robot: RobotState | None) -> Observation:
         pos, vel = to_odom(det, self.cfg, robot)
-        finite = np.all(np.isfinite(pos), axis=1)  # a NaN pose would poison the estimators
+        # a NaN or absurd pose would poison the estimators: only what Tracks can carry goes in
+        finite = np.all(np.isfinite(pos) & (np.abs(pos) <= POS_MAX), axis=1)
         pos = pos[finite]
         if det.keys is None:
             ids, vel = self.nn.step(det.t, pos)
