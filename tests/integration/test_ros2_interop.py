@@ -197,7 +197,7 @@ def test_robot_side_by_independent_code(tmp_path, transport, cmd_type, people_ty
             tracks["vel"], [[0, -0.5]] if "hunav" in people_type else [[0, 0]]
         )
         assert (goal["x"], goal["y"]) == (4.0, -1.5) and goal["ttl_s"] > 100  # the profile's TTL
-        check_command(robot, probe, tracks, cmd_type)
+        check_command(robot, probe, inbox, stack, people_type, cmd_type)
         counters = hostile(robot, probe, inbox, stack, cfg)
         assert counters["wrong_frame"] >= 1 and counters["bad_cdr"] >= 1, counters
         if transport == "rmw_zenoh":
@@ -228,17 +228,22 @@ def drive(robot, inbox, stack, people_type):
     return got["tracks"], got["goal"]
 
 
-def check_command(robot, probe, tracks, cmd_type) -> None:
-    """Our command answers the robot's Tracks; the robot decodes it with its own types."""
-    cmd = {"t": tracks["t"], "tracks_seq": tracks.header.seq, "v": 0.3, "omega": -0.1,
-           "mode": "nominal"}  # fmt: skip
-    probe.publish(tp.CMD_VEL, m.VELOCITY_CMD, cmd)
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
+def check_command(robot, probe, inbox, stack, people_type, cmd_type) -> None:
+    """Our command answers the robot's Tracks; the robot decodes it with its own types. Each
+    new Tracks is answered at once (the bridge forwards answers within 0.45 s only)."""
+    deadline, t, moving = time.monotonic() + 15, 100.0, []
+    while time.monotonic() < deadline and not moving:
+        t += 0.25
+        robot.put("odom", odom_msg(robot.T, t))
+        robot.put("people", tracker_msg(robot.T, people_type, t))
+        inbox.wait(0.25)
+        for r in inbox.pop_all():
+            if r.key == stack.key(tp.TRACKS):
+                tracks = m.decode(r.payload, m.TRACKS)
+                cmd = {"t": tracks["t"], "tracks_seq": tracks.header.seq, "v": 0.3,
+                       "omega": -0.1, "mode": "nominal"}  # fmt: skip
+                probe.publish(tp.CMD_VEL, m.VELOCITY_CMD, cmd)
         moving = [g for g in robot.got if (g.twist if cmd_type == "TwistStamped" else g).linear.x]
-        if moving:
-            break
-        time.sleep(0.05)
     assert moving, f"no non-zero {cmd_type} reached the robot ({len(robot.got)} zeros)"
     tw = moving[0].twist if cmd_type == "TwistStamped" else moving[0]
     assert (tw.linear.x, tw.angular.z) == pytest.approx((0.3, -0.1))

@@ -259,13 +259,24 @@ def test_ros2_source_bridges_cdr_both_ways(stack, tmp_path):
     )  # odometry paired at the tracks' time
     np.testing.assert_allclose(got["tracks"]["pos"], [[2, 1]])
     assert got["odom"]["v"] == pytest.approx(0.2)
-    cmd = {"t": 1.25, "tracks_seq": 0, "v": 0.3, "omega": -0.1, "mode": "nominal"}
+    # The answer must come within the bridge's 0.45 s window and name a Tracks it paired with
+    # odometry: answer the newest Tracks at once, again with fresh input until a Twist comes.
+    cmd = {"t": 1.25, "tracks_seq": got["tracks"].header.seq, "v": 0.3, "omega": -0.1,
+           "mode": "nominal"}  # fmt: skip
     probe.publish(tp.CMD_VEL, m.VELOCITY_CMD, cmd)
-    deadline = time.monotonic() + 10
+    deadline, next_put = time.monotonic() + 10, time.monotonic() + 1.0
     twist = None
     while time.monotonic() < deadline and twist is None:
+        if time.monotonic() >= next_put:
+            next_put = time.monotonic() + 1.0
+            probe.put_raw("robotA/odom", bytes(ad.ts.serialize_cdr(odom, "nav_msgs/msg/Odometry")))
+            time.sleep(0.1)
+            probe.put_raw("robotA/people", people_cdr(ad, 1.25, [("p1", (2, 1), (0, -0.5))]))
         inbox.wait(0.1)
         for r in inbox.pop_all():
+            if r.key == stack.key(tp.TRACKS):
+                cmd["tracks_seq"] = m.decode(r.payload, m.TRACKS).header.seq
+                probe.publish(tp.CMD_VEL, m.VELOCITY_CMD, cmd)
             if r.key == "robotA/cmd_vel":
                 tw = ad.ts.deserialize_cdr(r.payload, "geometry_msgs/msg/Twist")
                 if (tw.linear.x, tw.angular.z) != (0.0, 0.0):  # not the bridge's idle zeros
