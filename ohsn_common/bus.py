@@ -12,8 +12,8 @@ import json
 import threading
 import time
 import weakref
-from collections import deque
-from collections.abc import Iterable
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,12 +27,18 @@ from ohsn_common.errors import ConfigError, OhsnError
 DEPLOY_DIR = paths.deploy_dir()  # the checkout's deploy/, or the wheel's copy
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Received:
     key: str
     payload: bytes
     t_recv: float  # time.monotonic() at arrival
     wall_ns: int  # time.time_ns() at arrival
+
+
+# What one queued message costs beyond its payload: the Received (slots), its key, floats and
+# ints, the bytes header and the deque slot (~245 B measured on CPython 3.11). Counted in the
+# byte budget, so that many tiny payloads cannot hold more memory than the budget says.
+ENTRY_OVERHEAD = 256
 
 
 def zenoh_config(
@@ -65,27 +71,55 @@ def zenoh_config(
     return conf
 
 
+class _Queue:
+    """One key's messages, their bytes (with ENTRY_OVERHEAD) and its priority class."""
+
+    __slots__ = ("cls", "items", "nbytes")
+
+    def __init__(self, cls: int) -> None:
+        self.items: deque[Received] = deque()
+        self.nbytes = 0
+        self.cls = cls
+
+
 class Inbox:
     """Bounded per-key queues fed by Zenoh callbacks; one condition wakes the owner.
 
     Bounded three ways, so that no peer can grow a service's memory: at most `depth`
     messages per key (the oldest goes: fresh data beats complete data), at most `max_keys`
     distinct keys (a wildcard subscription meets any key a peer invents: the rest share one
-    queue), and at most `max_bytes` queued in all (the oldest of the key goes first).
-    Payloads over the protocol's size limit are refused on arrival (`oversize`).
+    queue), and at most `max_bytes` queued in all, each message costing its payload plus
+    ENTRY_OVERHEAD. When the byte budget is hit, keys of a lower priority class lose their
+    oldest first (the fullest such key); then the key's own oldest; if other keys of the same
+    class hold the budget, the newcomer is dropped. `priority(key)` gives a key's class
+    (0 is the highest; default: every key 0). Payloads over the protocol's size limit are
+    refused on arrival (`oversize`). `drops` counts the rest by reason: "full" (the key's
+    queue was at `depth`), "budget" (the byte budget); `dropped_by_class` by priority class.
     """
 
     OVERFLOW = "\0other"  # the shared queue of keys beyond max_keys (no real key has a NUL)
 
-    def __init__(self, depth: int = 64, max_keys: int = 64, max_bytes: int = 16 << 20) -> None:
+    def __init__(
+        self,
+        depth: int = 64,
+        max_keys: int = 64,
+        max_bytes: int = 16 << 20,
+        priority: Callable[[str], int] | None = None,
+    ) -> None:
         self.depth = depth
         self.max_keys = max_keys
         self.max_bytes = max_bytes
-        self._queues: dict[str, deque[Received]] = {}
+        self._priority = priority or (lambda _key: 0)
+        self._queues: dict[str, _Queue] = {}
         self._bytes = 0
         self._cv = threading.Condition()
-        self.dropped = 0
+        self.drops: Counter[str] = Counter()
+        self.dropped_by_class: Counter[int] = Counter()
         self.oversize = 0
+
+    @property
+    def dropped(self) -> int:
+        return self.drops.total()
 
     def put(self, key: str, payload: bytes) -> None:
         with self._cv:
@@ -95,16 +129,40 @@ class Inbox:
             q = self._queues.get(key)
             if q is None:
                 slot = key if len(self._queues) < self.max_keys else self.OVERFLOW
-                q = self._queues.setdefault(slot, deque())
-            while q and (len(q) >= self.depth or self._bytes + len(payload) > self.max_bytes):
-                self._bytes -= len(q.popleft().payload)
-                self.dropped += 1
-            if self._bytes + len(payload) > self.max_bytes:
-                self.dropped += 1  # other keys hold the budget: this one waits for nobody
-                return
-            q.append(Received(key, payload, time.monotonic(), time.time_ns()))
-            self._bytes += len(payload)
+                q = self._queues.get(slot)
+                if q is None:
+                    q = self._queues[slot] = _Queue(self._priority(key))
+            need = len(payload) + ENTRY_OVERHEAD
+            while q.items and len(q.items) >= self.depth:
+                self._evict(q, "full")
+            while self._bytes + need > self.max_bytes:
+                victim = self._victim(q)
+                if victim is None:  # other keys of this class hold the budget: drop the newcomer
+                    self.drops["budget"] += 1
+                    self.dropped_by_class[q.cls] += 1
+                    return
+                self._evict(victim, "budget")
+            q.items.append(Received(key, payload, time.monotonic(), time.time_ns()))
+            q.nbytes += need
+            self._bytes += need
             self._cv.notify_all()
+
+    def _victim(self, own: _Queue) -> _Queue | None:
+        """Whose oldest goes to make room for `own`'s newcomer: the fullest queue of the lowest
+        class below `own`'s, else `own` itself (None when it is empty)."""
+        lower = [q for q in self._queues.values() if q.cls > own.cls and q.items]
+        if lower:
+            low = max(q.cls for q in lower)
+            return max((q for q in lower if q.cls == low), key=lambda q: q.nbytes)
+        return own if own.items else None
+
+    def _evict(self, q: _Queue, reason: str) -> None:
+        r = q.items.popleft()
+        cost = len(r.payload) + ENTRY_OVERHEAD
+        q.nbytes -= cost
+        self._bytes -= cost
+        self.drops[reason] += 1
+        self.dropped_by_class[q.cls] += 1
 
     @property
     def queued_bytes(self) -> int:
@@ -112,18 +170,41 @@ class Inbox:
 
     def wait(self, timeout: float) -> None:
         with self._cv:
-            if not any(self._queues.values()):
+            if not self._bytes:
                 self._cv.wait(timeout)
 
     def pop_all(self) -> list[Received]:
         """Everything queued, oldest first across keys."""
         with self._cv:
-            items = [r for q in self._queues.values() for r in q]
+            items = [r for q in self._queues.values() for r in q.items]
             for q in self._queues.values():
-                q.clear()
+                q.items.clear()
+                q.nbytes = 0
             self._bytes = 0
         items.sort(key=lambda r: r.t_recv)
         return items
+
+    def pop_batch(self, max_bytes: int) -> list[Received]:
+        """At most `max_bytes` (payloads + ENTRY_OVERHEAD; at least one message) of what is
+        queued: the highest class first, its keys in turn (one message each per round, oldest
+        first), so that a backlog is worked off control first and no key starves another."""
+        out: list[Received] = []
+        taken = 0
+        with self._cv:
+            for cls in sorted({q.cls for q in self._queues.values()}):
+                ring = [q for q in self._queues.values() if q.cls == cls and q.items]
+                while ring:
+                    for q in ring:
+                        if taken >= max_bytes and out:
+                            return out
+                        r = q.items.popleft()
+                        cost = len(r.payload) + ENTRY_OVERHEAD
+                        q.nbytes -= cost
+                        self._bytes -= cost
+                        taken += cost
+                        out.append(r)
+                    ring = [q for q in ring if q.items]
+        return out
 
 
 # Sessions still open when the program ends. Zenoh runs each subscriber's Python callback in a

@@ -24,6 +24,7 @@ from typing import Any
 from ohsn_common import messages as m
 from ohsn_common import paths
 from ohsn_common import topics as tp
+from ohsn_common.busy import BusyLoad
 from ohsn_common.errors import OhsnError
 from ohsn_common.hostile import CATEGORIES, VALID, Hostile
 
@@ -32,6 +33,7 @@ WARMUP = 1000  # messages per key sent before the baseline (see `run`)
 HEALTH_WATCHERS = {"coop_inference": ("horizon_policy", "mpc"), "horizon_policy": ("mpc",)}
 SERVICES = ("router", "sim_source", "coop_inference", "horizon_policy", "mpc", "recorder")
 NOMINAL_HZ = 4.0  # 1 / dt of the simulator
+DRAIN_S = 60.0  # s the services get to work off their inboxes after the flood
 
 
 def fuzz_topics() -> list[tuple[str, tp.Topic]]:
@@ -142,18 +144,28 @@ class OwnStack:
                 self.proc.wait()
 
 
+# Dropped unread, by reason (schemas.COUNTERS): the drops a report lists per service.
+DROP_REASONS = ("inbox_dropped_full", "inbox_dropped_budget", "inbox_dropped_control",
+                "not_recorded")  # fmt: skip
 # What the flood moves; the rest (commands, received, ...) goes on at the stack's own pace.
-SETTLING = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "not_recorded")
+SETTLING = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", *DROP_REASONS)
 DELTA_COUNTERS = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "step_errors",
-                  "nonfinite_outputs", "publish_errors", "recorded", "not_recorded", "commands",
-                  "stops", "tracks_skipped", "published", "received")  # fmt: skip
+                  "nonfinite_outputs", "publish_errors", "recorded", "commands", "stops",
+                  "tracks_skipped", "published", "received", *DROP_REASONS)  # fmt: skip
 
 
 def run(opts: dict[str, Any]) -> dict[str, Any]:
     """Flood a stack; the report (see the module docstring)."""
+    count, rate = opts["count"], opts["rate"]
+    with BusyLoad(opts.get("load") or 0) as load:  # before the stack: no orphan if it fails
+        if load.n:
+            _say(f"{load.n} busy processes beside the stack (--load)")
+        return _with_stack(opts, count, rate)
+
+
+def _with_stack(opts: dict[str, Any], count: int, rate: float) -> dict[str, Any]:
     from ohsn_common.bus import Bus, Inbox, zenoh_config
 
-    count, rate = opts["count"], opts["rate"]
     own = None
     rid = opts.get("robot_id") or f"fuzz{os.getpid()}"
     if opts.get("connect"):
@@ -222,28 +234,39 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
         t0 = time.monotonic()
         sent = _flood(sender, rid, makers, range(warmup, warmup + count), rate, mon, inbox)
         t1 = time.monotonic()
-        _drain(mon, inbox, opts.get("drain_s", 30.0))
+        drain = _drain(mon, inbox, opts.get("drain_s", DRAIN_S))
+        if not drain["drained"]:
+            _say(f"not drained after {drain['waited_s']:.0f} s: backlog {drain['backlog_kb']} KiB")
         window = (downs0, restarts0, t0, t1, before_hz)
-        return _report(opts, rid, sent, mon, first_beats, start_beats, window, own)
+        return _report(opts, rid, sent, mon, first_beats, start_beats, window, own) | {
+            "drain": drain,
+            "load": opts.get("load") or 0,
+        }
     finally:
         sender.close()
         probe.close()
 
 
-def _drain(mon: Monitor, inbox, limit_s: float) -> None:
-    """Until every service's counters stayed the same for 1.5 s (three heartbeats): the slowest
-    (the recorder) may still be working through its queue when the flood ends."""
-    deadline = time.monotonic() + limit_s
-    last, since = None, time.monotonic()
-    while time.monotonic() < deadline:
+def _drain(mon: Monitor, inbox, limit_s: float) -> dict[str, Any]:
+    """Until every service's inbox is empty (heartbeat `inbox_kb` 0) and its counts of refused
+    and dropped messages stayed the same for 1.5 s (three heartbeats): the slowest (the
+    recorder) may still be working through its queue when the flood ends. Past `limit_s`, the
+    backlog (KiB per service still queued) is reported instead."""
+    t0 = time.monotonic()
+    last, since = None, t0
+    while True:
         inbox.wait(0.2)
         mon.ingest(inbox.pop_all())
+        now = time.monotonic()
+        backlog = {s: b.get("inbox_kb", 0) for s, b in mon.beats.items() if b.get("inbox_kb")}
         now_counts = {s: {k: v for k, v in b.items() if k in SETTLING}
                       for s, b in mon.beats.items()}  # fmt: skip
-        if now_counts != last:
-            last, since = now_counts, time.monotonic()
-        elif time.monotonic() - since >= 1.5:
-            return
+        if now_counts != last or backlog:
+            last, since = now_counts, now
+        elif now - since >= 1.5:
+            return {"drained": True, "waited_s": round(now - t0, 1), "backlog_kb": {}}
+        if now - t0 >= limit_s:
+            return {"drained": False, "waited_s": round(now - t0, 1), "backlog_kb": backlog}
 
 
 def _flood(sender, rid, makers, indices: range, rate, mon, inbox) -> dict[str, Counter]:
@@ -286,15 +309,18 @@ def _report(opts, rid, sent, mon, first, start, window, own) -> dict[str, Any]:
         delta = {c: b.get(c, 0) - a.get(c, 0) for c in DELTA_COUNTERS if c in a or c in b}
         refused = sum(delta.get(c, 0) for c in
                       ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks"))  # fmt: skip
-        if svc == "recorder":  # it keeps what is well-formed; it must count what is not
-            refused = delta.get("rejected", 0) + delta.get("inbox_dropped", 0)
+        dropped = {c: delta[c] for c in DROP_REASONS if delta.get(c)}
+        if svc == "recorder":  # it keeps what is well-formed; it must count what is not:
+            # as rejected (undecodable) or as dropped unread (by reason: full, budget)
+            refused = delta.get("rejected", 0) + delta.get("inbox_dropped_full", 0) + delta.get(
+                "inbox_dropped_budget", 0)  # fmt: skip
             hostile_check = invalid
         else:
             hostile_check = hostile
         per_service[svc] = {
             "keys": keys, "hostile_in": hostile, "invalid_in": invalid, "counted": refused,
             "must_count": hostile_check,
-            "counters": delta,
+            "counters": delta, "dropped": dropped,
             "rss_mb_up": round(first.get(svc, {}).get("rss_kb", 0) / 1024, 1),
             "rss_mb_start": round(a.get("rss_kb", 0) / 1024, 1),
             "rss_mb_end": round(b.get("rss_kb", 0) / 1024, 1),
@@ -333,6 +359,10 @@ def _report(opts, rid, sent, mon, first, start, window, own) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _reasons(dropped: dict[str, int]) -> str:
+    return ", ".join(f"{k.removeprefix('inbox_dropped_')} {v}" for k, v in dropped.items()) or "0"
+
+
 def format_report(r: dict[str, Any]) -> str:
     lines = [f"ohsn fuzz: {r['count_per_key']} hostile messages on each of {len(r['sent'])} keys "
              f"({r['sent_total']} in {r['flood_s']:.1f} s, {r['rate_achieved']} msg/s)", "",
@@ -341,20 +371,24 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"| `{k}` | {sum(v.values())} |")
     lines += [
         "",
-        "| service | hostile in | counted | rejected | out of window | inbox dropped "
+        "| service | hostile in | counted | rejected | out of window | dropped (by reason) "
         "| step errors | RSS start → end (MB) | down |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for svc, s in r["services"].items():
         c = s["counters"]
         lines.append(f"| {svc} | {s['hostile_in']} | {s['counted']} | {c.get('rejected', 0)} | "
-                     f"{c.get('out_of_window', 0)} | {c.get('inbox_dropped', 0)} | "
+                     f"{c.get('out_of_window', 0)} | {_reasons(s.get('dropped', {}))} | "
                      f"{c.get('step_errors', 0)} | {s['rss_mb_up']} / {s['rss_mb_start']} → {s['rss_mb_end']} "
                      f"({s['rss_mb_growth']:+.1f}) | {s['down_events']} |")  # fmt: skip
     lines += ["", f"genuine cmd_vel: {r['cmd_vel_hz']:.2f} Hz of {r['cmd_vel_nominal_hz']:.0f} Hz "
               f"nominal ({100 * r['cmd_vel_ratio']:.1f} %; {r['cmd_vel_hz_before']:.2f} Hz before "
               f"the flood); crashes {r['crashes']}, restarts "
               f"{r['restarts'] if r['restarts'] is not None else 'n/a (attached)'}"]  # fmt: skip
+    d = r.get("drain", {})
+    lines.append(f"busy processes beside the stack: {r.get('load', 0)}; drained after the flood: "
+                 f"{'yes' if d.get('drained') else 'NO, backlog KiB ' + str(d.get('backlog_kb'))} "
+                 f"({d.get('waited_s', 0):.1f} s)")  # fmt: skip
     lines.append(
         "checks: " + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in r["checks"].items())
     )

@@ -49,6 +49,8 @@ from ohsn_common import recording_view
 from ohsn_common import topics as tp
 
 FLUSH_S = 0.25
+FLUSH_BYTES = 1 << 20  # rerun's batcher cuts a chunk at this size (its default: 2 MiB)
+FLUSH_WAIT_S = 30.0  # a blocking flush longer than this raises (a stuck disk)
 SEGMENT_S = 600.0  # a new segment every 10 minutes ...
 SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
@@ -112,7 +114,10 @@ class Recorder:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.marker = path.with_name(path.name + ".open")
         self.marker.write_text(str(time.time_ns()))
-        batcher = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=FLUSH_S))
+        # flush_num_bytes: the typed entities' rows are cut into chunks of at most this much
+        batcher = rr.ChunkBatcherConfig(
+            flush_tick=timedelta(seconds=FLUSH_S), flush_num_bytes=FLUSH_BYTES
+        )
         self.rec = rr.RecordingStream(
             application_id, recording_id=str(uuid.uuid4()), batcher_config=batcher
         )
@@ -131,10 +136,15 @@ class Recorder:
     def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[int, int, int]:
         return self.log_many([(key, payload, wall_ns)])
 
-    def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
+    def log_many(
+        self, items: Iterable[tuple[str, bytes, int]], keep_invalid: bool = True
+    ) -> tuple[int, int, int]:
         """Record bus messages as they arrived (key, payload, arrival wall clock ns); returns
         (recorded, undecodable, not recorded). The raw rows go in one column batch per
-        entity: ~10x cheaper than a log call each, so a flood does not outrun the recorder."""
+        entity: ~10x cheaper than a log call each, so a flood does not outrun the recorder.
+        Each payload is decoded first: one that does not decode never reaches a viewer
+        entity, and without `keep_invalid` (an overloaded recorder) it is not kept raw either."""
+        limit = UNDECODABLE_KEEP if keep_invalid else -1
         raw: dict[str, list[tuple[str, bytes, int]]] = {}
         bad = dropped = 0
         for key, payload, wall_ns in items:
@@ -145,7 +155,7 @@ class Recorder:
                     msg = m.decode(payload, topic.schema)
                 except m.DecodeError:
                     bad += 1
-            if msg is None and len(payload) > UNDECODABLE_KEEP:
+            if msg is None and len(payload) > limit:
                 dropped += 1
                 continue
             raw.setdefault(self._entity(key), []).append((key, payload, wall_ns))
@@ -256,6 +266,11 @@ class Recorder:
         recording_view.send(self.rec)
         self.count = 0
 
+    def flush(self) -> None:
+        """Wait until everything logged so far is in the file: rerun's queues then hold nothing
+        (they are unbounded in rerun-sdk 0.46's Python API, so the caller's pace bounds them)."""
+        self.rec.flush(timeout_sec=FLUSH_WAIT_S)
+
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
@@ -284,18 +299,23 @@ class SegmentedRecorder:
         self.paths: list[Path] = [self.current.path]
         self._until = time.monotonic() + self.segment_s
 
-    def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
+    def log_many(
+        self, items: Iterable[tuple[str, bytes, int]], keep_invalid: bool = True
+    ) -> tuple[int, int, int]:
         if time.monotonic() >= self._until or self.current.count >= self.segment_rows:
             self.current.move_to(next_segment(self.base))
             self.paths.append(self.current.path)
             self._until = time.monotonic() + self.segment_s
-        out = self.current.log_many(items)
+        out = self.current.log_many(items, keep_invalid)
         self.count += out[0]
         return out
 
     @property
     def view_errors(self) -> int:
         return self.current.view_errors
+
+    def flush(self) -> None:
+        self.current.flush()
 
     def close(self) -> None:
         self.current.close()

@@ -192,7 +192,15 @@ COUNTERS: dict[str, str] = {
     "with, an expired goal or one stamped in the future, a command or plan for a Tracks this "
     "service did not send (or, at the ROS 2 bridge, sent too long ago)",
     "inbox_dropped": "messages dropped unread because they came faster than the service reads "
-    "(at most 256 per key and 16 MiB queued; the oldest goes)",
+    "(at most 256 per key and 16 MiB queued, each message counting its payload + 256 B; the "
+    "recorder: 4096 per key and 8 MiB; the oldest goes): `inbox_dropped_full` + "
+    "`inbox_dropped_budget`",
+    "inbox_dropped_full": "of `inbox_dropped`: the key's queue was full (its oldest went)",
+    "inbox_dropped_budget": "of `inbox_dropped`: the byte budget was full (the recorder drops "
+    "off the control path first: keys other than perception/tracks, state/odom, "
+    "control/cmd_vel, mpc/plan and goal lose their oldest)",
+    "inbox_dropped_control": "recorder: of `inbox_dropped`, messages on the control path "
+    "(perception/tracks, state/odom, control/cmd_vel, mpc/plan, goal)",
     "step_errors": "inputs whose processing failed; each was answered with the safe output "
     "(everyone non-cooperative, the default horizon, a braking command)",
     "nonfinite_outputs": "outputs that came out non-finite and were replaced by the safe output",
@@ -215,9 +223,10 @@ COUNTERS: dict[str, str] = {
     "clamped": "commands clamped to the robot's limits before they went out",
     "zero_twists": "ros2_bridge: zero Twists sent because no fresh command came for 0.45 s",
     "recorded": "recorder: messages written to the recording",
-    "not_recorded": "recorder: undecodable payloads over 4 KiB, counted but not kept",
+    "not_recorded": "recorder: undecodable payloads counted (as `rejected`) but not kept raw: "
+    "those over 4 KiB, and all of them while the recorder is `degraded` (behind)",
     "view_errors": "recorder: messages kept raw whose viewer entities could not be drawn",
-    "inbox_kb": "gauge: bytes waiting in the inbox, KiB (at most 16 MiB; the recorder's 64 MiB)",
+    "inbox_kb": "gauge: bytes waiting in the inbox, KiB (at most 16 MiB; the recorder's 8 MiB)",
     "rss_kb": "gauge: resident memory of the process, KiB (includes Zenoh's 16 MiB "
     "shared-memory pool once a message over 3 KiB went through on this host)",
     "uptime_s": "gauge: seconds since the service started",

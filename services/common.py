@@ -84,6 +84,7 @@ class Runtime:
         args: argparse.Namespace,
         inbox_depth: int = 256,
         inbox_bytes: int = 16 << 20,
+        priority: Callable[[str], int] | None = None,
     ) -> None:
         logging.basicConfig(
             level=getattr(logging, str(args.log_level).upper(), logging.INFO),
@@ -96,7 +97,7 @@ class Runtime:
         signal.signal(signal.SIGTERM, lambda *_: self.stop.set())
         signal.signal(signal.SIGINT, lambda *_: self.stop.set())
         self.counters: Counter[str] = Counter()
-        self.inbox = Inbox(inbox_depth, max_bytes=inbox_bytes)
+        self.inbox = Inbox(inbox_depth, max_bytes=inbox_bytes, priority=priority)
         conf = zenoh_config(args.zenoh, args.connect, args.listen, secure_settings(name, args))
         self.bus = Bus(name, args.robot_id, conf)
         self.robot_id = args.robot_id
@@ -163,6 +164,8 @@ class Runtime:
             counters = dict(self.counters) | {
                 "rejected": self.counters["rejected"] + self.inbox.oversize,
                 "inbox_dropped": self.inbox.dropped,
+                "inbox_dropped_full": self.inbox.drops["full"],
+                "inbox_dropped_budget": self.inbox.drops["budget"],
                 "inbox_kb": self.inbox.queued_bytes // 1024,
                 "rss_kb": rss_kb(),
                 "uptime_s": int(min(now, time.monotonic()) - self._started),

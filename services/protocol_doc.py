@@ -240,7 +240,8 @@ def _heartbeats() -> list[str]:
         "## Heartbeats",
         "",
         "Every service publishes `health/<service>` twice a second. `state`: `starting`, `running`, "
-        "`degraded` (the MPC in a fallback mode), `stopping` (the last one). `counters` hold counts "
+        "`degraded` (the MPC in a fallback mode; the recorder while it is behind: it drops and "
+        "counts by reason, the control path last), `stopping` (the last one). `counters` hold counts "
         "since the service started (they restart at 0 with it, as `uptime_s` does) and a few "
         "gauges; a service sends the ones it uses:",
         "",

@@ -29,6 +29,7 @@ class FakeInbox:
         self.rt = rt
         self.due: list[Received] = []
         self.dropped = 0
+        self.drops: Counter[str] = Counter()
         self.oversize = 0
         self.queued_bytes = 0
 

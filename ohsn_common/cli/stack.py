@@ -167,13 +167,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_fuzz(args: argparse.Namespace) -> int:
-    from ohsn_common import fuzz
+    from ohsn_common import busy, fuzz
 
     if args.connect and not args.robot_id:
         raise OhsnError("--connect needs --robot-id (the stack to attach to)")
     opts = {"count": args.count, "rate": args.rate, "seed": args.seed, "settle_s": args.settle,
             "connect": args.connect, "robot_id": args.robot_id,
-            "services": args.services.split(",") if args.services else None}  # fmt: skip
+            "services": args.services.split(",") if args.services else None,
+            "load": busy.default_count() if args.load < 0 else args.load,
+            "drain_s": args.drain}  # fmt: skip
     res = fuzz.run(opts)
     print(json.dumps(res, indent=2) if args.json else fuzz.format_report(res), flush=True)
     return 0 if res["ok"] else 1
@@ -300,6 +302,12 @@ def add_fuzz(sub: Subparsers) -> None:
                     "starting `ohsn up local --clock realtime`")  # fmt: skip
     fz.add_argument("--connect", help="Zenoh endpoint of the stack to attach to")
     fz.add_argument("--services", help="attach: the services expected (default: all six)")
+    fz.add_argument("--load", type=positive_int, nargs="?", const=-1, default=0, metavar="N",
+                    help="N busy processes beside the stack for the whole run, a slow host "
+                    "(--load alone: one per core)")  # fmt: skip
+    fz.add_argument("--drain", type=positive_float, default=60.0, metavar="S",
+                    help="s the services get to empty their inboxes after the flood before the "
+                    "counts are checked (past it, the backlog is reported)")  # fmt: skip
     fz.add_argument("--json", action="store_true", help="the report as JSON on stdout")
     fz.set_defaults(func=cmd_fuzz)
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from ohsn_common import paths
 from ohsn_common import topics as tp
 from ohsn_common.recording import FLUSH_S, SegmentedRecorder, repair_unfinished
+from ohsn_common.recording_load import BATCH_BYTES, INBOX_BYTES, Pump, priority
 from services.common import Runtime, add_common_args, run_main
 
 NAME = "recorder"
@@ -23,7 +24,8 @@ NAME = "recorder"
 
 def main(args: argparse.Namespace) -> int:
     base = args.out or paths.recordings() / f"{time.strftime('%Y%m%d-%H%M%S')}-{args.robot_id}.rrd"
-    rt = Runtime(NAME, args, inbox_depth=4096, inbox_bytes=64 << 20)
+    rt = Runtime(NAME, args, inbox_depth=4096, inbox_bytes=INBOX_BYTES,
+                 priority=priority(args.robot_id))  # fmt: skip
     recorder = SegmentedRecorder(base, args.robot_id)
     out = recorder.paths[0]
     rt.bus.subscribe([tp.all_keys(args.robot_id)], rt.inbox)
@@ -36,32 +38,40 @@ def main(args: argparse.Namespace) -> int:
             rt.log.warning("repaired %s (its recorder was killed)", fixed)
 
     threading.Thread(target=repair, name="repair", daemon=True).start()
-
-    def record(items) -> None:
-        view_errors = recorder.view_errors
-        try:
-            kept, bad, dropped = recorder.log_many((r.key, r.payload, r.wall_ns) for r in items)
-        except Exception as exc:  # a batch rerun cannot take: count it, keep recording
-            rt.step_failed("recording", exc)
-            return
-        rt.count("recorded", kept)
-        rt.count("rejected", bad)
-        rt.count("not_recorded", dropped)
-        rt.count("view_errors", recorder.view_errors - view_errors)
-
+    pump = Pump(rt.inbox, recorder)
     try:
-        # A fixed cadence, not "whenever something came": each call writes one chunk per
-        # entity, and rerun keeps an index entry per chunk until the file closes (a flood
-        # logged message by message grew this process by ~1.4 KiB per message).
-        while not rt.stop.wait(FLUSH_S):
-            record(rt.inbox.pop_all())
-            rt.beat()
-        record(rt.inbox.pop_all())  # what arrived while stopping
+        # A fixed cadence while it keeps up, not "whenever something came": each batch writes
+        # one chunk per entity, and rerun keeps an index entry per chunk until the file closes
+        # (a flood logged message by message grew this process by ~1.4 KiB per message).
+        # Behind, it goes on at once, one bounded batch at a time (recording_load).
+        while not rt.stop.is_set():
+            until = time.monotonic() + FLUSH_S
+            more = _step(rt, pump)
+            if not more:
+                rt.stop.wait(max(0.0, until - time.monotonic()))
+        for _ in range(INBOX_BYTES // BATCH_BYTES + 1):  # what came while stopping: bounded
+            if not rt.inbox.queued_bytes or _step(rt, pump) is None:
+                break
     finally:
         recorder.close()
         rt.log.info("wrote %d messages to %s", recorder.count, ", ".join(map(str, recorder.paths)))
         rt.close()
     return 0
+
+
+def _step(rt: Runtime, pump: Pump) -> bool | None:
+    """One batch; its counts and state into the heartbeat. None: the batch failed."""
+    try:
+        more: bool | None = pump.step()
+    except Exception as exc:  # a batch rerun cannot take: count it, keep recording
+        rt.step_failed("recording", exc)
+        more = None
+    for name, n in pump.counts.items():  # the pump's totals: set, not added
+        rt.counters[name] = n
+    rt.counters["inbox_dropped_control"] = rt.inbox.dropped_by_class[0]
+    rt.state = "degraded" if pump.degraded else "running"
+    rt.beat()
+    return more
 
 
 def parser() -> argparse.ArgumentParser:
