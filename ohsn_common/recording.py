@@ -58,8 +58,12 @@ MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_othe
 # s: sim_time stays inside int64 nanoseconds (a robot's t is Unix time, ~1.8e9 s)
 SIM_TIME_MAX_S = 8e9
 MAX_SERVICES = 64  # services whose health states are drawn
+VIEW_MAX_HZ = 20.0  # behind: drawings per topic and second of arrival time, at most
+VIEW_MIN_NS = int(1e9 / VIEW_MAX_HZ)
 ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
 log = logging.getLogger("recording")
+# Topics drawn once per message (the others only keep state or log a rare change)
+DRAWN = (tp.TRACKS, tp.TRUTH, tp.ODOM, tp.GOAL, tp.PLAN, tp.HORIZON)
 
 
 def next_segment(path: Path) -> Path:
@@ -132,19 +136,23 @@ class Recorder:
         self._entities: set[str] = set()
         self.count = 0
         self.view_errors = 0  # messages recorded raw whose viewer entities could not be logged
+        self.views_skipped = 0  # drawings left out while behind (VIEW_MAX_HZ)
+        self._drawn: dict[str, int] = {}  # topic -> wall_ns of its latest drawing
 
     def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[int, int, int]:
         return self.log_many([(key, payload, wall_ns)])
 
     def log_many(
-        self, items: Iterable[tuple[str, bytes, int]], keep_invalid: bool = True
+        self, items: Iterable[tuple[str, bytes, int]], behind: bool = False
     ) -> tuple[int, int, int]:
         """Record bus messages as they arrived (key, payload, arrival wall clock ns); returns
         (recorded, undecodable, not recorded). The raw rows go in one column batch per
         entity: ~10x cheaper than a log call each, so a flood does not outrun the recorder.
         Each payload is decoded first: one that does not decode never reaches a viewer
-        entity, and without `keep_invalid` (an overloaded recorder) it is not kept raw either."""
-        limit = UNDECODABLE_KEEP if keep_invalid else -1
+        entity. `behind` (an overloaded recorder): undecodable payloads are not kept raw, and
+        the drawn entities of a topic at most VIEW_MAX_HZ (a drawing costs ~1 ms, 10x the raw
+        row: a flood of well-formed messages would otherwise outrun the recorder)."""
+        limit = -1 if behind else UNDECODABLE_KEEP
         raw: dict[str, list[tuple[str, bytes, int]]] = {}
         bad = dropped = 0
         for key, payload, wall_ns in items:
@@ -161,7 +169,7 @@ class Recorder:
             raw.setdefault(self._entity(key), []).append((key, payload, wall_ns))
             if msg is not None and topic is not None:
                 try:
-                    self._view(topic, msg, wall_ns)
+                    self._view(topic, msg, wall_ns, behind)
                 except Exception:  # the viewer's entities are a convenience; the raw row above
                     self.view_errors += 1  # is the record, and it must not be lost with them
         rr, pa = _rr(), self._pa
@@ -177,8 +185,13 @@ class Recorder:
         self.count += n
         return n, bad, dropped
 
-    def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int) -> None:
+    def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int, behind: bool = False) -> None:
         """The typed entities the blueprint shows, on both timelines."""
+        if topic in DRAWN:
+            if behind and wall_ns - self._drawn.get(topic.topic, -(1 << 62)) < VIEW_MIN_NS:
+                self.views_skipped += 1
+                return
+            self._drawn[topic.topic] = wall_ns
         self.rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
         if "t" in msg.body:
             self.rec.set_time("sim_time", duration=self._sim_time(topic, msg))
@@ -300,19 +313,23 @@ class SegmentedRecorder:
         self._until = time.monotonic() + self.segment_s
 
     def log_many(
-        self, items: Iterable[tuple[str, bytes, int]], keep_invalid: bool = True
+        self, items: Iterable[tuple[str, bytes, int]], behind: bool = False
     ) -> tuple[int, int, int]:
         if time.monotonic() >= self._until or self.current.count >= self.segment_rows:
             self.current.move_to(next_segment(self.base))
             self.paths.append(self.current.path)
             self._until = time.monotonic() + self.segment_s
-        out = self.current.log_many(items, keep_invalid)
+        out = self.current.log_many(items, behind)
         self.count += out[0]
         return out
 
     @property
     def view_errors(self) -> int:
         return self.current.view_errors
+
+    @property
+    def views_skipped(self) -> int:
+        return self.current.views_skipped
 
     def flush(self) -> None:
         self.current.flush()

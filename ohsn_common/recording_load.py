@@ -9,7 +9,9 @@ Memory, by construction (not by the CPU keeping up):
     queues hold at most one batch; the batch's Python objects go before the next one;
   - while it is behind (a full batch still waiting, or the inbox dropped something), it is
     `degraded`: undecodable payloads are then counted (`rejected`, `not_recorded`) but not kept
-    raw, and freed heap goes back to the system (`release_memory`).
+    raw, a topic's viewer entities are drawn at most 20 times a second (`views_skipped`; the
+    raw payload of every message is still recorded), and freed heap goes back to the system
+    (malloc_trim).
 What was dropped is counted by reason in the heartbeat (schemas.COUNTERS: `inbox_dropped_full`,
 `inbox_dropped_budget`, `inbox_dropped_control`, `not_recorded`).
 """
@@ -44,8 +46,11 @@ class Sink(Protocol):
     @property
     def view_errors(self) -> int: ...
 
+    @property
+    def views_skipped(self) -> int: ...
+
     def log_many(
-        self, items: Iterable[tuple[str, bytes, int]], keep_invalid: bool = True
+        self, items: Iterable[tuple[str, bytes, int]], behind: bool = False
     ) -> tuple[int, int, int]: ...
 
     def flush(self) -> None: ...
@@ -94,7 +99,7 @@ class Pump:
         if behind or more:
             self._degraded_until = self.clock() + DEGRADED_HOLD_S
         if batch:
-            self._record(batch, keep_invalid=not self.degraded)
+            self._record(batch, behind=self.degraded)
         del batch  # released before the next one is taken
         self.sink.flush()  # rerun holds no more than this batch
         if self.degraded and self._trim is not None and self.clock() >= self._next_trim:
@@ -102,12 +107,13 @@ class Pump:
             self._trim()
         return more
 
-    def _record(self, batch: list[Received], keep_invalid: bool) -> None:
+    def _record(self, batch: list[Received], behind: bool) -> None:
         view_errors = self.sink.view_errors
         kept, bad, dropped = self.sink.log_many(
-            ((r.key, r.payload, r.wall_ns) for r in batch), keep_invalid=keep_invalid
+            ((r.key, r.payload, r.wall_ns) for r in batch), behind=behind
         )
         self.counts["recorded"] += kept
         self.counts["rejected"] += bad
         self.counts["not_recorded"] += dropped
         self.counts["view_errors"] += self.sink.view_errors - view_errors
+        self.counts["views_skipped"] = self.sink.views_skipped

@@ -226,6 +226,8 @@ COUNTERS: dict[str, str] = {
     "not_recorded": "recorder: undecodable payloads counted (as `rejected`) but not kept raw: "
     "those over 4 KiB, and all of them while the recorder is `degraded` (behind)",
     "view_errors": "recorder: messages kept raw whose viewer entities could not be drawn",
+    "views_skipped": "recorder: messages kept raw whose viewer entities were not drawn because "
+    "the recorder was `degraded` (behind): a topic is then drawn at most 20 times a second",
     "inbox_kb": "gauge: bytes waiting in the inbox, KiB (at most 16 MiB; the recorder's 8 MiB)",
     "rss_kb": "gauge: resident memory of the process, KiB (includes Zenoh's 16 MiB "
     "shared-memory pool once a message over 3 KiB went through on this host)",

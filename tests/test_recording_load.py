@@ -87,8 +87,11 @@ class FakeSink:
         self.view_errors = 0
         self.flushes = 0
 
-    def log_many(self, items, keep_invalid=True):
+    views_skipped = 0
+
+    def log_many(self, items, behind=False):
         rows = list(items)
+        keep_invalid = not behind
         self.batches.append(([k for k, _, _ in rows], keep_invalid))
         bad = sum(1 for _, p, _ in rows if p.startswith(b"o"))  # stands for "undecodable"
         return len(rows) - (0 if keep_invalid else bad), bad, 0 if keep_invalid else bad
@@ -129,8 +132,13 @@ def test_the_recorder_decodes_first_and_overloaded_keeps_no_undecodable_payload(
     goal = tp.key(RID, tp.GOAL)
     try:
         assert rec.log_many([(goal, b"\xc1junk", 1), (goal, good, 2)]) == (2, 1, 0)
-        assert rec.log_many([(goal, b"\xc1junk", 3), (goal, good, 4)], keep_invalid=False) == (
+        assert rec.log_many([(goal, b"\xc1junk", 3), (goal, good, 4)], behind=True) == (
             1, 1, 1)  # fmt: skip
+        # behind, a topic is drawn at most 20 times a second; every message is still kept raw
+        skipped = rec.views_skipped  # 1: the goal at 4 ns came 2 ns after the one drawn
+        flood = [(goal, good, 10**9 + k * 10**6) for k in range(100)]  # 100 in 0.1 s
+        assert rec.log_many(flood, behind=True) == (100, 0, 0)
+        assert (skipped, rec.views_skipped - skipped) == (1, 98)  # drawn at 0 and 50 ms
         rec.flush()
     finally:
         rec.close()
