@@ -266,6 +266,16 @@ def _heartbeats() -> list[str]:
         "`wall_time` orders the raw payloads. A restarted simulator continues after the episodes its "
         "results file already holds (episode numbering resumes; the episode cut by the crash is run "
         "again from its start).",
+        "",
+        "Under load the recorder's memory stays bounded whatever the arrival rate "
+        "(`ohsn_common/recording_load.py`): it queues at most 8 MiB (each message counting its "
+        "payload + 256 B) and takes 1 MiB at a time, the control path (`perception/tracks`, "
+        "`state/odom`, `control/cmd_vel`, `mpc/plan`, `goal`) first, waiting for each batch to "
+        "reach the file before the next. When the budget is full, other keys lose their oldest "
+        "first. While it is behind its state is `degraded`: undecodable payloads are counted but "
+        "not kept raw, and a topic's viewer entities are drawn at most 20 times a second (the raw "
+        "payload of every message it takes is still kept). What it drops is counted by reason "
+        "(`inbox_dropped_full`, `inbox_dropped_budget`, `inbox_dropped_control`, `not_recorded`).",
     ]
     return lines
 
