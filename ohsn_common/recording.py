@@ -14,9 +14,8 @@ Each segment starts with the blueprint of `recording_view.py`: a viewer opens it
 
 Segments: a recorder never truncates a file. Given `<run>.rrd` that already
 exists (a restarted recorder of the same run), it writes the next free segment
-`<run>.1.rrd`, `<run>.2.rrd`, ... (`next_segment`); it also moves on to the next
-segment every 10 minutes or 200 000 messages (`SegmentedRecorder`); `segments()` lists a
-run's files in order.
+`<run>.1.rrd`, ... (`next_segment`); it moves on to the next segment every 10 minutes,
+200 000 messages or 8 MB of rerun's index (`SegmentedRecorder`); `segments()` lists them.
 
 Crash safety: data reaches the file every 0.25 s, and a marker file
 `<segment>.rrd.open` exists while a segment is being written. A segment
@@ -52,7 +51,11 @@ FLUSH_S = 0.25
 FLUSH_BYTES = 1 << 20  # rerun's batcher cuts a chunk at this size (its default: 2 MiB)
 FLUSH_WAIT_S = 30.0  # a blocking flush longer than this raises (a stuck disk)
 SEGMENT_S = 600.0  # a new segment every 10 minutes ...
-SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first
+SEGMENT_ROWS = 200_000  # ... or every 200 000 messages ...
+# ... or rerun's index of the file (in memory until it closes) reaches this, by costs measured
+# with rerun-sdk 0.46 (a typed row ~2.6 KiB, a raw chunk ~450 B, a raw row ~64 B)
+SEGMENT_INDEX_BYTES = 8 << 20
+VIEW_ROW_BYTES, RAW_CHUNK_BYTES, RAW_ROW_BYTES = 2600, 450, 64
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
 # s: sim_time stays inside int64 nanoseconds (a robot's t is Unix time, ~1.8e9 s)
@@ -108,16 +111,21 @@ def _coop_colour(p: np.ndarray) -> np.ndarray:
 class Recorder:
     """Writes one recording; `log()` takes a bus payload as it arrived."""
 
-    def __init__(self, path: Path, robot_id: str, application_id: str = "ohsn") -> None:
+    def __init__(
+        self, path: Path | None, robot_id: str, application_id: str = "ohsn", sinks: tuple = ()
+    ) -> None:
+        """`path`: the .rrd file (None: none); `sinks`: more rerun sinks (`ohsn view`'s viewer)."""
         rr = _rr()
         import pyarrow as pa
 
         self._pa = pa
         self.path = path
         self.robot_id = robot_id
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.marker = path.with_name(path.name + ".open")
-        self.marker.write_text(str(time.time_ns()))
+        self.marker: Path | None = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.marker = path.with_name(path.name + ".open")
+            self.marker.write_text(str(time.time_ns()))
         # flush_num_bytes: the typed entities' rows are cut into chunks of at most this much
         batcher = rr.ChunkBatcherConfig(
             flush_tick=timedelta(seconds=FLUSH_S), flush_num_bytes=FLUSH_BYTES
@@ -125,7 +133,7 @@ class Recorder:
         self.rec = rr.RecordingStream(
             application_id, recording_id=str(uuid.uuid4()), batcher_config=batcher
         )
-        self.rec.set_sinks(rr.FileSink(str(path)))
+        self.rec.set_sinks(*sinks, *([rr.FileSink(str(path))] if path is not None else []))
         recording_view.send(self.rec)  # every segment opens laid out, not just the first
         self._key_desc = rr.ComponentDescriptor("RawMessage:key", archetype="RawMessage")
         self._data_desc = rr.ComponentDescriptor("RawMessage:data", archetype="RawMessage")
@@ -135,6 +143,8 @@ class Recorder:
         self._t0 = self._t_end = 0.0  # sim_time: the current episode's start, the latest time
         self._entities: set[str] = set()
         self.count = 0
+        self._views = _RowCounter(self.rec)
+        self._raw_chunks = 0
         self.view_errors = 0  # messages recorded raw whose viewer entities could not be logged
         self.views_skipped = 0  # drawings left out while behind (VIEW_MAX_HZ)
         self._drawn: dict[str, int] = {}  # topic -> wall_ns of its latest drawing
@@ -183,6 +193,7 @@ class Recorder:
             )  # fmt: skip
         n = sum(len(r) for r in raw.values())
         self.count += n
+        self._raw_chunks += len(raw)
         return n, bad, dropped
 
     def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int, behind: bool = False) -> None:
@@ -220,7 +231,7 @@ class Recorder:
         return f"raw/{name}"
 
     def _typed(self, topic: tp.Topic, msg: m.Message) -> None:
-        rr, rec = _rr(), self.rec
+        rr, rec = _rr(), self._views
         if topic is tp.TRACKS:
             p = np.array([self._coop.get(int(i), 0.5) for i in msg["ids"]])
             rec.log("world/people", rr.Points2D(msg["pos"], radii=0.3, colors=_coop_colour(p),
@@ -271,13 +282,21 @@ class Recorder:
         """Go on in a new file: the same stream with a new file sink, the layout sent again. A
         new stream per segment would leave ~0.7 MB behind in rerun each time (measured)."""
         self.rec.flush()
-        self.marker.unlink(missing_ok=True)
+        if self.marker is not None:
+            self.marker.unlink(missing_ok=True)
         self.path = path
         self.marker = path.with_name(path.name + ".open")
         self.marker.write_text(str(time.time_ns()))
         self.rec.set_sinks(_rr().FileSink(str(path)))
         recording_view.send(self.rec)
-        self.count = 0
+        self.count = self._raw_chunks = self._views.rows = 0
+
+    @property
+    def index_bytes(self) -> int:
+        """What rerun holds in memory for this file until it is closed (an estimate from
+        measured costs: its rows and chunks are indexed for the file's footer)."""
+        return (self._views.rows * VIEW_ROW_BYTES + self._raw_chunks * RAW_CHUNK_BYTES
+                + self.count * RAW_ROW_BYTES)  # fmt: skip
 
     def flush(self) -> None:
         """Wait until everything logged so far is in the file: rerun's queues then hold nothing
@@ -287,16 +306,28 @@ class Recorder:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
-        self.marker.unlink(missing_ok=True)
+        if self.marker is not None:
+            self.marker.unlink(missing_ok=True)
+
+
+class _RowCounter:
+    """rec.log, counting the rows: each costs rerun ~2.6 KiB until the file is closed."""
+
+    def __init__(self, rec) -> None:
+        self.rec = rec
+        self.rows = 0
+
+    def log(self, *args, **kwargs) -> None:
+        self.rows += 1
+        self.rec.log(*args, **kwargs)
 
 
 class SegmentedRecorder:
-    """A Recorder that starts the next segment every `segment_s` or `segment_rows` messages:
-    rerun keeps some state per row and per chunk in memory until its file is closed (measured
-    here: ~50 B a message, ~0.3 KiB a chunk), so one endless file would grow the recorder
-    without bound; a flood of 4000 messages a second added ~0.2 MB a second. Segments share
-    one stream (`Recorder.move_to`): a stream per segment leaked ~2 MB per segment under
-    `ohsn fuzz --count 100000` (+63 MB at 50 000 rows a segment, +26.5 MB with one stream)."""
+    """A Recorder that starts the next segment every `segment_s`, `segment_rows` messages or
+    `segment_index_bytes` of rerun's in-memory index (`Recorder.index_bytes`), whichever first:
+    rerun keeps state per row and per chunk until its file is closed, so one endless file
+    would grow the recorder without bound. Segments share one stream (`Recorder.move_to`): a
+    stream per segment leaked ~2 MB per segment under `ohsn fuzz --count 100000`."""
 
     def __init__(
         self,
@@ -304,20 +335,26 @@ class SegmentedRecorder:
         robot_id: str,
         segment_s: float = SEGMENT_S,
         segment_rows: int = SEGMENT_ROWS,
+        segment_index_bytes: int = SEGMENT_INDEX_BYTES,
     ) -> None:
         self.base, self.robot_id = base, robot_id
+        self.segment_index_bytes = segment_index_bytes
         self.segment_s, self.segment_rows = segment_s, segment_rows
         self.count = 0
-        self.current = Recorder(next_segment(self.base), self.robot_id)
-        self.paths: list[Path] = [self.current.path]
+        self.paths: list[Path] = [next_segment(self.base)]
+        self.current = Recorder(self.paths[0], self.robot_id)
         self._until = time.monotonic() + self.segment_s
 
     def log_many(
         self, items: Iterable[tuple[str, bytes, int]], behind: bool = False
     ) -> tuple[int, int, int]:
-        if time.monotonic() >= self._until or self.current.count >= self.segment_rows:
-            self.current.move_to(next_segment(self.base))
-            self.paths.append(self.current.path)
+        if (
+            time.monotonic() >= self._until
+            or self.current.count >= self.segment_rows
+            or self.current.index_bytes >= self.segment_index_bytes
+        ):
+            self.paths.append(next_segment(self.base))
+            self.current.move_to(self.paths[-1])
             self._until = time.monotonic() + self.segment_s
         out = self.current.log_many(items, behind)
         self.count += out[0]

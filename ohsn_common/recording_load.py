@@ -31,6 +31,13 @@ CONTROL_PATH = (tp.TRACKS, tp.ODOM, tp.CMD_VEL, tp.PLAN, tp.GOAL)
 INBOX_BYTES = 8 << 20  # all the recorder may queue (payloads + per-message overhead)
 BATCH_BYTES = 1 << 20  # taken, recorded and flushed at a time
 DEGRADED_HOLD_S = 2.0  # stays `degraded` this long after it last fell behind
+# Behind, the loop still pauses after each batch for this share of the batch's time (at least
+# MIN_PAUSE_S): Zenoh's callbacks need the GIL to queue (and count) what arrives, and a loop
+# that never let go of it made them wait while messages were lost in Zenoh's own queues,
+# uncounted (~30 % of a 1.1 M-message flood).
+PAUSE_SHARE = 0.5
+MIN_PAUSE_S = 0.005
+SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval for the recorder: callbacks wait <= 1 ms
 TRIM_EVERY_S = 1.0  # at most this often: malloc_trim walks the heap
 
 
@@ -85,13 +92,16 @@ class Pump:
         self._degraded_until = -1.0
         self._trim = _malloc_trim()
         self._next_trim = 0.0
+        self.busy_s = 0.0  # the last step's time
 
     @property
     def degraded(self) -> bool:
         return self.clock() < self._degraded_until
 
     def step(self) -> bool:
-        """Record one batch; True when another full batch is already waiting (go on at once)."""
+        """Record one batch; True when another full batch is already waiting (go on after
+        `pause_s`)."""
+        t0 = time.monotonic()
         behind = self.inbox.dropped > self._dropped_seen
         self._dropped_seen = self.inbox.dropped
         batch = self.inbox.pop_batch(self.batch_bytes)
@@ -105,7 +115,15 @@ class Pump:
         if self.degraded and self._trim is not None and self.clock() >= self._next_trim:
             self._next_trim = self.clock() + TRIM_EVERY_S
             self._trim()
+        self.busy_s = time.monotonic() - t0
         return more
+
+    def pause_s(self, more: bool, period_s: float) -> float:
+        """How long to wait before the next step: the rest of `period_s` while it keeps up,
+        a share of the batch's time while it is behind (see PAUSE_SHARE)."""
+        if more:
+            return max(MIN_PAUSE_S, PAUSE_SHARE * self.busy_s)
+        return max(MIN_PAUSE_S, period_s - self.busy_s)
 
     def _record(self, batch: list[Received], behind: bool) -> None:
         view_errors = self.sink.view_errors

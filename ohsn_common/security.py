@@ -6,7 +6,9 @@ and the robot id (`<role>.<robot_id>.ohsn`):
 
 - robot:       the robot's router (the mTLS listener the workstation and the operator reach);
 - workstation: the off-board inference services (publish coop/probs and horizon/h only);
-- operator:    someone who sends goals (`ohsn goal X Y --secure DIR --connect tls/...`).
+- operator:    someone who sends goals (`ohsn goal X Y --secure DIR --connect tls/...`);
+- viewer:      someone who watches (`ohsn view --secure DIR --connect tls/...`): receives
+               every topic of the robot, publishes nothing.
 
 The router enforces a deny-by-default access control list by those names
 (`router_acl`); onboard services reach the router over a plain-text listener
@@ -27,7 +29,7 @@ from typing import Any
 from ohsn_common import topics
 from ohsn_common.errors import ConfigError, OhsnError
 
-ROLES = ("robot", "workstation", "operator")
+ROLES = ("robot", "workstation", "operator", "viewer")
 CA = "ca"
 VALID_DAYS = 825  # about two years: `ohsn certs init` again renews (and revokes) the whole set
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")  # the robot's router is always reachable as these
@@ -157,18 +159,26 @@ def router_acl(robot_id: str) -> dict[str, Any]:
         rule("op_put", "ingress", ["put"], keys(OPERATOR_PUBLISHES)),
         rule("op_listeners", "egress", ["declare_subscriber"], keys(OPERATOR_PUBLISHES)),
     ]
+    viewer_rules = [
+        # The viewer: subscribes to every key of the robot and receives it; it sends nothing
+        # (no put, no token, no query), so a stolen viewer certificate cannot move the robot.
+        rule("viewer_sub", "ingress", ["declare_subscriber"], [topics.all_keys(robot_id)]),
+        rule("viewer_recv", "egress", ["put"], [topics.all_keys(robot_id)]),
+    ]
     subjects = [
         # Only the router's 127.0.0.1 listener speaks plain TCP; "lo" is defence in depth.
         {"id": "onboard", "link_protocols": ["tcp"], "interfaces": ["lo"]},
         {"id": "workstation", "cert_common_names": [common_name("workstation", robot_id)]},
         {"id": "operator", "cert_common_names": [common_name("operator", robot_id)]},
+        {"id": "viewer", "cert_common_names": [common_name("viewer", robot_id)]},
     ]
     policies = [
         {"id": "onboard", "subjects": ["onboard"], "rules": [r["id"] for r in onboard_rules]},
         {"id": "workstation", "subjects": ["workstation"], "rules": [r["id"] for r in ws_rules]},
         {"id": "operator", "subjects": ["operator"], "rules": [r["id"] for r in op_rules]},
+        {"id": "viewer", "subjects": ["viewer"], "rules": [r["id"] for r in viewer_rules]},
     ]
-    rules = onboard_rules + ws_rules + op_rules
+    rules = onboard_rules + ws_rules + op_rules + viewer_rules
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}  # fmt: skip
 

@@ -66,3 +66,16 @@ def test_certs_cli_mistakes_exit_2(tmp_path, capsys):
     assert main(["certs", "init", str(tmp_path / "c"), "--robot-id", "r1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "robot id" in err[0] and "exists" in err[1]
+
+
+def test_the_viewer_may_receive_every_topic_and_send_nothing():
+    acl = security.router_acl("r1")
+    policy = next(p for p in acl["policies"] if p["id"] == "viewer")
+    rules = {r["id"]: r for r in acl["rules"]}
+    mine = [rules[i] for i in policy["rules"]]
+    ingress = {msg for r in mine if "ingress" in r["flows"] for msg in r["messages"]}
+    egress = {msg for r in mine if "egress" in r["flows"] for msg in r["messages"]}
+    assert ingress == {"declare_subscriber"} and egress == {"put"}  # no put, token, query in
+    assert all(r["key_exprs"] == ["ohsn/r1/**"] for r in mine)
+    subject = next(s for s in acl["subjects"] if s["id"] == "viewer")
+    assert subject["cert_common_names"] == ["viewer.r1.ohsn"]

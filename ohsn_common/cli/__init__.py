@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ohsn_common.cli import bench, stack, train
+from ohsn_common.cli import bench, stack, train, view
 from ohsn_common.cli import eval as eval_
 from ohsn_common.errors import OhsnError
 
@@ -51,6 +51,7 @@ ADDERS: tuple[Callable[[Subparsers], None], ...] = (
     stack.add_bench_stack,
     stack.add_fuzz,
     stack.add_replay,
+    view.add_view,
 )
 
 

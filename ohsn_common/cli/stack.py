@@ -106,6 +106,7 @@ def cmd_certs(args: argparse.Namespace) -> int:
         ("robot", f"ohsn up robot --secure {d}"),
         ("workstation", f"ohsn up workstation --secure {d} {tls}"),
         ("operator", f"ohsn goal X Y --secure {d} {tls}"),
+        ("viewer", f"ohsn view --secure {d} {tls}"),
     ):
         print(f"  {role:<11}  copy ca.pem {role}.pem {role}.key  ->  {use}")
     print("  ca.key signs certificates: keep it off the robot and the workstation")

@@ -2,13 +2,15 @@
 
 Restarted on the same `--out` (the launcher does that after a crash), it writes the next
 segment `<run>.<i>.rrd` and never touches the earlier ones (it also moves on to a new segment
-every 10 minutes or 200 000 messages); once it records, it repairs segments whose recorder was killed
-(docs/protocol.md, "Recordings").
+every 10 minutes, 200 000 messages or 8 MB of rerun index); once it records, it repairs
+segments whose recorder was killed (docs/protocol.md, "Recordings"). Under load it stays
+bounded and records the control path first (ohsn_common/recording_load.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import threading
 import time
 from pathlib import Path
@@ -16,7 +18,13 @@ from pathlib import Path
 from ohsn_common import paths
 from ohsn_common import topics as tp
 from ohsn_common.recording import FLUSH_S, SegmentedRecorder, repair_unfinished
-from ohsn_common.recording_load import BATCH_BYTES, INBOX_BYTES, Pump, priority
+from ohsn_common.recording_load import (
+    BATCH_BYTES,
+    INBOX_BYTES,
+    SWITCH_INTERVAL_S,
+    Pump,
+    priority,
+)
 from services.common import Runtime, add_common_args, run_main
 
 NAME = "recorder"
@@ -43,12 +51,11 @@ def main(args: argparse.Namespace) -> int:
         # A fixed cadence while it keeps up, not "whenever something came": each batch writes
         # one chunk per entity, and rerun keeps an index entry per chunk until the file closes
         # (a flood logged message by message grew this process by ~1.4 KiB per message).
-        # Behind, it goes on at once, one bounded batch at a time (recording_load).
+        # Behind, it goes on after a short pause, one bounded batch at a time (recording_load).
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         while not rt.stop.is_set():
-            until = time.monotonic() + FLUSH_S
             more = _step(rt, pump)
-            if not more:
-                rt.stop.wait(max(0.0, until - time.monotonic()))
+            rt.stop.wait(pump.pause_s(bool(more), FLUSH_S))
         for _ in range(INBOX_BYTES // BATCH_BYTES + 1):  # what came while stopping: bounded
             if not rt.inbox.queued_bytes or _step(rt, pump) is None:
                 break

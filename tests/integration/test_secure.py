@@ -89,13 +89,16 @@ def test_each_certificate_may_do_only_its_part(router, certs):
     onboard.watch_alive(["coop_inference", "mpc"], lambda s, up: up and seen_alive.add(s))
     ws = client_bus(tls, RID, certs / "ours", "workstation", "coop_inference")
     op = client_bus(tls, RID, certs / "ours", "operator", "operator")
+    view = client_bus(tls, RID, certs / "ours", "viewer", "viewer")  # receives all, sends none
     # A valid certificate of our CA whose name no ACL subject holds: it connects, does nothing.
     other = client_bus(tls, RID, certs / "ours", "robot", "stranger")
     # A ROS 2 bridge on the robot, in client mode (all through the router), with its own keys.
     bridge = Bus("bridge", RID, zenoh_config("workstation", [f"tcp/127.0.0.1:{port}"], []))
     onboard.subscribe(["robotA/**"], inbox)
-    ws_inbox = Inbox(1000)
+    ws_inbox, view_inbox = Inbox(1000), Inbox(1000)
     try:
+        view.subscribe([tp.all_keys(RID)], view_inbox)
+        view.session.liveliness().declare_token(tp.alive_key(RID, "mpc"))  # denied
         ws.subscribe([tp.key(RID, t) for t in (tp.TRACKS, tp.CMD_VEL, tp.PLAN)], ws_inbox)
         ws.subscribe(["robotA/**"], ws_inbox)
         ws.announce()  # alive/coop_inference: allowed
@@ -108,6 +111,7 @@ def test_each_certificate_may_do_only_its_part(router, certs):
                 for bus, tag in (
                     (ws, b"from-workstation"),
                     (op, b"from-operator"),
+                    (view, b"from-viewer"),
                     (other, b"from-stranger"),
                     (onboard, b"from-onboard"),
                 ):
@@ -122,14 +126,17 @@ def test_each_certificate_may_do_only_its_part(router, certs):
         assert got["from-onboard"] == set(everything)  # the probe hears everything onboard
         assert got["from-workstation"] == {"coop/probs", "horizon/h", "health/coop_inference"}
         assert got["from-operator"] == {"goal"}
-        assert "from-stranger" not in got
+        assert "from-stranger" not in got and "from-viewer" not in got  # refused on every put
         assert got["from-bridge"] == {"robotA/people"}
         ws_got = {r.key.removeprefix(f"ohsn/{RID}/") for r in ws_inbox.pop_all()
                   if r.payload in (b"from-onboard", b"from-bridge")}  # fmt: skip
         assert ws_got == {"perception/tracks"}  # it asked for cmd_vel, the plan, robotA/**
         assert seen_alive == {"coop_inference"}
+        view_got = {r.key.removeprefix(f"ohsn/{RID}/") for r in view_inbox.pop_all()
+                    if r.payload == b"from-onboard"}  # fmt: skip
+        assert view_got == set(everything)  # every topic of the robot reaches the viewer
     finally:
-        for b in (ws, op, other, bridge, onboard):
+        for b in (ws, op, view, other, bridge, onboard):
             b.close()
 
 

@@ -1,0 +1,103 @@
+"""`ohsn view`: a robot's topics, live, in a rerun viewer laid out like the recordings.
+
+It subscribes to every key under ohsn/<robot-id>/ and feeds them through the recorder's own
+path (recording.Recorder, same entities, same blueprint; recording_load.Pump, same bounded
+inbox, control path first) into a rerun viewer on this machine: one it spawns, or one that
+already runs (`--viewer URL`). `--rrd FILE` also writes what it saw. Over the network it is
+a client of the robot's router with the `viewer` certificate (`--secure DIR`): the ACL lets
+it receive every topic and publish nothing, so no new port opens on the robot. It declares
+no liveliness token and sends no heartbeat: the robot's services never see it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ohsn_common import topics as tp
+
+DEFAULT_PORT = 9876  # rerun's own default viewer port
+VIEWER_MEMORY = "25%"  # of this machine's memory: the viewer drops the oldest data beyond it
+STATUS_EVERY_S = 5.0
+
+
+def viewer_url(port: int) -> str:
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def _sinks(opts: dict[str, Any]) -> tuple:
+    from ohsn_common.recording import _rr
+
+    rr = _rr()
+    if opts.get("no_viewer"):
+        return ()
+    url = opts.get("viewer")
+    if not url:
+        port = opts.get("port") or DEFAULT_PORT
+        rr.spawn(port=port, connect=False, memory_limit=VIEWER_MEMORY)
+        url = viewer_url(port)
+    return (rr.GrpcSink(url),)
+
+
+def _bus(opts: dict[str, Any]):
+    from ohsn_common import security
+    from ohsn_common.bus import Bus, zenoh_config
+
+    settings = None
+    if opts.get("secure"):
+        certs = security.CertDir(Path(opts["secure"]))
+        settings = security.zenoh_settings(certs, "viewer", opts["robot_id"], listener=False)
+    conf = zenoh_config("workstation", [opts["connect"]], [], settings)
+    return Bus("viewer", opts["robot_id"], conf)
+
+
+def run(opts: dict[str, Any], stop=None) -> dict[str, int]:
+    """View until Ctrl-C, `stop` (an Event) or `opts["seconds"]`; the counts of what it saw."""
+    from ohsn_common.bus import Inbox
+    from ohsn_common.recording import Recorder
+    from ohsn_common.recording_load import INBOX_BYTES, Pump, priority
+
+    rid = opts["robot_id"]
+    bus = _bus(opts)
+    rec = None
+    try:
+        rrd = Path(opts["rrd"]) if opts.get("rrd") else None
+        rec = Recorder(rrd, rid, sinks=_sinks(opts))
+        inbox = Inbox(4096, max_bytes=INBOX_BYTES, priority=priority(rid))
+        bus.subscribe([tp.all_keys(rid)], inbox)
+        pump = Pump(inbox, rec)
+        return _loop(opts, pump, stop)
+    except KeyboardInterrupt:
+        return {}
+    finally:
+        if rec is not None:
+            rec.close()
+        bus.close()
+
+
+def _loop(opts: dict[str, Any], pump, stop) -> dict[str, int]:
+    from ohsn_common.recording import FLUSH_S
+    from ohsn_common.recording_load import SWITCH_INTERVAL_S
+
+    seconds = opts.get("seconds")
+    until = time.monotonic() + seconds if seconds else float("inf")
+    next_note = time.monotonic() + STATUS_EVERY_S
+    try:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the recorder: callbacks queue promptly
+        while time.monotonic() < until and not (stop is not None and stop.is_set()):
+            time.sleep(pump.pause_s(pump.step(), FLUSH_S))
+            if time.monotonic() >= next_note:
+                next_note = time.monotonic() + STATUS_EVERY_S
+                _note(pump)
+    except KeyboardInterrupt:
+        pass
+    return dict(pump.counts) | {"dropped": pump.inbox.dropped}
+
+
+def _note(pump) -> None:
+    c = pump.counts
+    state = "behind: drawing less" if pump.degraded else "live"
+    print(f"[ohsn view] {c['recorded']} messages shown ({state}); rejected {c['rejected']}, "
+          f"dropped {pump.inbox.dropped}", file=sys.stderr, flush=True)  # fmt: skip
