@@ -106,7 +106,8 @@ def test_an_overloaded_pump_records_control_first_degrades_and_stops_keeping_gar
     sink = FakeSink()
     now = [0.0]
     pump = Pump(box, sink, batch_bytes=24 << 10, clock=lambda: now[0])  # 40 control: ~18 KiB
-    assert pump.step() is True  # more than a batch still waits: go on at once
+    assert pump.step() is True  # more than a batch still waits: go on after a short pause
+    assert pump.pause_s(True, 0.25) == max(0.005, 0.5 * pump.busy_s) < 0.25
     keys, keep = sink.batches[0]
     assert pump.degraded and keep is False  # the inbox dropped: behind
     assert keys[: len(control)] == [k for k, _ in control]  # every control message, first
@@ -175,3 +176,19 @@ def _alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_a_segment_ends_when_reruns_index_of_it_reaches_its_budget(tmp_path):
+    pytest.importorskip("rerun")
+    from ohsn_common.recording import VIEW_ROW_BYTES, SegmentedRecorder
+
+    rec = SegmentedRecorder(tmp_path / "run.rrd", RID, segment_index_bytes=40 * VIEW_ROW_BYTES)
+    goal = tp.key(RID, tp.GOAL)
+    good = m.encode(m.GOAL, {"x": 1.0, "y": 2.0, "ttl_s": 2.0}, 0, time.time_ns(), "t")
+    try:
+        for k in range(100):  # one drawn row each (world/goal): ~2.5 budgets
+            rec.log_many([(goal, good, 10**9 + k * 10**8)])
+    finally:
+        rec.close()
+    assert [p.name for p in rec.paths] == ["run.rrd", "run.1.rrd", "run.2.rrd"]
+    assert all(p.exists() for p in rec.paths) and rec.count == 100
