@@ -14,9 +14,8 @@ Each segment starts with the blueprint of `recording_view.py`: a viewer opens it
 
 Segments: a recorder never truncates a file. Given `<run>.rrd` that already
 exists (a restarted recorder of the same run), it writes the next free segment
-`<run>.1.rrd`, `<run>.2.rrd`, ... (`next_segment`); it also moves on to the next
-segment every 10 minutes or 200 000 messages (`SegmentedRecorder`); `segments()` lists a
-run's files in order.
+`<run>.1.rrd`, ... (`next_segment`); it moves on to the next segment every 10 minutes,
+200 000 messages or 8 MB of rerun's index (`SegmentedRecorder`); `segments()` lists them.
 
 Crash safety: data reaches the file every 0.25 s, and a marker file
 `<segment>.rrd.open` exists while a segment is being written. A segment
@@ -49,15 +48,25 @@ from ohsn_common import recording_view
 from ohsn_common import topics as tp
 
 FLUSH_S = 0.25
+FLUSH_BYTES = 1 << 20  # rerun's batcher cuts a chunk at this size (its default: 2 MiB)
+FLUSH_WAIT_S = 30.0  # a blocking flush longer than this raises (a stuck disk)
 SEGMENT_S = 600.0  # a new segment every 10 minutes ...
-SEGMENT_ROWS = 200_000  # ... or every 200 000 messages, whichever comes first
+SEGMENT_ROWS = 200_000  # ... or every 200 000 messages ...
+# ... or rerun's index of the file (in memory until it closes) reaches this, by costs measured
+# with rerun-sdk 0.46 (a typed row ~2.6 KiB, a raw chunk ~450 B, a raw row ~64 B)
+SEGMENT_INDEX_BYTES = 8 << 20
+VIEW_ROW_BYTES, RAW_CHUNK_BYTES, RAW_ROW_BYTES = 2600, 450, 64
 UNDECODABLE_KEEP = 4096  # bytes: undecodable payloads up to this size are kept raw
 MAX_ENTITIES = 64  # distinct raw/<topic> entities; further keys share raw/_other
 # s: sim_time stays inside int64 nanoseconds (a robot's t is Unix time, ~1.8e9 s)
 SIM_TIME_MAX_S = 8e9
 MAX_SERVICES = 64  # services whose health states are drawn
+VIEW_MAX_HZ = 20.0  # behind: drawings per topic and second of arrival time, at most
+VIEW_MIN_NS = int(1e9 / VIEW_MAX_HZ)
 ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
 log = logging.getLogger("recording")
+# Topics drawn once per message (the others only keep state or log a rare change)
+DRAWN = (tp.TRACKS, tp.TRUTH, tp.ODOM, tp.GOAL, tp.PLAN, tp.HORIZON)
 
 
 def next_segment(path: Path) -> Path:
@@ -102,21 +111,29 @@ def _coop_colour(p: np.ndarray) -> np.ndarray:
 class Recorder:
     """Writes one recording; `log()` takes a bus payload as it arrived."""
 
-    def __init__(self, path: Path, robot_id: str, application_id: str = "ohsn") -> None:
+    def __init__(
+        self, path: Path | None, robot_id: str, application_id: str = "ohsn", sinks: tuple = ()
+    ) -> None:
+        """`path`: the .rrd file (None: none); `sinks`: more rerun sinks (`ohsn view`'s viewer)."""
         rr = _rr()
         import pyarrow as pa
 
         self._pa = pa
         self.path = path
         self.robot_id = robot_id
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.marker = path.with_name(path.name + ".open")
-        self.marker.write_text(str(time.time_ns()))
-        batcher = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=FLUSH_S))
+        self.marker: Path | None = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.marker = path.with_name(path.name + ".open")
+            self.marker.write_text(str(time.time_ns()))
+        # flush_num_bytes: the typed entities' rows are cut into chunks of at most this much
+        batcher = rr.ChunkBatcherConfig(
+            flush_tick=timedelta(seconds=FLUSH_S), flush_num_bytes=FLUSH_BYTES
+        )
         self.rec = rr.RecordingStream(
             application_id, recording_id=str(uuid.uuid4()), batcher_config=batcher
         )
-        self.rec.set_sinks(rr.FileSink(str(path)))
+        self.rec.set_sinks(*sinks, *([rr.FileSink(str(path))] if path is not None else []))
         recording_view.send(self.rec)  # every segment opens laid out, not just the first
         self._key_desc = rr.ComponentDescriptor("RawMessage:key", archetype="RawMessage")
         self._data_desc = rr.ComponentDescriptor("RawMessage:data", archetype="RawMessage")
@@ -126,15 +143,26 @@ class Recorder:
         self._t0 = self._t_end = 0.0  # sim_time: the current episode's start, the latest time
         self._entities: set[str] = set()
         self.count = 0
+        self._views = _RowCounter(self.rec)
+        self._raw_chunks = 0
         self.view_errors = 0  # messages recorded raw whose viewer entities could not be logged
+        self.views_skipped = 0  # drawings left out while behind (VIEW_MAX_HZ)
+        self._drawn: dict[str, int] = {}  # topic -> wall_ns of its latest drawing
 
     def log(self, key: str, payload: bytes, wall_ns: int) -> tuple[int, int, int]:
         return self.log_many([(key, payload, wall_ns)])
 
-    def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
+    def log_many(
+        self, items: Iterable[tuple[str, bytes, int]], behind: bool = False
+    ) -> tuple[int, int, int]:
         """Record bus messages as they arrived (key, payload, arrival wall clock ns); returns
         (recorded, undecodable, not recorded). The raw rows go in one column batch per
-        entity: ~10x cheaper than a log call each, so a flood does not outrun the recorder."""
+        entity: ~10x cheaper than a log call each, so a flood does not outrun the recorder.
+        Each payload is decoded first: one that does not decode never reaches a viewer
+        entity. `behind` (an overloaded recorder): undecodable payloads are not kept raw, and
+        the drawn entities of a topic at most VIEW_MAX_HZ (a drawing costs ~1 ms, 10x the raw
+        row: a flood of well-formed messages would otherwise outrun the recorder)."""
+        limit = -1 if behind else UNDECODABLE_KEEP
         raw: dict[str, list[tuple[str, bytes, int]]] = {}
         bad = dropped = 0
         for key, payload, wall_ns in items:
@@ -145,13 +173,13 @@ class Recorder:
                     msg = m.decode(payload, topic.schema)
                 except m.DecodeError:
                     bad += 1
-            if msg is None and len(payload) > UNDECODABLE_KEEP:
+            if msg is None and len(payload) > limit:
                 dropped += 1
                 continue
             raw.setdefault(self._entity(key), []).append((key, payload, wall_ns))
             if msg is not None and topic is not None:
                 try:
-                    self._view(topic, msg, wall_ns)
+                    self._view(topic, msg, wall_ns, behind)
                 except Exception:  # the viewer's entities are a convenience; the raw row above
                     self.view_errors += 1  # is the record, and it must not be lost with them
         rr, pa = _rr(), self._pa
@@ -165,10 +193,16 @@ class Recorder:
             )  # fmt: skip
         n = sum(len(r) for r in raw.values())
         self.count += n
+        self._raw_chunks += len(raw)
         return n, bad, dropped
 
-    def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int) -> None:
+    def _view(self, topic: tp.Topic, msg: m.Message, wall_ns: int, behind: bool = False) -> None:
         """The typed entities the blueprint shows, on both timelines."""
+        if topic in DRAWN:
+            if behind and wall_ns - self._drawn.get(topic.topic, -(1 << 62)) < VIEW_MIN_NS:
+                self.views_skipped += 1
+                return
+            self._drawn[topic.topic] = wall_ns
         self.rec.set_time("wall_time", timestamp=np.datetime64(wall_ns, "ns"))
         if "t" in msg.body:
             self.rec.set_time("sim_time", duration=self._sim_time(topic, msg))
@@ -197,7 +231,7 @@ class Recorder:
         return f"raw/{name}"
 
     def _typed(self, topic: tp.Topic, msg: m.Message) -> None:
-        rr, rec = _rr(), self.rec
+        rr, rec = _rr(), self._views
         if topic is tp.TRACKS:
             p = np.array([self._coop.get(int(i), 0.5) for i in msg["ids"]])
             rec.log("world/people", rr.Points2D(msg["pos"], radii=0.3, colors=_coop_colour(p),
@@ -248,27 +282,52 @@ class Recorder:
         """Go on in a new file: the same stream with a new file sink, the layout sent again. A
         new stream per segment would leave ~0.7 MB behind in rerun each time (measured)."""
         self.rec.flush()
-        self.marker.unlink(missing_ok=True)
+        if self.marker is not None:
+            self.marker.unlink(missing_ok=True)
         self.path = path
         self.marker = path.with_name(path.name + ".open")
         self.marker.write_text(str(time.time_ns()))
         self.rec.set_sinks(_rr().FileSink(str(path)))
         recording_view.send(self.rec)
-        self.count = 0
+        self.count = self._raw_chunks = self._views.rows = 0
+
+    @property
+    def index_bytes(self) -> int:
+        """What rerun holds in memory for this file until it is closed (an estimate from
+        measured costs: its rows and chunks are indexed for the file's footer)."""
+        return (self._views.rows * VIEW_ROW_BYTES + self._raw_chunks * RAW_CHUNK_BYTES
+                + self.count * RAW_ROW_BYTES)  # fmt: skip
+
+    def flush(self) -> None:
+        """Wait until everything logged so far is in the file: rerun's queues then hold nothing
+        (they are unbounded in rerun-sdk 0.46's Python API, so the caller's pace bounds them)."""
+        self.rec.flush(timeout_sec=FLUSH_WAIT_S)
 
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
-        self.marker.unlink(missing_ok=True)
+        if self.marker is not None:
+            self.marker.unlink(missing_ok=True)
+
+
+class _RowCounter:
+    """rec.log, counting the rows: each costs rerun ~2.6 KiB until the file is closed."""
+
+    def __init__(self, rec) -> None:
+        self.rec = rec
+        self.rows = 0
+
+    def log(self, *args, **kwargs) -> None:
+        self.rows += 1
+        self.rec.log(*args, **kwargs)
 
 
 class SegmentedRecorder:
-    """A Recorder that starts the next segment every `segment_s` or `segment_rows` messages:
-    rerun keeps some state per row and per chunk in memory until its file is closed (measured
-    here: ~50 B a message, ~0.3 KiB a chunk), so one endless file would grow the recorder
-    without bound; a flood of 4000 messages a second added ~0.2 MB a second. Segments share
-    one stream (`Recorder.move_to`): a stream per segment leaked ~2 MB per segment under
-    `ohsn fuzz --count 100000` (+63 MB at 50 000 rows a segment, +26.5 MB with one stream)."""
+    """A Recorder that starts the next segment every `segment_s`, `segment_rows` messages or
+    `segment_index_bytes` of rerun's in-memory index (`Recorder.index_bytes`), whichever first:
+    rerun keeps state per row and per chunk until its file is closed, so one endless file
+    would grow the recorder without bound. Segments share one stream (`Recorder.move_to`): a
+    stream per segment leaked ~2 MB per segment under `ohsn fuzz --count 100000`."""
 
     def __init__(
         self,
@@ -276,26 +335,41 @@ class SegmentedRecorder:
         robot_id: str,
         segment_s: float = SEGMENT_S,
         segment_rows: int = SEGMENT_ROWS,
+        segment_index_bytes: int = SEGMENT_INDEX_BYTES,
     ) -> None:
         self.base, self.robot_id = base, robot_id
+        self.segment_index_bytes = segment_index_bytes
         self.segment_s, self.segment_rows = segment_s, segment_rows
         self.count = 0
-        self.current = Recorder(next_segment(self.base), self.robot_id)
-        self.paths: list[Path] = [self.current.path]
+        self.paths: list[Path] = [next_segment(self.base)]
+        self.current = Recorder(self.paths[0], self.robot_id)
         self._until = time.monotonic() + self.segment_s
 
-    def log_many(self, items: Iterable[tuple[str, bytes, int]]) -> tuple[int, int, int]:
-        if time.monotonic() >= self._until or self.current.count >= self.segment_rows:
-            self.current.move_to(next_segment(self.base))
-            self.paths.append(self.current.path)
+    def log_many(
+        self, items: Iterable[tuple[str, bytes, int]], behind: bool = False
+    ) -> tuple[int, int, int]:
+        if (
+            time.monotonic() >= self._until
+            or self.current.count >= self.segment_rows
+            or self.current.index_bytes >= self.segment_index_bytes
+        ):
+            self.paths.append(next_segment(self.base))
+            self.current.move_to(self.paths[-1])
             self._until = time.monotonic() + self.segment_s
-        out = self.current.log_many(items)
+        out = self.current.log_many(items, behind)
         self.count += out[0]
         return out
 
     @property
     def view_errors(self) -> int:
         return self.current.view_errors
+
+    @property
+    def views_skipped(self) -> int:
+        return self.current.views_skipped
+
+    def flush(self) -> None:
+        self.current.flush()
 
     def close(self) -> None:
         self.current.close()

@@ -240,7 +240,8 @@ def _heartbeats() -> list[str]:
         "## Heartbeats",
         "",
         "Every service publishes `health/<service>` twice a second. `state`: `starting`, `running`, "
-        "`degraded` (the MPC in a fallback mode), `stopping` (the last one). `counters` hold counts "
+        "`degraded` (the MPC in a fallback mode; the recorder while it is behind: it drops and "
+        "counts by reason, the control path last), `stopping` (the last one). `counters` hold counts "
         "since the service started (they restart at 0 with it, as `uptime_s` does) and a few "
         "gauges; a service sends the ones it uses:",
         "",
@@ -256,7 +257,9 @@ def _heartbeats() -> list[str]:
         "payload of everything that decodes, and of undecodable payloads up to 4 KiB (larger ones "
         "are counted as `not_recorded`). A restarted recorder never truncates: given `<run>.rrd` "
         "that exists, it writes the next segment `<run>.1.rrd`, `<run>.2.rrd`, ..., and it moves on "
-        "to the next segment every 10 minutes or 200 000 messages (bounded memory). A segment whose "
+        "to the next segment every 10 minutes, 200 000 messages or 8 MB of rerun's in-memory index "
+        "of the file (~2.6 KiB a drawn row: about every 1-2 minutes in a simulated run; bounded "
+        "memory). A segment whose "
         "recorder was killed is repaired (complete chunks kept, the file passes `rerun rrd verify`) "
         "by the next recorder, after it already records; data reaches the file every 0.25 s, so a "
         "crash loses at most about a second. Every segment starts with the viewer layout "
@@ -265,6 +268,16 @@ def _heartbeats() -> list[str]:
         "`wall_time` orders the raw payloads. A restarted simulator continues after the episodes its "
         "results file already holds (episode numbering resumes; the episode cut by the crash is run "
         "again from its start).",
+        "",
+        "Under load the recorder's memory stays bounded whatever the arrival rate "
+        "(`ohsn_common/recording_load.py`): it queues at most 8 MiB (each message counting its "
+        "payload + 256 B) and takes 1 MiB at a time, the control path (`perception/tracks`, "
+        "`state/odom`, `control/cmd_vel`, `mpc/plan`, `goal`) first, waiting for each batch to "
+        "reach the file before the next. When the budget is full, other keys lose their oldest "
+        "first. While it is behind its state is `degraded`: undecodable payloads are counted but "
+        "not kept raw, and a topic's viewer entities are drawn at most 20 times a second (the raw "
+        "payload of every message it takes is still kept). What it drops is counted by reason "
+        "(`inbox_dropped_full`, `inbox_dropped_budget`, `inbox_dropped_control`, `not_recorded`).",
     ]
     return lines
 
