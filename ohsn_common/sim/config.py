@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ohsn_common.maps.config import MapConfig
+
 
 @dataclass(frozen=True)
 class RobotConfig:
@@ -152,6 +154,7 @@ class Scenario:
     recorded: RecordedConfig = field(default_factory=RecordedConfig)
     fair_start: FairStartConfig = field(default_factory=FairStartConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    map: MapConfig = field(default_factory=MapConfig)  # static walls; empty = the open plane
 
     def __post_init__(self) -> None:
         if self.dt <= 0 or self.time_limit <= self.dt:

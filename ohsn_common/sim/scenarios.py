@@ -27,6 +27,7 @@ import numpy as np
 
 from ohsn_common.dataconf import from_dict, load_toml
 from ohsn_common.errors import ConfigError
+from ohsn_common.maps.ros import map_sha256
 from ohsn_common.sim.config import HumanConfig, Scenario
 from ohsn_common.sim.crowd import OrcaCrowd
 from ohsn_common.sim.geometry import swept_min_distances
@@ -145,6 +146,11 @@ def scenario_from_toml(path: Path) -> Scenario:
     data = load_toml(path)
     data.setdefault("name", path.stem)
     scenario = from_dict(Scenario, data, path="")
+    if scenario.map.file and not Path(scenario.map.file).is_absolute():
+        map_file = str((path.parent / scenario.map.file).resolve())
+        scenario = dataclasses.replace(
+            scenario, map=dataclasses.replace(scenario.map, file=map_file)
+        )
     if scenario.humans_source == "recorded":
         file = Path(scenario.recorded.file)
         if not file.is_absolute():
@@ -190,7 +196,8 @@ def _changed_fields(obj: Any, default: Any) -> dict[str, Any]:
 
 
 def scenario_fingerprint(scenario: Scenario) -> str:
-    """What the scenario *is*: its non-default fields (not its name) and its recording's bytes.
+    """What the scenario *is*: its non-default fields (not its name), its recording's bytes
+    and its map's (YAML and image) bytes.
 
     Only changed fields count, so a new config field with a default leaves every
     existing scenario's episodes as they were.
@@ -200,6 +207,9 @@ def scenario_fingerprint(scenario: Scenario) -> str:
     if scenario.humans_source == "recorded":
         content.setdefault("recorded", {}).pop("file", None)
         content["recording_sha256"] = recording_of(scenario).sha256
+    if scenario.map.file:  # a map is what its files hold, wherever they lie
+        content["map"].pop("file")
+        content["map_sha256"] = map_sha256(Path(scenario.map.file))
     text = json.dumps(content, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
