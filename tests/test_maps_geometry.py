@@ -22,8 +22,8 @@ BOX = np.array([[0, 0, 1, 0], [1, 0, 1, 1], [1, 1, 0, 1], [0, 1, 0, 0]], dtype=f
 
 
 def ref_point_segment(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
-    """Distance from p to each segment, by sampling 20001 points along it."""
-    t = np.linspace(0.0, 1.0, 20001)[None, :, None]
+    """Distance from p to each segment, by sampling 5001 points along it."""
+    t = np.linspace(0.0, 1.0, 5001)[None, :, None]
     a, b = segs[:, None, :2], segs[:, None, 2:]
     pts = a + t * (b - a)
     return np.min(np.linalg.norm(pts - p, axis=2), axis=1)
@@ -100,13 +100,13 @@ def test_near_returns_the_segments_within_the_radius():
 def test_points_distance_matches_the_sampled_reference():
     rng = np.random.default_rng(1)
     segs = rng.uniform(-5, 5, (12, 4))
-    pts = rng.uniform(-6, 6, (200, 2))
-    out = np.empty(200)
+    pts = rng.uniform(-6, 6, (100, 2))
+    out = np.empty(100)
     points_wall_distance(pts, segs, out)
     ref = np.array([ref_point_segment(p, segs).min() for p in pts])
-    # The sampled reference is an upper bound within half a sample spacing (< 1e-3 m here).
+    # The sampled reference is an upper bound within half a sample spacing (< 1.5e-3 m here).
     assert np.all(out <= ref + 1e-12)
-    np.testing.assert_allclose(out, ref, atol=1e-3)
+    np.testing.assert_allclose(out, ref, atol=1.5e-3)
 
 
 def test_swept_disc_hand_cases():

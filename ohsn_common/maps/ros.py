@@ -4,7 +4,7 @@ Read the way Nav2's map_io does it (so that a map a Nav2 user hands over means t
 same here): YAML keys `image`, `resolution`, `origin` [x, y, yaw], `negate`,
 `occupied_thresh`, `free_thresh` (all required, as in Nav2) and `mode` (trinary,
 the default; scale; raw). A pixel's shade is the mean of its colour channels in
-[0, 1] (trinary also averages in 1 - alpha); occupancy p = 1 - shade (shade when
+[0, 1] (trinary also averages in the opacity, so a transparent pixel is darker); occupancy p = 1 - shade (shade when
 negated). Image row 0 is the top (largest y) and column 0 the left (smallest x);
 the origin is the pose of the lower-left pixel's corner.
 
@@ -150,8 +150,9 @@ def _levels(img: Any, meta: MapMeta) -> tuple[np.ndarray, int, int]:
     rgba = np.asarray(img.convert("RGBA"))
     rgb_sum = rgba[..., 0].astype(np.uint16) + rgba[..., 1] + rgba[..., 2]
     a = rgba[..., 3]
-    if meta.mode == "trinary":  # Nav2 averages 1 - alpha in as a fourth channel
-        return rgb_sum + (255 - a), 4, 255
+    if meta.mode == "trinary":  # Nav2 averages the opacity in as a fourth channel
+        # (its `MaxRGB - alphaQuantum()`: GraphicsMagick's alpha counts transparency)
+        return rgb_sum + a, 4, 255
     # scale / raw: the alpha only matters as "not opaque" (scale: unknown); fold it into
     # one value out of the table's range
     out = rgb_sum.copy()

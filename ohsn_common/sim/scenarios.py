@@ -27,6 +27,7 @@ import numpy as np
 
 from ohsn_common.dataconf import from_dict, load_toml
 from ohsn_common.errors import ConfigError
+from ohsn_common.maps.load import walls_of
 from ohsn_common.maps.ros import map_sha256
 from ohsn_common.sim.config import HumanConfig, Scenario
 from ohsn_common.sim.crowd import OrcaCrowd
@@ -92,6 +93,8 @@ def load_scenario(spec: str, frame_period_s: float | None = None) -> Scenario:
         )
     if sc.humans_source == "recorded":
         recording_of(sc)  # parse + check now
+    if not sc.map.empty:
+        walls_of(sc.map)  # read + check the map now (built once: it is cached by content)
     return sc
 
 
