@@ -46,6 +46,8 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                      "outcome": "success", "metrics": {"time_s": 11.5}},
     "SimTruth": {"t": 1.0, "ids": np.arange(2), "pos": np.zeros((2, 2)), "vel": np.zeros((2, 2)),
                  "cooperative": np.array([True, False]), "present": np.array([True, True])},
+    "Map": {"t": 1.0, "map_id": "0123456789abcdef", "cx": 0.0, "cy": 0.0, "radius": 20.0,
+            "complete": True, "segments": np.array([[0.0, 1.0, 5.0, 1.0], [0.0, -1.0, 5.0, -1.0]])},
 }  # fmt: skip
 
 _HOLE = "\x00hole\x00"  # stands for a value spliced in as raw msgpack bytes

@@ -19,6 +19,8 @@ MAX_PEOPLE = 512  # n: tracked people per message
 MAX_PLAN = 64  # h + 1: planned states per plan
 MAX_STR = 128
 MAX_MAP = 64
+MAX_SEGMENTS = 4096  # m: wall segments per Map message (128 KiB of coordinates)
+MAP_ID_CHARS = 16  # hex digits of a map's content hash
 
 # Physically plausible ranges (a value outside is a bug or an attack, never data).
 T_MAX_S = 4.0e9  # s: Unix times (ROS stamps) until 2096 and any simulated time; in ns it fits int64
@@ -180,6 +182,23 @@ SIM_TRUTH = _register(Schema("SimTruth", 1, "Hidden simulator state, for recordi
     _a("cooperative", "b1", ("n",), "", "true cooperation flags"),
     _a("present", "b1", ("n",), "", "in the scene (recorded scenes)"),
 ), {"n": MAX_PEOPLE}))  # fmt: skip
+
+MAP = _register(Schema("Map", 1, "Static walls near the robot (world frame): every wall segment "
+    "of map `map_id` that comes closer than `radius` to (`cx`, `cy`). Sent when the robot has "
+    "moved `radius` / 2 from the centre (a fresh window around it) and otherwise once a second "
+    "(a late joiner has it within a second); a map that fits one message is sent whole, "
+    "`complete`. No walls (the open plane): `segments` is empty. See docs/maps.md.", (
+    T,
+    Field("map_id", "str", "", f"the whole map's content hash ({MAP_ID_CHARS} hex digits of "
+          "the sha256 of its segments): another id is another world"),
+    _pos("cx", "window centre x (where the robot was when the window was cut)"),
+    _pos("cy", "window centre y"),
+    _f("radius", "m", f"every segment nearer the centre than this is here; smaller than asked "
+       f"when more than {MAX_SEGMENTS} segments would be (the window shrinks to fit)",
+       0.0, POS_MAX_M),
+    Field("complete", "bool", "", "the message holds every segment of the map"),
+    _a("segments", "f8", ("m", 4), "m", "x0, y0, x1, y1 of each wall edge", -POS_MAX_M, POS_MAX_M),
+), {"m": MAX_SEGMENTS}))  # fmt: skip
 
 # Heartbeat counters: one name, one meaning, for every service (a service sends those it uses).
 COUNTERS: dict[str, str] = {

@@ -40,11 +40,18 @@ PLAN = Topic("mpc/plan", m.MPC_PLAN, "mpc", "the MPC's plan, solver report and m
              ("sim_source", "recorder"))  # fmt: skip
 TRUTH = Topic("sim/truth", m.SIM_TRUTH, "sim_source", "hidden simulator state")
 EPISODE = Topic("sim/episode", m.EPISODE, "sim_source", "episode start / end / done")
+MAP = Topic(
+    "map/walls",
+    m.MAP,
+    "sim_source",
+    "the static walls near the robot (docs/maps.md); "
+    "re-sent when the robot moves half the window's radius, and once a second",
+)
 HEALTH = Topic("health/*", m.HEARTBEAT, "every service", "heartbeat of service `*`, 2 Hz",
                ("mpc (of coop_inference, horizon_policy)", "horizon_policy (of coop_inference)",
                 "recorder"))  # fmt: skip
 
-TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, HEALTH)
+TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, MAP, HEALTH)
 BY_TOPIC = {t.topic: t for t in TOPICS}
 # What moves a robot: `ohsn replay` leaves these out unless asked (and never beside a live MPC).
 CONTROL = (CMD_VEL, GOAL, PLAN)

@@ -76,7 +76,8 @@ def _encoding() -> list[str]:
         f"- at most {m.MAX_DEPTH} nested containers (message map > body > array map > shape list) and "
         f"{m.MAX_OBJECTS} msgpack objects in all; no container declares more than {m.MAX_OBJECTS} items;",
         "- msgpack extension types (including timestamps) are not used and are rejected;",
-        f"- `n` (people) is at most {m.MAX_PEOPLE}, `k` (plan rows) at most {m.MAX_PLAN};",
+        f"- `n` (people) is at most {m.MAX_PEOPLE}, `k` (plan rows) at most {m.MAX_PLAN}, `m` (wall "
+        f"segments) at most {m.MAX_SEGMENTS};",
         "- every float must be finite, every number within its range below (inclusive).",
         "",
         "Physical ranges: times `t` in [0, 4e9] s (Unix stamps until 2096, or simulated time); "

@@ -325,6 +325,8 @@ EXAMPLE_BODIES = {
     "Tracks": tracks(),
     "CoopProbs": {"t": 0.0, "tracks_seq": 4, "ids": np.arange(2), "p": np.array([0.1, 0.9])},
     "Heartbeat": {"service": "mpc", "state": "running", "counters": {"rejected": 0}},
+    "Map": {"t": 0.0, "map_id": "0123456789abcdef", "cx": 1.0, "cy": 2.0, "radius": 20.0,
+            "complete": False, "segments": np.zeros((3, 4))},
 }  # fmt: skip
 
 
