@@ -214,3 +214,19 @@ def test_a_scenario_with_a_bad_map_stops_at_loading_with_exit_code_2(tmp_path, c
 def test_the_not_free_message_is_one_line():
     msg = not_free_message("doorway.yaml", "robot start", np.array([1.234, -5.0]), 0.3)
     assert msg == "doorway.yaml: robot start (1.23, -5.00) is inside a wall or within 0.3 m of one"
+
+
+def test_bench_map_loads_a_small_building_in_a_fresh_process():
+    from ohsn_common.maps.bench import bench_map
+
+    r = bench_map(12.0, 0.05)
+    assert r["cells"] == 240 * 240 and r["polygons"] >= 4 and r["segments"] >= 4 * r["polygons"]
+    assert r["load_s"] > 0 and r["added_mb"] < r["target_mb"] and r["distance_query_ns"] > 0
+    assert set(r["stages"]) == {
+        "image_s",
+        "distance_field_s",
+        "contours_s",
+        "to_world_s",
+        "walls_s",
+    }
+    assert "240" not in r["text"] and "0.1 M cells" in r["text"]

@@ -38,6 +38,7 @@ ADDERS: tuple[Callable[[Subparsers], None], ...] = (
     bench.add_bench,
     bench.add_render,
     bench.add_bench_sim,
+    bench.add_bench_map,
     bench.add_bench_mpc,
     bench.add_sweep_horizon,
     bench.add_sweep_mpc,

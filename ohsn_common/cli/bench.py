@@ -74,6 +74,14 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_map(args: argparse.Namespace) -> int:
+    from ohsn_common.maps.bench import bench_map
+
+    res = bench_map(args.size, args.resolution, args.seed)
+    print_json(res) if args.json else print(res["text"])
+    return 0
+
+
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
     from ohsn_common.mpc.benchmark import bench_mpc, format_rows
 
@@ -169,6 +177,15 @@ def add_bench_sim(sub: Subparsers) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_bench_sim)
+
+
+def add_bench_map(sub: Subparsers) -> None:
+    s = sub.add_parser("bench-map", help="load time and memory of a big map_server map")
+    s.add_argument("--size", type=positive_float, default=200.0, help="side of the square map, m")
+    s.add_argument("--resolution", type=positive_float, default=0.05, help="m per cell")
+    s.add_argument("--seed", type=int, default=0, help="of the synthetic building")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_bench_map)
 
 
 def add_bench_mpc(sub: Subparsers) -> None:

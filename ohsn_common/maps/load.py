@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 import weakref
 from pathlib import Path
 
@@ -40,24 +41,55 @@ def _walls(map_cfg: MapConfig, file_sha: str) -> Walls:
     polys = [_ccw(np.array(p, dtype=np.float64)) for p in map_cfg.polygons]
     if map_cfg.file:
         polys += list(_load_file(map_cfg.file, file_sha)[1])
-    segs = [np.array(map_cfg.segments, dtype=np.float64).reshape(-1, 4)]
-    segs += [polygon_edges(p) for p in polys]
-    return Walls(np.concatenate(segs), tuple(polys))
+    return walls_from(np.array(map_cfg.segments, dtype=np.float64).reshape(-1, 4), polys)
+
+
+def walls_from(segments: np.ndarray, polygons: list[np.ndarray]) -> Walls:
+    """Walls of stand-alone segments and polygons (whose edges become segments too)."""
+    return Walls(np.concatenate([segments, *(polygon_edges(p) for p in polygons)]), tuple(polygons))
 
 
 @functools.lru_cache(maxsize=4)
 def _load_file(file: str, _sha: str) -> tuple[OccupancyGrid, tuple[np.ndarray, ...]]:
-    """(grid, polygons in world coordinates) of a map_server map; the sha keys the cache."""
-    meta = read_yaml(Path(file))
+    """build_map, kept per content (the sha keys the cache)."""
+    return build_map(Path(file))
+
+
+def build_map(
+    file: Path, timings: dict[str, float] | None = None
+) -> tuple[OccupancyGrid, tuple[np.ndarray, ...]]:
+    """(grid, polygons in world coordinates) of a map_server map, uncached; `timings` gets
+    the seconds of each stage (for `ohsn bench-map`)."""
+    clock = Stopwatch(timings)
+    meta = read_yaml(file)
     free = read_free(meta)
+    clock.lap("image_s")
     if not free.any():
         raise ConfigError(f"{file}: no free cell: every cell is occupied or unknown")
     res = meta.resolution
     grid = OccupancyGrid(free, res, meta.origin, distance_field(free, res))
+    clock.lap("distance_field_s")
+    cells = grid_polygons(free)
+    clock.lap("contours_s")
     x0, y0, yaw = meta.origin
     rot = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])
-    polys = tuple(p @ (res * rot) + (x0, y0) for p in grid_polygons(free))
+    polys = tuple(p @ (res * rot) + (x0, y0) for p in cells)
+    clock.lap("to_world_s")
     return grid, polys
+
+
+class Stopwatch:
+    """Laps into a dict (or nowhere)."""
+
+    def __init__(self, into: dict[str, float] | None) -> None:
+        self.into = into
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        if self.into is not None:
+            self.into[name] = now - self.t
+        self.t = now
 
 
 def load_map(file: str | Path) -> tuple[OccupancyGrid, Walls]:
