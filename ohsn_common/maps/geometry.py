@@ -34,11 +34,12 @@ class Walls:
     polygons: tuple[np.ndarray, ...] = ()
 
     def __post_init__(self) -> None:
-        segs = np.ascontiguousarray(self.segments, dtype=np.float64).reshape(-1, 4)
-        segs.setflags(write=False)  # shared by every episode of a world: nobody may edit it
+        # A copy: the arrays are frozen (every episode of a world shares them), the caller's not.
+        segs = np.array(self.segments, dtype=np.float64, order="C").reshape(-1, 4)
+        segs.setflags(write=False)
         polys = []
         for p in self.polygons:
-            q = np.ascontiguousarray(p, dtype=np.float64)
+            q = np.array(p, dtype=np.float64, order="C")
             if q.ndim != 2 or q.shape[1] != 2 or q.shape[0] < 2:
                 raise ValueError(f"a polygon must be (k >= 2, 2) vertices, got shape {q.shape}")
             q.setflags(write=False)

@@ -61,7 +61,7 @@ def read_yaml(path: Path) -> MapMeta:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
     except YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        raise ConfigError(f"{path}: not valid YAML ({_yaml_problem(exc)})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: not a map: expected the keys {', '.join(REQUIRED)}")
     missing = [k for k in REQUIRED if k not in data]
@@ -103,6 +103,14 @@ def read_yaml(path: Path) -> MapMeta:
         free_thresh=free,
         mode=str(mode),
     )
+
+
+def _yaml_problem(exc: Exception) -> str:
+    """ruamel's own words for the problem, and its line, on one line."""
+    problem = getattr(exc, "problem", None) or str(exc).strip().splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}" if mark is not None else ""
+    return " ".join(str(problem).split())[:120] + where
 
 
 def map_sha256(path: Path) -> str:
@@ -181,7 +189,7 @@ def read_free(meta: MapMeta) -> np.ndarray:
             values, channels, full = _levels(img, meta)
     except FileNotFoundError:
         raise ConfigError(f"{meta.yaml}: image {meta.image}: no such file") from None
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
+    except (UnidentifiedImageError, Image.DecompressionBombError, OSError, ValueError) as exc:
         raise ConfigError(f"{meta.yaml}: image {meta.image}: cannot read ({exc})") from None
     table = _free_table(meta, channels, full)
     free = table[values]
