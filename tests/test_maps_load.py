@@ -216,10 +216,27 @@ def test_the_not_free_message_is_one_line():
     assert msg == "doorway.yaml: robot start (1.23, -5.00) is inside a wall or within 0.3 m of one"
 
 
-def test_bench_map_loads_a_small_building_in_a_fresh_process():
-    from ohsn_common.maps.bench import bench_map
+def test_a_lone_cell_and_a_one_cell_bar_are_exactly_their_cells():
+    from ohsn_common.maps.grid import grid_polygons
 
-    r = bench_map(12.0, 0.05)
+    free = np.ones((8, 10), bool)
+    free[2, 3] = False  # a lone cell: x in [3, 4], y in [2, 3]
+    free[5, 2:7] = False  # a bar one cell high: x in [2, 7], y in [5, 6]
+    inner = sorted((p for p in grid_polygons(free) if area2(p) > 0), key=lambda p: p[:, 1].min())
+    assert len(inner) == 2
+    for p, (lo, hi) in zip(inner, [((3, 2), (4, 3)), ((2, 5), (7, 6))]):
+        np.testing.assert_allclose(p.min(axis=0), lo, atol=1e-12)
+        np.testing.assert_allclose(p.max(axis=0), hi, atol=1e-12)
+        assert abs(area2(p) / 2 - (hi[0] - lo[0]) * (hi[1] - lo[1])) < 1e-9  # a full rectangle
+
+
+def test_bench_map_loads_a_small_building_in_a_fresh_process(capsys):
+    import json
+
+    from ohsn_common.cli import main
+
+    assert main(["bench-map", "--size", "12", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
     assert r["cells"] == 240 * 240 and r["polygons"] >= 4 and r["segments"] >= 4 * r["polygons"]
     assert r["load_s"] > 0 and r["added_mb"] < r["target_mb"] and r["distance_query_ns"] > 0
     assert set(r["stages"]) == {
