@@ -67,10 +67,11 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
-    from ohsn_common.sim.benchmark import bench_sim
+    from ohsn_common.sim.benchmark import bench_orca_walls, bench_sim
 
     res = bench_sim(args.scenario, args.steps, args.seed)
-    print_json(res) if args.json else print(res["text"])
+    res["orca_walls"] = bench_orca_walls(args.scenario, args.steps, args.seed)
+    print_json(res) if args.json else print(res["text"] + "\n" + res["orca_walls"]["text"])
     return 0
 
 
@@ -163,7 +164,9 @@ def add_render(sub: Subparsers) -> None:
 
 
 def add_bench_sim(sub: Subparsers) -> None:
-    s = sub.add_parser("bench-sim", help="simulator step time (ORCA + ray-cast sensing)")
+    s = sub.add_parser(
+        "bench-sim", help="simulator step time (ORCA + ray-cast sensing; ORCA among walls)"
+    )
     s.add_argument("--scenario", default="low")
     s.add_argument("--steps", type=positive_int, default=5000)
     s.add_argument("--seed", type=int, default=0)

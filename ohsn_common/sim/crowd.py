@@ -1,7 +1,9 @@
 """Simulated humans: ORCA agents with goals, goal changes, speed and curvature limits.
 
 A cooperative human has the robot among its ORCA neighbours (it yields); a
-non-cooperative one does not know the robot exists.
+non-cooperative one does not know the robot exists. Static obstacles (RVO2
+polygons, pre-processed once by `orca_obstacles.obstacle_vertices`) are
+optional: without them the step is exactly the open-plane one.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from numba import njit
 
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.orca import orca_velocities, preferred_velocities
+from ohsn_common.sim.orca_obstacles import ObstacleVertices, obstacle_args, orca_velocities_obst
 
 
 @njit(cache=True)
@@ -54,8 +57,11 @@ class OrcaCrowd:
         v_pref: np.ndarray,
         cooperative: np.ndarray,
         goal_rngs: list[np.random.Generator],
+        obstacles: ObstacleVertices | None = None,
     ) -> None:
         self.scenario = scenario
+        # None or empty: the open plane, through the unchanged open-plane kernel.
+        self.obstacles = None if obstacles is None or obstacles.empty else obstacles
         n = pos.shape[0]
         self.n = n
         self.ids = np.arange(n, dtype=np.int64)
@@ -90,19 +96,7 @@ class OrcaCrowd:
         self._all_vel[:n] = self.vel
         self._all_vel[n] = robot_vel
         preferred_velocities(self.pos, self.goals, self.v_pref, sc.dt, self._pref[:n])
-        new_vel = orca_velocities(
-            self._all_pos,
-            self._all_vel,
-            self._orca_radius,
-            self._pref,
-            self._max_speed,
-            self._sees,
-            self._agents,
-            sc.orca.neighbor_dist,
-            sc.orca.max_neighbors,
-            sc.orca.time_horizon,
-            sc.dt,
-        )
+        new_vel = self._orca()
         limit_velocities(
             new_vel, self.vel, self.v_pref, math.radians(sc.humans.max_heading_change_deg)
         )
@@ -110,6 +104,20 @@ class OrcaCrowd:
         self.pos = self.pos + new_vel * sc.dt
         self._step_count += 1
         self._update_goals()
+
+    def _orca(self) -> np.ndarray:
+        sc = self.scenario
+        o = sc.orca
+        args = (self._all_pos, self._all_vel, self._orca_radius, self._pref, self._max_speed)
+        if self.obstacles is None:
+            return orca_velocities(
+                *args, self._sees, self._agents, o.neighbor_dist, o.max_neighbors,
+                o.time_horizon, sc.dt,
+            )  # fmt: skip
+        return orca_velocities_obst(
+            *args, self._sees, self._agents, o.neighbor_dist, o.max_neighbors, o.time_horizon,
+            o.time_horizon_obst, sc.dt, *obstacle_args(self.obstacles),
+        )  # fmt: skip
 
     def clone(self) -> OrcaCrowd:
         """An independent copy (random streams included) to roll forward without side effects."""

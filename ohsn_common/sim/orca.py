@@ -120,18 +120,30 @@ def _lp2(
 
 @njit(cache=True)
 def _lp3(
-    pts: np.ndarray, dirs: np.ndarray, n_lines: int, begin: int, radius: float, result: np.ndarray
+    pts: np.ndarray,
+    dirs: np.ndarray,
+    n_lines: int,
+    n_obst: int,
+    begin: int,
+    radius: float,
+    result: np.ndarray,
 ) -> None:
-    """linearProgram3: minimise the largest violation when lines begin.. are infeasible."""
+    """linearProgram3: minimise the largest violation when lines begin.. are infeasible.
+
+    The first n_obst lines (static obstacles) are copied into every projected
+    program unchanged, so they stay hard; only agent lines are relaxed.
+    """
     distance = 0.0
-    proj_pts = np.empty((n_lines, 2))
-    proj_dirs = np.empty((n_lines, 2))
+    proj_pts = np.empty((max(n_lines, 1), 2))
+    proj_dirs = np.empty((max(n_lines, 1), 2))
     tmp = np.empty(2)
     for i in range(begin, n_lines):
         dix, diy = dirs[i, 0], dirs[i, 1]
         if _det(dix, diy, pts[i, 0] - result[0], pts[i, 1] - result[1]) > distance:
-            n_proj = 0
-            for j in range(i):
+            proj_pts[:n_obst] = pts[:n_obst]
+            proj_dirs[:n_obst] = dirs[:n_obst]
+            n_proj = n_obst
+            for j in range(n_obst, i):
                 djx, djy = dirs[j, 0], dirs[j, 1]
                 determinant = _det(dix, diy, djx, djy)
                 if abs(determinant) <= RVO_EPSILON:
@@ -299,7 +311,7 @@ def agent_velocity(
 
     fail = _lp2(pts, dirs, count, max_speed, pref_x, pref_y, False, out)
     if fail < count:
-        _lp3(pts, dirs, count, fail, max_speed, out)
+        _lp3(pts, dirs, count, 0, fail, max_speed, out)
         return fail
     return -1
 
