@@ -1,8 +1,12 @@
 """ORCA (optimal reciprocal collision avoidance) with RVO2's semantics, compiled with numba.
 
-A line-by-line port of RVO2's Agent.cpp (van den Berg et al. 2011) without
-static obstacles: neighbour search, one half-plane per neighbour,
-linearProgram1/2/3. No RVO2 binding installs from the registries, and a pure
+A line-by-line port of RVO2's Agent.cpp (van den Berg et al. 2011): neighbour
+search, one half-plane per neighbour, linearProgram1/2/3. This module is the
+open plane; static obstacles (RVO2's polygons, obstacle tree and obstacle
+lines, kept hard in linearProgram3) are in `orca_obstacles.py` and
+`orca_obstacle_lines.py`, whose `orca_velocities_obst` with no obstacle gives
+this module's results bit for bit. The one RVO2 binding on PyPI (pyrvo) is
+single precision and steps a whole simulator; it is the tests' oracle. A pure
 numpy version is ~50x slower than the 0.3 ms budget of a simulator step.
 
 Who sees whom is a matrix `sees[i, j]` ("agent i treats agent j as a
