@@ -38,6 +38,7 @@ list except among exactly equal distances (none here).
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import re
 import shutil
 import subprocess
@@ -47,6 +48,7 @@ import numpy as np
 import pytest
 
 from ohsn_common.errors import ConfigError
+from ohsn_common.sim.crowd import OrcaCrowd
 from ohsn_common.sim.orca import orca_velocities, preferred_velocities
 from ohsn_common.sim.orca_obstacles import (
     NO_OBSTACLES,
@@ -55,6 +57,7 @@ from ohsn_common.sim.orca_obstacles import (
     obstacle_vertices,
     orca_velocities_obst,
 )
+from ohsn_common.sim.scenarios import load_scenario
 
 DT, ND, MN, TH, THO, RADIUS, VMAX = 0.25, 10.0, 10, 5.0, 5.0, 0.3, 1.2
 
@@ -416,3 +419,20 @@ def test_pushed_human_keeps_the_wall_hard() -> None:
         port.step(pref)
         assert wall_distance(port.pos[0], p) >= RADIUS - 1e-9
     assert relaxed > steps // 2
+
+
+@pytest.mark.parametrize("name", ["corridor", "doorway", "room"])
+def test_crowd_keeps_off_walls_despite_its_heading_limit(name: str) -> None:
+    """OrcaCrowd limits each person's heading change after ORCA; in the corridor that limit
+    alone walks people into the walls (112 of 200 steps touching before it was checked)."""
+    p, s, g, steps, _ = _case(name)
+    sc = load_scenario("low")
+    n = len(s)
+    hum = dataclasses.replace(sc.humans, cooperative=n, non_cooperative=0, goal_change_prob=0.0)
+    sc = dataclasses.replace(sc, humans=hum)
+    rngs = [np.random.default_rng(i) for i in range(n)]
+    crowd = OrcaCrowd(sc, s, g, np.ones(n), np.ones(n, bool), rngs, obstacle_vertices(p))
+    far = np.array([100.0, 100.0])
+    for _ in range(2 * steps):
+        crowd.step(far, np.zeros(2))
+        assert min(wall_distance(q, p) for q in crowd.pos) >= sc.humans.radius

@@ -3,7 +3,8 @@
 A cooperative human has the robot among its ORCA neighbours (it yields); a
 non-cooperative one does not know the robot exists. Static obstacles (RVO2
 polygons, pre-processed once by `orca_obstacles.obstacle_vertices`) are
-optional: without them the step is exactly the open-plane one.
+optional: without them the step is exactly the open-plane one; with them a
+velocity the heading limit bent into a wall is given back to ORCA's.
 """
 
 from __future__ import annotations
@@ -16,7 +17,12 @@ from numba import njit
 
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.orca import orca_velocities, preferred_velocities
-from ohsn_common.sim.orca_obstacles import ObstacleVertices, obstacle_args, orca_velocities_obst
+from ohsn_common.sim.orca_obstacles import (
+    ObstacleVertices,
+    keep_obstacle_lines,
+    obstacle_args,
+    orca_velocities_obst,
+)
 
 
 @njit(cache=True)
@@ -97,9 +103,17 @@ class OrcaCrowd:
         self._all_vel[n] = robot_vel
         preferred_velocities(self.pos, self.goals, self.v_pref, sc.dt, self._pref[:n])
         new_vel = self._orca()
+        orca_vel = None if self.obstacles is None else new_vel.copy()
         limit_velocities(
             new_vel, self.vel, self.v_pref, math.radians(sc.humans.max_heading_change_deg)
         )
+        if orca_vel is not None and self.obstacles is not None:
+            # The heading limit may turn a person into a wall ORCA steered them off.
+            keep_obstacle_lines(
+                new_vel, orca_vel, self._all_pos, self._all_vel, self._orca_radius,
+                self._max_speed, self._agents, sc.orca.time_horizon_obst,
+                *obstacle_args(self.obstacles),
+            )  # fmt: skip
         self.vel = new_vel
         self.pos = self.pos + new_vel * sc.dt
         self._step_count += 1

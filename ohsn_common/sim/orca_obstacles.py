@@ -272,6 +272,34 @@ def obstacle_neighbours(
 
 
 @njit(cache=True)
+def _obstacle_lines(
+    px: float, py: float, vx: float, vy: float, radius: float, max_speed: float,
+    time_horizon_obst: float, extra: int, o_points: np.ndarray, o_dirs: np.ndarray,
+    o_next: np.ndarray, o_prev: np.ndarray, o_convex: np.ndarray, o_tree_vertex: np.ndarray,
+    o_tree_left: np.ndarray, o_tree_right: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, int]:  # fmt: skip
+    """An agent's obstacle ORCA lines (RVO2's obstacle neighbours within
+    time_horizon_obst * max_speed + radius), in arrays with `extra` rows to spare."""
+    n_vert = o_points.shape[0]
+    ob_idx = np.empty(max(n_vert, 1), dtype=np.int64)
+    ob_d2 = np.empty(max(n_vert, 1))
+    reach = time_horizon_obst * max_speed + radius
+    n_ob = obstacle_neighbours(
+        px, py, reach * reach, o_points, o_next, o_tree_vertex, o_tree_left, o_tree_right,
+        ob_idx, ob_d2,
+    )  # fmt: skip
+    pts = np.empty((max(n_ob + extra, 1), 2))
+    dirs = np.empty((max(n_ob + extra, 1), 2))
+    n_obst = 0
+    for m in range(n_ob):
+        n_obst = obstacle_line(
+            ob_idx[m], px, py, vx, vy, radius, 1.0 / time_horizon_obst,
+            o_points, o_dirs, o_next, o_prev, o_convex, pts, dirs, n_obst,
+        )  # fmt: skip
+    return pts, dirs, n_obst
+
+
+@njit(cache=True)
 def agent_velocity_obst(
     i: int, pos: np.ndarray, vel: np.ndarray, radius: np.ndarray, pref_x: float, pref_y: float,
     max_speed: float, sees_row: np.ndarray, neighbor_dist: float, max_neighbors: int,
@@ -284,26 +312,14 @@ def agent_velocity_obst(
     computeNewVelocity); with no obstacle vertices it returns the same bits."""
     px, py = pos[i, 0], pos[i, 1]
     vix, viy = vel[i, 0], vel[i, 1]
-    n_vert = o_points.shape[0]
-    ob_idx = np.empty(max(n_vert, 1), dtype=np.int64)
-    ob_d2 = np.empty(max(n_vert, 1))
-    reach = time_horizon_obst * max_speed + radius[i]
-    n_ob = obstacle_neighbours(
-        px, py, reach * reach, o_points, o_next, o_tree_vertex, o_tree_left, o_tree_right,
-        ob_idx, ob_d2,
-    )  # fmt: skip
     k = min(max_neighbors, pos.shape[0])
     nb_idx = np.empty(max(k, 1), dtype=np.int64)
     nb_d2 = np.empty(max(k, 1))
     count = _neighbours(i, pos, sees_row, neighbor_dist, k, nb_idx, nb_d2)
-    pts = np.empty((max(n_ob + count, 1), 2))
-    dirs = np.empty((max(n_ob + count, 1), 2))
-    n_obst = 0
-    for m in range(n_ob):
-        n_obst = obstacle_line(
-            ob_idx[m], px, py, vix, viy, radius[i], 1.0 / time_horizon_obst,
-            o_points, o_dirs, o_next, o_prev, o_convex, pts, dirs, n_obst,
-        )  # fmt: skip
+    pts, dirs, n_obst = _obstacle_lines(
+        px, py, vix, viy, radius[i], max_speed, time_horizon_obst, count, o_points, o_dirs,
+        o_next, o_prev, o_convex, o_tree_vertex, o_tree_left, o_tree_right,
+    )  # fmt: skip
     inv_th = 1.0 / time_horizon
     for m in range(count):
         j = nb_idx[m]
@@ -344,6 +360,36 @@ def orca_velocities_obst(
         out[a, 0] = tmp[0]
         out[a, 1] = tmp[1]
     return out
+
+
+@njit(cache=True)
+def keep_obstacle_lines(
+    limited: np.ndarray, orca: np.ndarray, pos: np.ndarray, vel: np.ndarray,
+    radius: np.ndarray, max_speed: np.ndarray, agents: np.ndarray, time_horizon_obst: float,
+    o_points: np.ndarray, o_dirs: np.ndarray, o_next: np.ndarray, o_prev: np.ndarray,
+    o_convex: np.ndarray, o_tree_vertex: np.ndarray, o_tree_left: np.ndarray,
+    o_tree_right: np.ndarray,
+) -> int:  # fmt: skip
+    """Where a limit applied after ORCA (the crowd's heading limit) turned agents[a]'s velocity
+    into one that breaks an obstacle line of its state, take ORCA's velocity back: walls stay
+    hard. In place on `limited`; returns how many were taken back."""
+    taken = 0
+    for a in range(agents.shape[0]):
+        i = agents[a]
+        vx, vy = limited[a, 0], limited[a, 1]
+        if vx == orca[a, 0] and vy == orca[a, 1]:
+            continue
+        pts, dirs, n = _obstacle_lines(
+            pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1], radius[i], max_speed[i],
+            time_horizon_obst, 0, o_points, o_dirs, o_next, o_prev, o_convex, o_tree_vertex,
+            o_tree_left, o_tree_right,
+        )  # fmt: skip
+        for m in range(n):
+            if _det(dirs[m, 0], dirs[m, 1], pts[m, 0] - vx, pts[m, 1] - vy) > RVO_EPSILON:
+                limited[a, 0], limited[a, 1] = orca[a, 0], orca[a, 1]
+                taken += 1
+                break
+    return taken
 
 
 def obstacle_args(obst: ObstacleVertices) -> tuple[np.ndarray, ...]:
