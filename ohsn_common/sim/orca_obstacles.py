@@ -25,7 +25,7 @@ from numba import njit
 
 from ohsn_common.errors import ConfigError
 from ohsn_common.sim.orca import RVO_EPSILON, _det, _lp2, _lp3, _neighbours, _orca_u
-from ohsn_common.sim.orca_obstacle_lines import obstacle_line
+from ohsn_common.sim.orca_obstacle_lines import obstacle_line, obstacle_neighbours
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,77 +198,6 @@ def _build_tree(
         stack.append((ids_right, node, False))
         stack.append((ids_left, node, True))
     return vertex, left, right
-
-
-@njit(cache=True)
-def _insert_obstacle(
-    o1: int, px: float, py: float, points: np.ndarray, nxt: np.ndarray, range_sq: float,
-    nb_idx: np.ndarray, nb_d2: np.ndarray, count: int,
-) -> int:  # fmt: skip
-    """Agent::insertObstacleNeighbor: keep edge o1 if its segment is within range, sorted."""
-    o2 = nxt[o1]
-    ex, ey = points[o2, 0] - points[o1, 0], points[o2, 1] - points[o1, 1]
-    r = ((px - points[o1, 0]) * ex + (py - points[o1, 1]) * ey) / (ex * ex + ey * ey)
-    if r < 0.0:
-        dx, dy = px - points[o1, 0], py - points[o1, 1]
-    elif r > 1.0:
-        dx, dy = px - points[o2, 0], py - points[o2, 1]
-    else:
-        dx, dy = px - (points[o1, 0] + r * ex), py - (points[o1, 1] + r * ey)
-    d2 = dx * dx + dy * dy
-    if d2 >= range_sq:
-        return count
-    slot = count
-    while slot > 0 and d2 < nb_d2[slot - 1]:
-        nb_d2[slot] = nb_d2[slot - 1]
-        nb_idx[slot] = nb_idx[slot - 1]
-        slot -= 1
-    nb_d2[slot] = d2
-    nb_idx[slot] = o1
-    return count + 1
-
-
-@njit(cache=True)
-def obstacle_neighbours(
-    px: float, py: float, range_sq: float, points: np.ndarray, nxt: np.ndarray,
-    tree_vertex: np.ndarray, tree_left: np.ndarray, tree_right: np.ndarray,
-    nb_idx: np.ndarray, nb_d2: np.ndarray,
-) -> int:  # fmt: skip
-    """KdTree::queryObstacleTreeRecursive for an agent at (px, py): the edges it is on the
-    outer (right) side of, within range, nearest first (ties in the tree's order); returns
-    how many. In-order walk with an explicit stack: phase 0 = near side, 1 = this node."""
-    n_nodes = tree_vertex.shape[0]
-    if n_nodes == 0:
-        return 0
-    stack = np.empty(2 * n_nodes, dtype=np.int64)
-    phase = np.empty(2 * n_nodes, dtype=np.int64)
-    stack[0] = 0
-    phase[0] = 0
-    top = 1
-    count = 0
-    while top > 0:
-        top -= 1
-        node, ph = stack[top], phase[top]
-        o1 = tree_vertex[node]
-        o2 = nxt[o1]
-        ex, ey = points[o2, 0] - points[o1, 0], points[o2, 1] - points[o1, 1]
-        left_of = _det(points[o1, 0] - px, points[o1, 1] - py, ex, ey)
-        near = tree_left[node] if left_of >= 0.0 else tree_right[node]
-        far = tree_right[node] if left_of >= 0.0 else tree_left[node]
-        if ph == 0:
-            stack[top], phase[top] = node, 1
-            top += 1
-            if near >= 0:
-                stack[top], phase[top] = near, 0
-                top += 1
-            continue
-        if left_of * left_of / (ex * ex + ey * ey) < range_sq:
-            if left_of < 0.0:
-                count = _insert_obstacle(o1, px, py, points, nxt, range_sq, nb_idx, nb_d2, count)
-            if far >= 0:
-                stack[top], phase[top] = far, 0
-                top += 1
-    return count
 
 
 @njit(cache=True)
