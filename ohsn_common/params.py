@@ -30,6 +30,7 @@ from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.ros2.config import Ros2Config
 from ohsn_common.sim.config import OrcaConfig, RobotConfig, Scenario
+from ohsn_common.tracking.config import TrackFilterConfig, for_sensor
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,8 @@ class ServiceParams:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     ros2: Ros2Config = field(default_factory=Ros2Config)  # the ROS 2 robot (ros2_bridge only)
+    # The track filter of Stage I, Stage II and the MPC: pos_std / vel_std are your tracker's.
+    tracking: TrackFilterConfig = field(default_factory=TrackFilterConfig)
 
     def world(self) -> Scenario:
         """The planner's model of the world as a Scenario (what make_planner takes): its time
@@ -64,7 +67,8 @@ class ServiceParams:
 
 TABLES = tuple(f.name for f in dataclasses.fields(ServiceParams))
 # What a simulated scenario decides (for_scenario): the profile's values of these are replaced.
-FROM_SCENARIO = ("robot", "humans", "orca", "mpc.dt", "fallback.period_s")
+FROM_SCENARIO = ("robot", "humans", "orca", "mpc.dt", "fallback.period_s", "tracking.pos_std",
+                 "tracking.vel_std")  # fmt: skip
 
 
 def params_from(data: dict[str, Any], where: str) -> ServiceParams:
@@ -77,9 +81,11 @@ def params_from(data: dict[str, Any], where: str) -> ServiceParams:
 
 def for_scenario(params: ServiceParams, sc: Scenario) -> ServiceParams:
     """`params` with the simulated world's robot, people and time step: the control period
-    (mpc.dt, fallback.period_s) is the simulator's step."""
+    (mpc.dt, fallback.period_s) is the simulator's step, and the track filter is calibrated to
+    the simulated tracker (as the in-process methods' is)."""
     return dataclasses.replace(
         params,
+        tracking=for_sensor(sc.sensor, params.tracking),
         robot=sc.robot,
         humans=PeopleModel(sc.humans.radius),
         orca=sc.orca,

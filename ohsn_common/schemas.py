@@ -229,6 +229,14 @@ COUNTERS: dict[str, str] = {
     "lockstep_gave_up": "lockstep: answers given up on (their peer died, restarted, answered a "
     "later Tracks, or stayed silent for the longest lockstep wait); the fallback was used",
     "resets": "times `t` ran backwards (a new episode): histories and warm starts were reset",
+    "nonfinite_tracks": "track filter (coop_inference, horizon_policy, mpc): tracks with a "
+    "non-finite position or velocity, refused (the person goes on as predicted)",
+    "gated_tracks": "track filter: tracks refused as implausible under their own prediction "
+    "(Mahalanobis gate; a 100 m jump, say); the person goes on as predicted",
+    "restarted_tracks": "track filter: tracks started again where the tracker insisted "
+    "(refused several times in a row)",
+    "stale_tracks": "track filter: tracks in a Tracks message stamped at or before the last "
+    "one taken; nothing changed",
     "published": "outputs published (coop_inference, horizon_policy)",
     "coop_stale": "horizon_policy: decisions made without a fresh CoopProbs",
     "commands": "mpc: commands published in answer to a Tracks message",

@@ -155,6 +155,13 @@ def _pairing() -> list[str]:
         "- A publisher that restarts starts again at `seq` 0: the windows follow the newest Tracks, "
         "and older rows are dropped. Time going backwards in paired Tracks means a new episode: "
         "histories and warm starts are reset (`resets`).",
+        "- **Track filtering**: each consumer of Tracks (coop_inference, horizon_policy, mpc) "
+        "filters them itself, with the same per-id Kalman filter and the profile's `[tracking]` "
+        "parameters, so a Tracks message is a tracker's raw report: a person it stops reporting "
+        "is still planned around for `coast_s` (the answers then carry that id too), a position "
+        "or velocity far outside what the person's track predicts is refused "
+        "(`gated_tracks`) until it repeats, and a Tracks stamped at or before the last one "
+        "changes nothing (`stale_tracks`).",
     ]
 
 

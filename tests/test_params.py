@@ -1,6 +1,7 @@
 """The services' parameters (issue 14): typed tables from a profile, strict, and the scenario's
 robot, people and time step winning over them when the simulator is the source."""
 
+import dataclasses
 from types import SimpleNamespace
 
 import pytest
@@ -18,6 +19,7 @@ from ohsn_common.params import (
 )
 from ohsn_common.sim.config import RobotConfig, Scenario
 from ohsn_common.sim.scenarios import scenario_from_toml
+from ohsn_common.tracking.config import POS_STD_FLOOR_M, VEL_STD_FLOOR
 
 
 def test_defaults_are_the_code_defaults():
@@ -86,4 +88,7 @@ def test_a_scenario_sets_robot_people_and_time_step(tmp_path):
     world = p.world()
     assert (world.dt, world.robot, world.humans.radius, world.orca) == (
         sc.dt, sc.robot, sc.humans.radius, sc.orca)  # fmt: skip
-    assert for_scenario(ServiceParams(), Scenario()) == ServiceParams()
+    # The track filter is calibrated to the simulated tracker (perfect here: the floors).
+    p = for_scenario(ServiceParams(), Scenario())
+    assert (p.tracking.pos_std, p.tracking.vel_std) == (POS_STD_FLOOR_M, VEL_STD_FLOOR)
+    assert dataclasses.replace(p, tracking=ServiceParams().tracking) == ServiceParams()

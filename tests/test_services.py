@@ -108,11 +108,10 @@ def test_stage_one_at_the_edge_of_the_world_stays_publishable():
 
 def test_stage_two_answers_the_default_horizon_without_a_goal():
     from ohsn_common.mpc.policy import FixedHorizon
+    from ohsn_common.state import Observation
     from services.horizon_policy.__main__ import horizon_for
 
-    tracks = m.decode(m.encode(m.TRACKS, {"t": 0.0, "ids": np.arange(0), "pos": np.zeros((0, 2)),
-                                          "vel": np.zeros((0, 2))}, 0, 0, "x"), m.TRACKS)  # fmt: skip
-    assert horizon_for(FixedHorizon(3), tracks, None, None, None, 6) == 6
+    assert horizon_for(FixedHorizon(3), Observation(0.0), None, None, None, 6) == 6
 
 
 def test_horizon_fixed_out_of_range_is_a_user_error():

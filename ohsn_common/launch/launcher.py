@@ -45,7 +45,7 @@ RENAMED = {
 }
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
 # They take --params FILE (ohsn_common/params.py).
-PARAMS_AWARE = ("horizon_policy", "mpc", "ros2_bridge")
+PARAMS_AWARE = ("coop_inference", "horizon_policy", "mpc", "ros2_bridge")
 SERVICE_KEYS = ("name", "args", "main", "offboard", "restart", "cpus")
 RESTART = ("always", "never")
 STOP_GRACE_S = 3.0

@@ -12,8 +12,11 @@ from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.coop.infer import CoopEstimator
+from ohsn_common.params import add_params_arg, load_params
+from ohsn_common.tracking.config import TrackFilterConfig
 from services.common import Runtime, add_common_args, run_main
 from services.pairing import TracksWithOdom
+from services.track_filter import FilteredTracks
 
 NAME = "coop_inference"
 
@@ -30,16 +33,29 @@ def safe_probs(p, n: int) -> tuple[np.ndarray, bool]:
 
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)  # deterministic, and the MPC shares this machine in `local`
+    params = load_params(args)  # a bad file fails here, before Zenoh
     estimator = CoopEstimator(weights=args.weights)  # fails here, with the fix, if weights are bad
     rt = Runtime(NAME, args)
-    run_loop(rt, estimator, args.robot_id, args.lockstep)
+    run_loop(rt, estimator, args.robot_id, args.lockstep, FilteredTracks(params.tracking))
     rt.close()
     return 0
 
 
-def run_loop(rt: Runtime, estimator: CoopEstimator, robot_id: str, lockstep: bool) -> None:
+def run_loop(
+    rt: Runtime,
+    estimator: CoopEstimator,
+    robot_id: str,
+    lockstep: bool,
+    tracks_filter: FilteredTracks | None = None,
+) -> None:
     """Answer Tracks + Odometry pairs with CoopProbs until `rt.stop` is set."""
-    pairs = TracksWithOdom(rt, robot_id, lockstep=lockstep, on_reset=estimator.reset)
+    filtered = tracks_filter or FilteredTracks(TrackFilterConfig())
+
+    def reset() -> None:
+        estimator.reset()
+        filtered.reset()
+
+    pairs = TracksWithOdom(rt, robot_id, lockstep=lockstep, on_reset=reset)
     rt.state = "running"
     rt.bus.announce()  # subscribed (above) and warm (the estimator): peers may wait for us now
     up_since = rt.clock()
@@ -47,7 +63,8 @@ def run_loop(rt: Runtime, estimator: CoopEstimator, robot_id: str, lockstep: boo
 
     def serve() -> None:
         for tracks, odom, arrived in pairs.ready():
-            obs, robot = bodies.observation_of(tracks), bodies.robot_of(odom)
+            obs, robot = filtered.of(tracks), bodies.robot_of(odom)
+            filtered.count_into(rt)
             # Lockstep: Tracks that came before our token (a restart's backlog) only extend the
             # histories; no peer waits for those answers. (Realtime answers the newest pair:
             # the MPC takes the newest answer that is fresh enough.)
@@ -81,6 +98,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--weights", type=Path, help="Stage I weights (default: the shipped ones)")
     p.add_argument("--lockstep", action="store_true", help="answer every Tracks message, in order")
+    add_params_arg(p)  # the track filter's [tracking]
     return p
 
 

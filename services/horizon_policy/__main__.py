@@ -14,8 +14,10 @@ from ohsn_common import topics as tp
 from ohsn_common.errors import OhsnError
 from ohsn_common.mpc.policy import FixedHorizon
 from ohsn_common.params import ServiceParams, add_params_arg, load_params
+from ohsn_common.state import Observation
 from services.common import Runtime, add_common_args, run_main
 from services.pairing import Peers, Steps, TracksWithOdom
+from services.track_filter import FilteredTracks
 
 NAME = "horizon_policy"
 COOP_PEER = "coop_inference"
@@ -32,12 +34,11 @@ def make_source(args: argparse.Namespace, params: ServiceParams | None = None):
     return LearnedHorizon(params.robot, weights=args.weights)
 
 
-def horizon_for(source, tracks: m.Message, odom: m.Message, goal, coop, h_default: int) -> int:
+def horizon_for(source, obs: Observation, odom: m.Message, goal, coop, h_default: int) -> int:
     """The horizon for one step; without a valid goal, the default (the MPC stops anyway, but in
     lockstep it waits for an answer)."""
     if goal is None:
         return h_default
-    obs = bodies.observation_of(tracks)
     p = bodies.coop_for(obs, coop)
     return int(source.horizon(bodies.robot_of(odom), bodies.goal_of(goal), obs, np.asarray(p)))
 
@@ -48,8 +49,14 @@ def main(args: argparse.Namespace) -> int:
     source = make_source(args, params)
     rt = Runtime(NAME, args)
     peers = Peers([COOP_PEER])
+    tracks_filter = FilteredTracks(params.tracking)
+
+    def reset() -> None:
+        source.reset()
+        tracks_filter.reset()
+
     pairs = TracksWithOdom(rt, args.robot_id, args.lockstep, (tp.GOAL, tp.COOP),
-                           on_reset=source.reset, peers=peers)  # fmt: skip
+                           on_reset=reset, peers=peers)  # fmt: skip
     steps = Steps(rt, pairs, ((tp.COOP, COOP_PEER),), peers)
     max_age = params.fallback.coop_max_age_s
     h_default = params.mpc.h_default
@@ -66,7 +73,9 @@ def main(args: argparse.Namespace) -> int:
                     rt.count("coop_stale")
             coop = answer.msg if answer else None
             try:
-                h = horizon_for(source, tracks, step.odom, pairs.goal_at(now), coop, h_default)
+                obs = tracks_filter.of(tracks)
+                tracks_filter.count_into(rt)
+                h = horizon_for(source, obs, step.odom, pairs.goal_at(now), coop, h_default)
             except Exception as exc:  # a bug met by some input: the default horizon, keep serving
                 rt.step_failed("horizon step", exc)
                 h = h_default

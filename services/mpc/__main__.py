@@ -18,7 +18,7 @@ NAME = "mpc"
 def main(args: argparse.Namespace) -> int:
     params = load_params(args)  # a bad file fails here, before Zenoh
     rt = Runtime(NAME, args)
-    node = MpcNode(planner_of(args, params), params.mpc.h_default, params.fallback)
+    node = MpcNode(planner_of(args, params), params.mpc.h_default, params.fallback, params.tracking)
     loop = MpcLoop(rt, node, args.robot_id, args.lockstep, not args.no_rehearsal)  # subscribes
     rt.log.info("solver and planner warmed up in %.2f s", node.planner.warm_up())
     rt.state = "running"

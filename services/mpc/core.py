@@ -23,7 +23,9 @@ from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.messages import Message
 from ohsn_common.mpc.controller import InvalidInputError
 from ohsn_common.mpc.planner import Planner
+from ohsn_common.tracking.config import TrackFilterConfig
 from services.pairing import Peers, Stamped
+from services.track_filter import FilteredTracks
 
 
 @dataclass(frozen=True)
@@ -36,8 +38,16 @@ class Decision:
 class MpcNode:
     PEERS = ("coop_inference", "horizon_policy")
 
-    def __init__(self, planner: Planner, h_default: int, cfg: FallbackConfig | None = None) -> None:
+    def __init__(
+        self,
+        planner: Planner,
+        h_default: int,
+        cfg: FallbackConfig | None = None,
+        tracking: TrackFilterConfig | None = None,
+    ) -> None:
         self.planner = planner
+        self.tracking = tracking or TrackFilterConfig()
+        self.tracks = FilteredTracks(self.tracking)
         self.mpc = planner.mpc
         self.h_default = h_default
         self.cfg = cfg or FallbackConfig()
@@ -49,7 +59,7 @@ class MpcNode:
     def twin(self) -> MpcNode:
         """A node that decides as this one does, on Planner.twin (shared solvers, state of its
         own), judging the same peers: what the loop rehearses on (rehearsal.py)."""
-        t = MpcNode(self.planner.twin(), self.h_default, self.cfg)
+        t = MpcNode(self.planner.twin(), self.h_default, self.cfg, self.tracking)
         t.peers = self.peers
         return t
 
@@ -83,13 +93,13 @@ class MpcNode:
     ) -> Decision:
         seq = tracks.header.seq
         t = tracks["t"]
+        obs = self.tracks.of(tracks)  # every Tracks, goal or not: the filter needs them all
         if goal is None:
             return self.stop(t, seq, "no goal", odom)
         cfg = self.cfg
         pair = seq if lockstep else None
         coop_ok = self.usable(coop, now, cfg.coop_max_age_s, "coop_inference", pair)
         horizon_ok = self.usable(horizon, now, cfg.horizon_max_age_s, "horizon_policy", pair)
-        obs = bodies.observation_of(tracks)
         p = bodies.coop_for(obs, coop.msg if coop_ok and coop else None)
         h = int(horizon.msg["h"]) if horizon_ok and horizon else self.h_default
         h = min(max(h, 1), self.mpc.cfg.h_max)
@@ -104,6 +114,11 @@ class MpcNode:
         plan = {"t": t, "tracks_seq": seq, "plan": r.plan, "h": h, "solve_ms": r.solve_ms, "ok": r.ok,
                 "fallback": r.fallback, "mode": mode}  # fmt: skip
         return self.safe(Decision(cmd, plan), odom)
+
+    def reset(self) -> None:
+        """Time ran backwards (a new episode): no tracks, no plan."""
+        self.tracks.reset()
+        self.planner.forget()
 
     def safe(self, d: Decision, odom: Message | None = None) -> Decision:
         """The last check before the wire: finite (else brake) and within the robot's limits."""

@@ -30,7 +30,7 @@ class MpcLoop:
         self.node = node
         self.lockstep = lockstep
         pairs = TracksWithOdom(rt, robot_id, lockstep, (tp.GOAL, tp.COOP, tp.HORIZON),
-                               on_reset=node.planner.forget, peers=node.peers)  # fmt: skip
+                               on_reset=node.reset, peers=node.peers)  # fmt: skip
         self.pairs = pairs
         self.steps = Steps(rt, pairs, ANSWERS, node.peers)
         self.last_stop = -math.inf
@@ -82,6 +82,7 @@ class MpcLoop:
             self.rt.step_failed("MPC step", exc)
             d = self.node.brake(tracks["t"], seq, odom)
             inputs = None  # not worth rehearsing (and not to be counted twice)
+        self.node.tracks.count_into(self.rt)
         self.send(d, seq)
         self.rt.count("commands")
         if self.rehearsal:
@@ -96,6 +97,7 @@ class MpcLoop:
                 h = msg.header
                 m.encode(schema, msg.body, h.seq, h.stamp_ns, h.source)  # decodes it too
             assert self.twin is not None
+            self.twin.tracks.reset()  # the twin sees only what it rehearses: no history to keep
             d = self.twin.decide(tracks, odom, goal, coop, horizon, now, False)
             m.encode(m.VELOCITY_CMD, d.cmd, 0, 0, self.rt.name)
             m.encode(m.MPC_PLAN, d.plan, 0, 0, self.rt.name)
