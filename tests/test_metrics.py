@@ -93,3 +93,20 @@ def test_paired_differences_compare_the_same_episodes():
     row = next(line for line in table.splitlines() if "ours − orca" in line)
     # d = (0,0,0,0,0,0,1,1,0,0): mean 0.2, sd 0.4216, half-width 1.96 * 0.4216 / sqrt(10) = 0.261
     assert "+20.0 (-6.1 to +46.1)" in row and row.count("—") == 2  # mid, high: no episodes
+
+
+def test_efficiency_against_orca_uses_the_episodes_both_finish():
+    from ohsn_common.bench.paired import versus
+
+    def rec(method, i, outcome, t, path):
+        return EpisodeRecord(method, "mid", 0, i, outcome, t, path, int(t / 0.25), 0, 0, None, 0)
+
+    orca = [rec("orca", 0, "success", 10.0, 9.0), rec("orca", 1, "collision", 3.0, 2.0),
+            rec("orca", 2, "success", 12.0, 11.0)]  # fmt: skip
+    ours = [rec("ours", 0, "success", 12.0, 9.9), rec("ours", 1, "success", 30.0, 20.0),
+            rec("ours", 2, "timeout", 50.0, 5.0)]  # fmt: skip
+    v = versus(ours, orca)
+    assert v is not None and v["episodes"] == 1  # only episode 0: 1 is ORCA's failure, 2 ours
+    assert v["time_ratio"] == pytest.approx(1.2) and v["path_ratio"] == pytest.approx(1.1)
+    assert v["time_ci95"] == pytest.approx([1.2, 1.2])
+    assert versus(ours[1:], orca[1:]) is None

@@ -22,7 +22,7 @@ from typing import Any
 
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
-from ohsn_common.bench import methods
+from ohsn_common.bench import methods, paired
 from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.progress import progress as progress_bar
@@ -156,6 +156,9 @@ def bench(
         for sc in scenarios:
             row = summarize(cells[(m, sc.name)])
             row.update(method_info(m))
+            ref = cells.get((paired.REFERENCE, sc.name))
+            if ref and m != paired.REFERENCE:
+                row["vs_orca"] = paired.versus(cells[(m, sc.name)], ref)
             rows.append(row)
     meta = machine_info()
     meta.update(

@@ -133,12 +133,21 @@ def _num(x: float | None, fmt: str = "{:.2f}") -> str:
     return "—" if x is None else fmt.format(x)
 
 
+def _vs_orca(row: dict[str, Any]) -> str:
+    """Time and path ratios to the ORCA robot on the episodes both finished (bench/paired.py)."""
+    v = row.get("vs_orca")
+    if not v:
+        return "–"
+    return f"{v['time_ratio']:.2f} / {v['path_ratio']:.2f} ({v['episodes']})"
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Table I layout, one row per (method, scenario), in the paper's units."""
     head = (
         "| method | scenario | episodes | SR % (95 % CI) | CR % | OR % | SR / CR % CrowdNav rule "
-        "| CR ≤ 2 s % | ANT s | ATL m | AIR % | min sep m (episodes) | frozen % | horizon |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| CR ≤ 2 s % | ANT s | ATL m | AIR % | min sep m (episodes) | frozen % | horizon "
+        "| ANT / ATL ÷ ORCA (both finish) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for r in rows:
@@ -151,7 +160,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
             f"| {_pct(cn.get('sr'))} / {_pct(cn.get('cr'))} | {_pct(r.get('cr_first_2s'))} "
             f"| {_num(r['ant_s'])} | {_num(r['atl_m'])} | {_pct(r['air'])} "
             f"| {_num(sep['mean'])} ({sep['episodes']}) | {_pct(r['frozen'])} "
-            f"| {_num(r.get('horizon_mean'), '{:.1f}')} |"
+            f"| {_num(r.get('horizon_mean'), '{:.1f}')} | {_vs_orca(r)} |"
         )
     return head + "\n".join(lines) + "\n"
 
@@ -173,4 +182,7 @@ How each column is computed (per method and scenario, over its episodes; docs/de
   episodes in which someone was in view (their count in brackets).
 - **frozen**: share of all steps with |v| < 0.05 m/s more than 1 m from the goal.
 - **horizon**: mean MPC horizon chosen (MPC methods).
+- **÷ ORCA**: mean navigation time and path length over the mean of the ORCA robot's, on the
+  episodes both reached the goal (their count in brackets; results.json has 95 % bootstrap
+  intervals): efficiency without the bias of harder episodes that only one of them finishes.
 """
