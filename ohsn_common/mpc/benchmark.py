@@ -237,46 +237,59 @@ def bench_mpc(
 
 
 def bench_full_step(states: list[State], h: int, cfg: MpcConfig) -> dict[str, Any]:
-    """The whole controller step as it runs: `social` prediction over the foresight look-ahead,
-    the foresight search, and the QP built and solved around its plan (every human visible)."""
+    """The whole controller step as it runs: the track filter (on tracks with the issue's
+    0.1 m / 0.2 m/s noise), `social` prediction over the foresight look-ahead, the foresight
+    search, and the QP built and solved around its plan (every human visible)."""
     from ohsn_common.mpc.foresight import Foresight
     from ohsn_common.predict.social import SocialPredictor
     from ohsn_common.state import Observation
+    from ohsn_common.tracking.filter import TrackFilter
 
     sc = BUILTIN["mid"]
     mpc = MpcController(sc.robot, sc.humans.radius, cfg)
     fs = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt)
     pred = SocialPredictor(cfg.dt, sc.humans.radius, sc.robot.radius, sc.orca)
-    parts: dict[str, list[float]] = {"predict": [], "foresight": [], "qp": [], "total": []}
-    last_ep = -1
+    parts: dict[str, list[float]] = {
+        "filter": [], "predict": [], "foresight": [], "qp": [], "total": []
+    }  # fmt: skip
+    tracks = TrackFilter()  # its defaults: a tracker with 0.1 m and 0.2 m/s noise
+    noise = np.random.default_rng(0)
+    last_ep, k = -1, 0
     for st in states:
         if st.episode != last_ep:
             mpc.reset()
             fs.reset()
-            last_ep = st.episode
+            tracks.reset()
+            last_ep, k = st.episode, 0
         n = st.pos.shape[0]
         p = np.full(n, 0.5)
-        obs = Observation(0.0, np.arange(n), st.pos, st.vel)
+        raw = Observation(k * cfg.dt, np.arange(n), st.pos + noise.normal(0, 0.1, (n, 2)),
+                          st.vel + noise.normal(0, 0.2, (n, 2)))  # fmt: skip
+        k += 1
         x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
+        tf = time.perf_counter()
+        obs = tracks.step(raw)
         t0 = time.perf_counter()
         plan_pos = fs.previous_plan(fs.cfg.steps)
         robot_plan = (
             st.robot.position[None] if plan_pos is None else np.vstack([x0[None, :2], plan_pos])
         )
         prediction = pred.predict(st.robot, obs, p, robot_plan, max(h, fs.cfg.steps))
+        prediction = prediction.with_track_uncertainty(obs.cov)
         t1 = time.perf_counter()
         margin = sc.robot.radius + sc.humans.radius + cfg.d_safety(p)
         plan = fs.plan(x0, st.robot.v, st.goal, prediction, margin, None)
         t2 = time.perf_counter()
-        mpc.solve(st.robot, st.goal, st.pos, st.vel, p, h, prediction, plan)
+        mpc.solve(st.robot, st.goal, obs.pos, obs.vel, p, h, prediction, plan)
         t3 = time.perf_counter()
-        for k, v in (
+        for part, v in (
+            ("filter", t0 - tf),
             ("predict", t1 - t0),
             ("foresight", t2 - t1),
             ("qp", t3 - t2),
-            ("total", t3 - t0),
+            ("total", t3 - tf),
         ):
-            parts[k].append(1e3 * v)
+            parts[part].append(1e3 * v)
     return {"horizon": h, "states": len(states)} | {
         k: {"median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99))}
         for k, v in parts.items()
@@ -388,10 +401,11 @@ def format_rows(res: dict[str, Any]) -> str:
         )
     out = head + "\n".join(lines) + "\n"
     if res.get("full_step"):
-        out += ("\nWhole step (social prediction over 6 s + foresight + QP), 20 humans:\n\n"
-                "| h | total median / p99 ms | predict | foresight | QP |\n|---|---|---|---|---|\n")  # fmt: skip
+        out += ("\nWhole step (track filter + social prediction over 6 s + foresight + QP), 20 "
+                "humans:\n\n| h | total median / p99 ms | track filter | predict | foresight | QP |"
+                "\n|---|---|---|---|---|---|\n")  # fmt: skip
         for r in res["full_step"]:
             out += (f"| {r['horizon']} | {r['total']['median_ms']:.2f} / {r['total']['p99_ms']:.2f} | "
                     + " | ".join(f"{r[k]['median_ms']:.2f} / {r[k]['p99_ms']:.2f}"
-                                 for k in ("predict", "foresight", "qp")) + " |\n")  # fmt: skip
+                                 for k in ("filter", "predict", "foresight", "qp")) + " |\n")  # fmt: skip
     return out
