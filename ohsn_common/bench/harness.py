@@ -29,6 +29,7 @@ from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize
 from ohsn_common.sim.scenarios import make_episode, recording_of, scenario_fingerprint
+from ohsn_common.sim.sensing import sensing_name, sensor_changes
 
 CHUNK = 5
 
@@ -156,6 +157,7 @@ def bench(
         for sc in scenarios:
             row = summarize(cells[(m, sc.name)])
             row.update(method_info(m))
+            row["sensing"] = sensing_name(sc.sensor)
             rows.append(row)
     meta = machine_info()
     meta.update(
@@ -186,8 +188,14 @@ def bench(
 
 
 def scenario_info(sc: Scenario) -> dict[str, Any]:
-    """What identifies a scenario in results.json: its content fingerprint, its data's warnings."""
-    info: dict[str, Any] = {"fingerprint": scenario_fingerprint(sc)[:16]}
+    """What identifies a scenario in results.json: its content fingerprint, its sensing (the
+    preset's name, or 'custom', and the sensor fields that differ from perfect), its data's
+    warnings."""
+    info: dict[str, Any] = {
+        "fingerprint": scenario_fingerprint(sc)[:16],
+        "sensing": sensing_name(sc.sensor),
+        "sensor": sensor_changes(sc.sensor),
+    }
     if sc.humans_source == "recorded":
         info |= {
             "file": Path(sc.recorded.file).name,

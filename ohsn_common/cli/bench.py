@@ -24,9 +24,10 @@ if TYPE_CHECKING:
 def cmd_bench(args: argparse.Namespace) -> int:
     from ohsn_common.bench import harness, methods
     from ohsn_common.sim.metrics import markdown_table
+    from ohsn_common.sim.sensing import with_sensing
 
     names = methods.expand(args.methods)
-    scenarios = scenarios_of(args)
+    scenarios = with_sensing(scenarios_of(args), args.sensing)
     # `--methods all` is Table I: it also regenerates docs/results.md and its figures.
     docs = args.docs or (Path("docs") if "all" in args.methods.split(",") else None)
     result = harness.bench(names, scenarios, args.episodes, args.seed, args.workers, args.out, docs)
@@ -140,6 +141,12 @@ def add_bench(sub: Subparsers) -> None:
     b = sub.add_parser("bench", help="benchmark methods on scenarios (Table I)")
     b.add_argument("--methods", default="orca,sf", help="comma list, or 'all' for the Table I rows")
     add_scenarios_arg(b)
+    b.add_argument(
+        "--sensing",
+        metavar="PRESETS",
+        help="comma list of sensing presets (perfect, lidar-tracker, camera-tracker): every "
+        "scenario runs once per preset, as SCENARIO@PRESET, on the same crowds (docs/sensing.md)",
+    )
     b.add_argument("--episodes", type=positive_int, default=250)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=positive_int, default=2)

@@ -69,17 +69,64 @@ class OrcaConfig:
 
 @dataclass(frozen=True)
 class SensorConfig:
+    """What the robot's people tracker reports (docs/sensing.md; presets in sim/sensing.py).
+
+    The defaults are a perfect tracker: every person some ray hits, exactly, at
+    once, under their own id. Each other field models one way a real tracker
+    falls short; `sim/tracker.py` applies them, and all its randomness comes
+    from the episode, so every method meets the same noisy tracks.
+    """
+
     range: float = 5.0  # m, centre distance
-    fov_deg: float = 360.0
-    n_rays: int = 720
-    position_noise: float = 0.0  # m, std of Gaussian noise on observed positions
-    velocity_noise: float = 0.0  # m/s, std of Gaussian noise on observed velocities
+    fov_deg: float = 360.0  # field of view, centred on the robot's heading (270: lidar, 90: camera)
+    n_rays: int = 720  # rays spread over the field of view (occlusion resolution)
+    position_noise: float = 0.0  # m, std per axis of the reported position's error
+    velocity_noise: float = 0.0  # m/s, std per axis of the reported velocity's error
+    # s, correlation time of both errors (Gauss-Markov, AR(1) per step: rho = exp(-dt/tau));
+    # 0 = white. A real tracker's errors are smoothed by its filter, so they persist.
+    noise_corr_s: float = 0.0
+    noise_range_gain: float = 0.0  # 1/m: the stds grow as std * (1 + gain * distance)
+    miss_prob: float = 0.0  # per visible person per step: not detected (absent from Tracks)
+    ghost_rate: float = 0.0  # expected false tracks reported per step (ids >= 1_000_000)
+    ghost_life_s: float = 1.0  # s, mean lifetime of a false track (geometric in steps)
+    ghost_near_people: float = 0.5  # share of false tracks born beside a visible person
+    ghost_speed: float = 0.5  # m/s, largest speed of a false track not born beside someone
+    id_switch_dist: float = 0.7  # m: two reported people whose centres come this close ...
+    id_switch_prob: float = 0.0  # ... swap ids (from then on) with this probability
+    birth_delay_steps: int = 0  # a newly seen person is withheld for this many detected steps
+    # s a confirmed track survives without detections: a person seen again within it keeps
+    # their id and is reported at once; later they are a new track (new id, birth delay again).
+    reacquire_s: float = math.inf
+    # s, age of the content delivered: Tracks at t describe the world at t - latency_s
+    # (interpolated between steps) but are stamped t (see sim/tracker.py).
+    latency_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.range <= 0 or self.n_rays < 1 or not 0 < self.fov_deg <= 360:
             raise ValueError("need range > 0, n_rays >= 1, 0 < fov_deg <= 360")
-        if self.position_noise < 0 or self.velocity_noise < 0:
-            raise ValueError("noise levels must be >= 0")
+        rates = (self.position_noise, self.velocity_noise, self.noise_corr_s,
+                 self.noise_range_gain, self.ghost_rate, self.ghost_speed, self.id_switch_dist,
+                 self.latency_s)  # fmt: skip
+        if min(rates) < 0:
+            raise ValueError("noise levels, noise_corr_s, noise_range_gain, ghost_rate, "
+                             "ghost_speed, id_switch_dist and latency_s must be >= 0")  # fmt: skip
+        for name in ("miss_prob", "ghost_near_people", "id_switch_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1]")
+        if self.miss_prob >= 1.0:
+            raise ValueError("miss_prob must be < 1 (nobody would ever be seen)")
+        if self.ghost_life_s <= 0 or self.reacquire_s <= 0 or self.birth_delay_steps < 0:
+            raise ValueError("need ghost_life_s > 0, reacquire_s > 0, birth_delay_steps >= 0")
+
+    @property
+    def is_perfect_tracker(self) -> bool:
+        """No tracker effect is on: the observation is the visible truth (today's sensing)."""
+        return (
+            self.position_noise == self.velocity_noise == self.miss_prob == self.ghost_rate == 0
+            and self.id_switch_prob == self.latency_s == 0
+            and self.birth_delay_steps == 0
+            and self.reacquire_s == math.inf
+        )
 
 
 @dataclass(frozen=True)

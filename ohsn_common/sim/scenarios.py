@@ -27,10 +27,11 @@ import numpy as np
 
 from ohsn_common.dataconf import from_dict, load_toml
 from ohsn_common.errors import ConfigError
-from ohsn_common.sim.config import HumanConfig, Scenario
+from ohsn_common.sim.config import HumanConfig, Scenario, SensorConfig
 from ohsn_common.sim.crowd import OrcaCrowd
 from ohsn_common.sim.geometry import swept_min_distances
 from ohsn_common.sim.recorded import RecordedCrowd, Recording, load_recording
+from ohsn_common.sim.sensing import expand_sensor_table
 
 # Bumped whenever episode generation changes (caches of simulated data key on it).
 # 2: fair starts, episodes seeded by scenario content.
@@ -144,6 +145,8 @@ def unique_names(items: list[tuple[str, Scenario]]) -> list[Scenario]:
 def scenario_from_toml(path: Path) -> Scenario:
     data = load_toml(path)
     data.setdefault("name", path.stem)
+    if isinstance(data.get("sensor"), dict):  # `preset = "lidar-tracker"` + overrides
+        data["sensor"] = expand_sensor_table(data["sensor"])
     scenario = from_dict(Scenario, data, path="")
     if scenario.humans_source == "recorded":
         file = Path(scenario.recorded.file)
@@ -205,8 +208,20 @@ def scenario_fingerprint(scenario: Scenario) -> str:
 
 
 def episode_seed(base_seed: int, scenario: Scenario, index: int) -> np.random.SeedSequence:
-    fp = int(scenario_fingerprint(scenario)[:16], 16)
+    # The sensor is no part of the crowd: `mid` and `mid` seen by a lidar tracker get the
+    # same crowds, starts and goals (a paired comparison); the tracker's own streams come
+    # from tracker_seed.
+    crowd_only = dataclasses.replace(scenario, sensor=SensorConfig())
+    fp = int(scenario_fingerprint(crowd_only)[:16], 16)
     return np.random.SeedSequence([base_seed, fp, index])
+
+
+def tracker_seed(ss: np.random.SeedSequence, sensor: SensorConfig) -> np.random.SeedSequence:
+    """The tracker model's seed: the episode's, specialised by the sensor's non-default fields
+    (a fourth child beside make_episode's three, so it shares no stream with the crowd)."""
+    text = json.dumps(_changed_fields(sensor, SensorConfig()), sort_keys=True)
+    key = int(hashlib.sha256(text.encode()).hexdigest()[:16], 16)
+    return np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, 3, key))
 
 
 @dataclass
@@ -221,6 +236,7 @@ class Episode:
     crowd: OrcaCrowd | RecordedCrowd
     noise_rng: np.random.Generator
     draws: int = 1  # how many draws the fair-start rule took
+    tracker_seed: np.random.SeedSequence | None = None  # sim/tracker.py's streams
 
 
 def make_episode(scenario: Scenario, base_seed: int, index: int) -> Episode:
@@ -255,6 +271,7 @@ def make_episode(scenario: Scenario, base_seed: int, index: int) -> Episode:
         crowd=crowd,
         noise_rng=np.random.default_rng(noise_ss),
         draws=draw,
+        tracker_seed=tracker_seed(ss, scenario.sensor),
     )
 
 

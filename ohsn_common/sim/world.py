@@ -3,7 +3,8 @@
 `World.step(v, omega)` applies one command for one time step and reports
 collision (swept over the step), success and timeout. `World.observe()` is
 all a robot policy gets: the humans some sensor ray hits first, with stable
-ids and velocities (optionally noisy), never their goals or flags.
+ids and velocities, or what a real tracker would make of them (sim/tracker.py:
+noise, misses, false tracks, latency), never their goals or flags.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_dist
 from ohsn_common.sim.kinematics import unicycle_step
 from ohsn_common.sim.scenarios import Episode
 from ohsn_common.sim.sensor import visible_mask
+from ohsn_common.sim.tracker import tracker_for
 from ohsn_common.state import Command, Observation, RobotState
 
 
@@ -76,7 +78,7 @@ class World:
         self.outcome = "running"  # primary rule
         self.crowdnav_outcome = "running"
         self._robot_vel = np.zeros(2)
-        self._noise = episode.noise_rng
+        self._tracker = tracker_for(episode)  # None: perfect sensing, the visible truth
         self._fov = math.radians(sc.sensor.fov_deg)
         self._swept = np.empty(self.crowd.n)
 
@@ -95,15 +97,18 @@ class World:
         )
 
     def observe(self) -> Observation:
-        sens = self.scenario.sensor
+        """The Tracks of this step. Perfect sensing: the visible truth. Otherwise the tracker
+        model's output (sim/tracker.py), computed once per step: calling again within a step
+        returns the same tracks and moves none of the tracker's random streams."""
+        if self._tracker is not None:
+            return self._tracker.observe(self.steps, self.t, self.robot, self.crowd, self.visible)
         mask = self.visible()
-        pos = self.crowd.pos[mask].copy()
-        vel = self.crowd.vel[mask].copy()
-        if sens.position_noise > 0:
-            pos += self._noise.normal(0.0, sens.position_noise, pos.shape)
-        if sens.velocity_noise > 0:
-            vel += self._noise.normal(0.0, sens.velocity_noise, vel.shape)
-        return Observation(t=self.t, ids=self.crowd.ids[mask].copy(), pos=pos, vel=vel)
+        return Observation(
+            t=self.t,
+            ids=self.crowd.ids[mask].copy(),
+            pos=self.crowd.pos[mask].copy(),
+            vel=self.crowd.vel[mask].copy(),
+        )
 
     # -- dynamics ----------------------------------------------------------------
     @property
