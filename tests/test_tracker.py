@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from ohsn_common.sim.tracker import MADE_UP_ID_BASE, Tracker
 from ohsn_common.sim.world import World
 from ohsn_common.state import Command, RobotState
 from tests.helpers import hand_episode
+from tests.test_scenarios import DATA
 
 DT = 0.25
 ROBOT = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
@@ -308,3 +310,45 @@ def test_toml_preset_with_overrides(tmp_path: Path):
     bad.write_text('[sensor]\npreset = "sonar"\n')
     with pytest.raises(ConfigError, match=r"sensor\.preset"):
         load_scenario(str(bad))
+
+
+def test_bench_sensing_runs_each_scenario_once_per_preset(tmp_path: Path):
+    from ohsn_common.cli import main
+
+    args = ["bench", "--methods", "stay", "--scenarios", "low", "--episodes", "2", "--workers",
+            "1", "--sensing", "perfect,lidar-tracker", "--out", str(tmp_path)]  # fmt: skip
+    assert main(args) == 0
+    res = json.loads((tmp_path / "results.json").read_text())
+    scen = res["meta"]["scenarios"]
+    assert scen["low@perfect"]["sensing"] == "perfect" and scen["low@perfect"]["sensor"] == {}
+    assert scen["low@lidar-tracker"]["sensor"]["fov_deg"] == 270.0
+    assert [(r["scenario"], r["sensing"]) for r in res["results"]] == [
+        ("low@perfect", "perfect"),
+        ("low@lidar-tracker", "lidar-tracker"),
+    ]
+    eps = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    by = {(e["scenario"], e["index"]): e for e in eps}
+    for i in range(2):  # the same crowds: the same fair-start draws
+        assert (
+            by[("low@perfect", i)]["fair_start_draws"]
+            == by[("low@lidar-tracker", i)]["fair_start_draws"]
+        )
+
+
+def test_recorded_people_get_the_same_tracker():
+    base = DATA / "biwi_hotel.txt"
+    if not base.exists():
+        pytest.skip("no ETH/UCY data")
+    (sc,) = with_sensing([load_scenario(str(base))], "lidar-tracker")
+    w = World(make_episode(sc, 4000, 0))
+    seen = 0
+    for _ in range(40):
+        o = w.observe()
+        assert np.isfinite(o.pos).all() and np.isfinite(o.vel).all()
+        real = o.ids < MADE_UP_ID_BASE
+        assert set(o.ids[real].tolist()) <= set(w.crowd.ids.tolist())
+        seen += int(real.sum())
+        w.step(Command(0.3, 0.0))
+        if w.finished:
+            break
+    assert seen > 0
