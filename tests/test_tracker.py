@@ -352,3 +352,22 @@ def test_recorded_people_get_the_same_tracker():
         if w.finished:
             break
     assert seen > 0
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 90.0, 170.0, -170.0, 180.0, -95.0])
+@pytest.mark.parametrize(("fov_deg", "n_rays"), [(270.0, 1080), (90.0, 360)])
+def test_field_of_view_is_centred_on_the_heading_whatever_the_heading(heading_deg, fov_deg, n_rays):
+    """People inside the field of view are seen, those outside are not, also when the view
+    spans the -pi/pi line (before the fix, a heading near pi hid half of it)."""
+    from ohsn_common.sim.sensor import visible_mask
+
+    h = math.radians(heading_deg)
+    half = fov_deg / 2
+    rel = np.array([0.0, 0.6 * half, -0.6 * half, 0.95 * half, -0.95 * half, half + 20, -half - 20])
+    a = h + np.radians(rel)
+    pos = 3.0 * np.c_[np.cos(a), np.sin(a)]
+    n = len(rel)
+    m = visible_mask(
+        np.zeros(2), h, pos, np.full(n, 0.2), np.ones(n, bool), 5.0, math.radians(fov_deg), n_rays
+    )
+    assert m.tolist() == [True] * 5 + [False] * 2

@@ -85,6 +85,12 @@ def _cast(
     d2 = cx * cx + cy * cy
     half = math.asin(min(1.0, r / d))
     centre = math.atan2(cy, cx)
+    if not full:
+        # The bearing relative to the middle of the field of view, wrapped into [-pi, pi):
+        # unwrapped, a person across the +-pi line from a heading near +-pi fell outside
+        # every ray index (invisible though in view).
+        mid = start + 0.5 * step * (n_rays - 1)
+        centre = mid + (centre - mid + math.pi) % (2.0 * math.pi) - math.pi
     k_lo = math.ceil((centre - half - start) / step)
     k_hi = math.floor((centre + half - start) / step)
     for kk in range(k_lo, k_hi + 1):
