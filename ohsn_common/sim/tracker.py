@@ -306,16 +306,29 @@ class Tracker:
         f0 = frames[k0 - first]
         f1 = frames[min(k0 + 1, last) - first]
         m = frames[min(max(math.floor(x + 0.5), first), last) - first]
-        w0 = np.where(f1.present, 1.0 - frac, 1.0)[:, None]
-        w0 = np.where(f0.present[:, None], w0, 0.0)
-        pos = np.nan_to_num(w0 * f0.pos) + np.nan_to_num((1.0 - w0) * f1.pos)
-        vel = np.nan_to_num(w0 * f0.vel) + np.nan_to_num((1.0 - w0) * f1.vel)
-        ids = np.r_[m.ids, m.ghost_ids].astype(np.int64)
-        p = np.r_[pos[m.who] + m.pos_err, m.ghost_pos + (tau - m.t) * m.ghost_vel]
-        v = np.r_[vel[m.who] + m.vel_err, m.ghost_vel].reshape(-1, 2)
-        speed = np.hypot(*v.T)
-        v *= np.minimum(1.0, SPEED_CAP / np.maximum(speed, 1e-12))[:, None]
-        return Observation(t=t, ids=ids, pos=p.reshape(-1, 2), vel=v)
+        who = m.who
+        both = f0.present[who], f1.present[who]
+        pos = _interpolate(f0.pos[who], f1.pos[who], *both, frac) + m.pos_err
+        vel = _interpolate(f0.vel[who], f1.vel[who], *both, frac) + m.vel_err
+        ids = np.concatenate([m.ids, m.ghost_ids]).astype(np.int64)
+        p = np.concatenate([pos, m.ghost_pos + (tau - m.t) * m.ghost_vel])
+        v = np.concatenate([vel, m.ghost_vel])
+        speed2 = np.einsum("ij,ij->i", v, v)
+        if np.any(speed2 > SPEED_CAP**2):
+            v *= np.minimum(1.0, SPEED_CAP / np.sqrt(np.maximum(speed2, 1e-24)))[:, None]
+        return Observation(t=t, ids=ids, pos=p, vel=v)
+
+
+def _interpolate(
+    a0: np.ndarray, a1: np.ndarray, present0: np.ndarray, present1: np.ndarray, frac: float
+) -> np.ndarray:
+    """Rows a fraction `frac` of the way from a0 to a1; a row absent at one end (someone
+    entering or leaving a recorded scene) takes the other end's value as it is."""
+    if frac == 0.0:
+        return np.where(present0[:, None], a0, a1)
+    mixed = (1.0 - frac) * a0 + frac * a1
+    out = np.where(present1[:, None], a1, a0)
+    return np.where((present0 & present1)[:, None], mixed, np.where(present0[:, None], a0, out))
 
 
 def tracker_for(episode: Episode) -> Tracker | None:
