@@ -91,7 +91,9 @@ class SensorConfig:
     ghost_life_s: float = 1.0  # s, mean lifetime of a false track (geometric in steps)
     ghost_near_people: float = 0.5  # share of false tracks born beside a visible person
     ghost_speed: float = 0.5  # m/s, largest speed of a false track not born beside someone
-    id_switch_dist: float = 0.7  # m: two reported people whose centres come this close ...
+    # m: two reported people whose centres come this close ... (ORCA humans keep their centres
+    # >= 0.75 m apart, 2 radii + safety_space, so a smaller value never fires in simulated crowds)
+    id_switch_dist: float = 0.9
     id_switch_prob: float = 0.0  # ... swap ids (from then on) with this probability
     birth_delay_steps: int = 0  # a newly seen person is withheld for this many detected steps
     # s a confirmed track survives without detections: a person seen again within it keeps
