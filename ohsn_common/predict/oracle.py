@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ohsn_common.predict.base import Prediction
+from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.state import Observation, RobotState
 
 GONE_M = 1e4  # people who leave a recorded scene are put this far away (no threat, no row)
@@ -41,8 +41,14 @@ class FuturePredictor:
         plan = robot_plan if robot_plan is not None else robot.position[None]
         ids, pos, present = self._truth.future(plan, steps)  # (steps+1, N, 2), (steps+1, N)
         col = {int(i): j for j, i in enumerate(ids)}
-        rows = np.array([col[int(i)] for i in obs.ids], dtype=np.int64)
-        out = np.transpose(pos[:, rows], (1, 0, 2)).copy()
-        out[~present[:, rows].T] = GONE_M
+        # A track the tracker made up (a false track, a new id after a lost track) has no true
+        # future: it goes on at its reported velocity.
+        out = constant_velocity(obs.pos, obs.vel, steps, self.dt)
+        known = np.array([int(i) in col for i in obs.ids], dtype=bool)
+        if known.any():
+            rows = np.array([col[int(i)] for i in obs.ids[known]], dtype=np.int64)
+            true = np.transpose(pos[:, rows], (1, 0, 2)).copy()
+            true[~present[:, rows].T] = GONE_M
+            out[known] = true
         out[:, 0] = obs.pos  # now is what the sensor says (noise included)
         return Prediction(out, np.zeros(out.shape[:2]), self.dt)
