@@ -21,9 +21,9 @@ class FilteredTracks:
         self.filter = TrackFilter(cfg)
         self._counted = dict(self.filter.counts)
 
-    def of(self, tracks: Message) -> Observation:
-        """The filtered tracks of one Tracks message (give it every message, in order)."""
-        return self.filter.step(bodies.observation_of(tracks))
+    def of(self, tracks: Message, odom: Message) -> Observation:
+        """The filtered tracks of one Tracks message and its Odometry (every pair, in order)."""
+        return self.filter.step(bodies.observation_of(tracks), bodies.robot_of(odom))
 
     def reset(self) -> None:
         """Time ran backwards (a new episode, a restarted source): start again."""

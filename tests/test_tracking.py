@@ -138,3 +138,30 @@ def test_reset_forgets_tracks_and_time():
     f.reset()
     out = f.step(Observation(0.0, ids[:1], pos[:1], vel[:1]))
     assert out.ids.tolist() == [0] and f.counts["stale_tracks"] == 0
+
+
+def test_a_person_out_of_view_is_kept_longer_than_a_missed_one():
+    from ohsn_common.state import RobotState
+
+    f = TrackFilter(TrackFilterConfig(coast_s=0.5, unseen_coast_s=2.0, fov_deg=90.0, range=5.0))
+    robot = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)  # facing +x: sees |bearing| <= 45 deg
+    ids = np.array([1, 2])
+    pos = np.array([[2.0, 1.4], [2.0, 0.5]])
+    vel = np.array([[0.0, 1.0], [0.0, 0.0]])  # 1 walks out of view to the left, 2 stands
+    for k in range(3):
+        f.step(Observation(k * DT, ids, pos + k * DT * vel, vel), robot)
+    kept = []
+    for k in range(3, 12):  # the tracker reports nobody from now on
+        out = f.step(Observation(k * DT, ids[:0], np.zeros((0, 2)), np.zeros((0, 2))), robot)
+        kept.append(set(out.ids.tolist()))
+    assert 2 not in kept[2]  # in view yet unreported for 0.75 s: dropped after coast_s
+    assert 1 in kept[6] and 1 not in kept[8]  # out of view: kept for unseen_coast_s (2 s)
+
+
+def test_latency_is_carried_forward():
+    pos, vel, ids = walkers(3)
+    f = TrackFilter(TrackFilterConfig(pos_std=0.01, vel_std=0.02, latency_s=0.2))
+    for k in range(10):
+        t = k * DT
+        out = f.step(Observation(t, ids, pos + (t - 0.2) * vel, vel))  # describes t - 0.2 s
+    np.testing.assert_allclose(out.pos, pos + out.t * vel, atol=1e-3)

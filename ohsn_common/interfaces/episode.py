@@ -160,7 +160,7 @@ def run_episode(
     if trace is not None:
         trace.add(world)
     while not world.finished:
-        obs = tracks.step(world.observe())
+        obs = tracks.step(world.observe(), world.robot)
         t0 = time.perf_counter()
         cmd = policy.act(world.robot, world.goal, obs)
         elapsed = (time.perf_counter() - t0) * 1e3

@@ -34,6 +34,15 @@ class TrackFilterConfig:
     # A person the tracker stops reporting is predicted on for this long (a missed detection,
     # a short occlusion), then dropped. 0: only what the tracker reports this step.
     coast_s: float = 0.5
+    # A person the sensor cannot see from where the robot is now (outside its field of view or
+    # range: `fov_deg`, `range`, the robot's own sensor) is kept longer: their absence from the
+    # tracks says nothing about where they went. Needs the robot's pose (TrackFilter.step).
+    unseen_coast_s: float = 2.0
+    fov_deg: float = 360.0
+    range: float = math.inf  # m
+    # The tracker's delay: its reports describe the world this long before their stamp; the
+    # filter's output is carried forward by it (constant velocity).
+    latency_s: float = 0.0
     # A report this unlikely under the track's prediction (Mahalanobis d^2 over position and
     # velocity, 4 degrees of freedom; 18.5 is the 99.9 % point) is refused and counted ...
     gate_chi2: float = 18.5
@@ -48,17 +57,24 @@ class TrackFilterConfig:
             raise ValueError("pos_std, vel_std, the accel_stds and gate_chi2 must be positive")
         if not 0.5 <= self.p_stay < 1.0:
             raise ValueError("p_stay must be in [0.5, 1)")
-        if not (math.isfinite(self.coast_s) and self.coast_s >= 0):
-            raise ValueError("coast_s must be >= 0")
+        coasts = (self.coast_s, self.unseen_coast_s, self.latency_s)
+        if not all(math.isfinite(v) and v >= 0 for v in coasts):
+            raise ValueError("coast_s, unseen_coast_s and latency_s must be >= 0")
+        if not (0 < self.fov_deg <= 360 and self.range > 0):
+            raise ValueError("need 0 < fov_deg <= 360 and range > 0")
         if self.restart_after < 1:
             raise ValueError("restart_after must be >= 1")
 
 
 def for_sensor(sensor: SensorConfig, base: TrackFilterConfig | None = None) -> TrackFilterConfig:
-    """The filter calibrated to a simulated tracker: its noise, at least the floors."""
+    """The filter calibrated to a simulated tracker: its noise (at least the floors), its field
+    of view, range and delay."""
     base = base or TrackFilterConfig()
     return dataclasses.replace(
         base,
         pos_std=max(sensor.position_noise, POS_STD_FLOOR_M),
         vel_std=max(sensor.velocity_noise, VEL_STD_FLOOR),
+        fov_deg=sensor.fov_deg,
+        range=sensor.range,
+        latency_s=sensor.latency_s,
     )

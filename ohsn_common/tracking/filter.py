@@ -8,15 +8,18 @@ filtered exactly as in the benchmark. Per track id, two constant-velocity Kalman
   refused and counted, and the track goes on as predicted; the tracker insisting
   `restart_after` times in a row restarts the track where it says;
 - a person the tracker stops reporting is predicted on (coasts) for `coast_s`, then dropped;
+  one the sensor cannot see from the robot's pose (behind it, out of range) for
+  `unseen_coast_s`: a narrow camera must not forget who just left its view;
 - a message stamped at or before the last one changes nothing and is counted.
-The output is an Observation whose `cov` holds each track's (var_p, cov_pv, var_v).
+The output is an Observation whose `cov` holds each track's (var_p, cov_pv, var_v), carried
+forward by the tracker's latency.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ohsn_common.state import Observation
+from ohsn_common.state import Observation, RobotState
 from ohsn_common.tracking import kalman
 from ohsn_common.tracking.config import TrackFilterConfig
 
@@ -46,8 +49,9 @@ class TrackFilter:
         self._slot.clear()
         self._t = None
 
-    def step(self, obs: Observation) -> Observation:
-        """The tracks at obs.t: the reported ids (in report order), then the coasting ones."""
+    def step(self, obs: Observation, robot: RobotState | None = None) -> Observation:
+        """The tracks at obs.t: the reported ids (in report order), then the coasting ones.
+        `robot`: where the robot is (without it, every lost track coasts for coast_s)."""
         if self._t is not None and not obs.t > self._t:
             self.counts["stale_tracks"] += len(obs)
             return self._output(self._t, [])
@@ -58,7 +62,7 @@ class TrackFilter:
             )
         self._t = obs.t
         reported = self._fuse(obs)
-        self._drop_lost(obs.t)
+        self._drop_lost(obs.t, robot)
         return self._output(obs.t, reported)
 
     # -- one update ----------------------------------------------------------------------------
@@ -116,11 +120,26 @@ class TrackFilter:
         self._seen[slot] = t
         self._refused[slot] = 0
 
-    def _drop_lost(self, t: float) -> None:
-        lost = self._active & (t - self._seen > self.cfg.coast_s + 1e-9)
+    def _drop_lost(self, t: float, robot: RobotState | None) -> None:
+        c = self.cfg
+        lost = self._active & (t - self._seen > c.coast_s + 1e-9)
+        if robot is not None and lost.any():
+            lost &= self._in_view(robot) | (t - self._seen > c.unseen_coast_s + 1e-9)
         for slot in np.flatnonzero(lost):
             del self._slot[int(self._ids[slot])]
         self._active[lost] = False
+
+    def _in_view(self, robot: RobotState) -> np.ndarray:
+        """Which tracks' predicted positions the robot's sensor covers (range, field of view)."""
+        c = self.cfg
+        pos = self._state[:, 0, :2] * self._mu[:, :1] + self._state[:, 1, :2] * self._mu[:, 1:]
+        d = pos - np.array([robot.x, robot.y])
+        near = np.hypot(d[:, 0], d[:, 1]) <= c.range
+        if c.fov_deg >= 360.0:
+            return near
+        bearing = np.arctan2(d[:, 1], d[:, 0]) - robot.theta
+        off = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi)
+        return near & (off <= np.radians(c.fov_deg) / 2)
 
     def _output(self, t: float, reported: list[int]) -> Observation:
         rows = np.array(reported, dtype=np.int64)
@@ -132,6 +151,11 @@ class TrackFilter:
         st = np.empty((len(rows), 4))
         cov = np.empty((len(rows), 3))
         kalman.combine(self._state[rows], self._cov[rows], self._mu[rows], st, cov)
+        lat = self.cfg.latency_s
+        if lat > 0:  # the reports describe t - latency: carry them to t
+            st[:, :2] += lat * st[:, 2:]
+            cov[:, 0] += 2.0 * lat * cov[:, 1] + lat * lat * cov[:, 2]
+            cov[:, 1] += lat * cov[:, 2]
         return Observation(t, self._ids[rows].copy(), st[:, :2], st[:, 2:], cov)
 
     # -- slots -----------------------------------------------------------------------------------

@@ -63,7 +63,7 @@ def run_loop(
 
     def serve() -> None:
         for tracks, odom, arrived in pairs.ready():
-            obs, robot = filtered.of(tracks), bodies.robot_of(odom)
+            obs, robot = filtered.of(tracks, odom), bodies.robot_of(odom)
             filtered.count_into(rt)
             # Lockstep: Tracks that came before our token (a restart's backlog) only extend the
             # histories; no peer waits for those answers. (Realtime answers the newest pair:

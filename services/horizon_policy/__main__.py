@@ -73,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
                     rt.count("coop_stale")
             coop = answer.msg if answer else None
             try:
-                obs = tracks_filter.of(tracks)
+                obs = tracks_filter.of(tracks, step.odom)
                 tracks_filter.count_into(rt)
                 h = horizon_for(source, obs, step.odom, pairs.goal_at(now), coop, h_default)
             except Exception as exc:  # a bug met by some input: the default horizon, keep serving

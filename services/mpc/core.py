@@ -93,7 +93,7 @@ class MpcNode:
     ) -> Decision:
         seq = tracks.header.seq
         t = tracks["t"]
-        obs = self.tracks.of(tracks)  # every Tracks, goal or not: the filter needs them all
+        obs = self.tracks.of(tracks, odom)  # every Tracks, goal or not: the filter needs them all
         if goal is None:
             return self.stop(t, seq, "no goal", odom)
         cfg = self.cfg
