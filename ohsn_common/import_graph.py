@@ -15,7 +15,7 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOTS = ("ohsn_common", "services")
-SHARED_SERVICE_MODULES = ("services.common", "services.pairing")  # shared by services
+SHARED_SERVICE_MODULES = ("services.common", "services.pairing", "services.track_filter")  # shared
 # The protocol document's generator reads every service's pairing and timing constants, so that
 # docs/protocol.md cannot drift from them; it is run, never imported by a service.
 READS_EVERY_SERVICE = ("services.protocol_doc",)

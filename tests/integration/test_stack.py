@@ -16,6 +16,7 @@ from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.bench import methods
 from ohsn_common.interfaces.episode import Trace, run_episode
+from ohsn_common.params import ServiceParams, for_scenario, write
 from ohsn_common.sim.scenarios import BUILTIN, load_scenario, make_episode
 from tests.integration.stack import Launched, Stack, decode_all, wait_alive
 
@@ -30,10 +31,13 @@ def stack(tmp_path):
 
 
 def test_lockstep_episodes_equal_the_in_process_run(stack, tmp_path):
+    # The parameters `ohsn up` would give the stages for `mid` (the track filter calibrated to
+    # its tracker, as in the in-process run).
+    params = write(for_scenario(ServiceParams(), BUILTIN["mid"]), tmp_path / "params.toml")
     stack.start("router")
     for name in STAGES:
         extra = ["--fixed", "6"] if name == "horizon_policy" else []
-        stack.start(name, "--lockstep", *extra)
+        stack.start(name, "--lockstep", "--params", str(params), *extra)
     probe, inbox = stack.bus()
     probe.subscribe([stack.key(tp.ODOM)], inbox)
     results = tmp_path / "results.json"
