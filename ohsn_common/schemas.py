@@ -167,8 +167,8 @@ EPISODE = _register(Schema("EpisodeEvent", 1, "Simulator episode start / end wit
     Field("scenario", "str", "", "scenario name"),
     _i("seed", "", "base seed"),
     _i("index", "", "episode index", lo=0),
-    Field("outcome", "str", "", "'' while running | success | collision | timeout",
-          choices=("", "success", "collision", "timeout")),
+    Field("outcome", "str", "", "'' while running | success | collision (a person) | "
+          "wall_collision | timeout", choices=("", "success", "collision", "wall_collision", "timeout")),
     Field("metrics", "map", "", "str -> number: time_s, path_length_m, steps, ..."),
 )))  # fmt: skip
 

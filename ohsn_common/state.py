@@ -39,6 +39,9 @@ class Observation:
     ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (n,)
     pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (n, 2) m, world frame
     vel: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (n, 2) m/s
+    # The walls near the robot, (j, 4) segments [x0, y0, x1, y1] m, world frame: a robot with a
+    # localised map knows them (docs/buildings.md). Empty in the open plane.
+    walls: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])

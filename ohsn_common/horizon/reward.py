@@ -25,7 +25,7 @@ class RewardTerms:
 def terminal(cfg: RewardConfig, outcome: str) -> float:  # eq 10
     if outcome == "success":
         return cfg.success
-    if outcome in ("collision", "timeout"):
+    if outcome in ("collision", "wall_collision", "timeout"):
         return cfg.failure
     return 0.0
 

@@ -66,6 +66,7 @@ class EpisodeMeter:
         self.world = world
         self.path = 0.0
         self.intrusion = self.frozen = self.human_hits = self.fallbacks = 0
+        self.personal = self.human_wall_hits = 0
         self.min_sep = math.inf
         self.saw_someone = False  # min separation only means something if someone was in view
         self.horizons: list[int] = []
@@ -106,9 +107,11 @@ class EpisodeMeter:
         self.path += float(np.hypot(*(w.robot.position - self._p0)))
         self.min_sep = min(self.min_sep, info.min_surface_dist)
         self.human_hits += info.human_collisions
+        self.human_wall_hits += info.human_wall_contacts
         surf = w.surface_distances()
-        if surf.size and float(surf.min()) < mc.discomfort_dist:
-            self.intrusion += 1
+        nearest = float(surf.min()) if surf.size else math.inf
+        self.intrusion += int(nearest < mc.discomfort_dist)
+        self.personal += int(nearest < mc.personal_space_dist)
         far = float(np.hypot(*(w.robot.position - w.goal))) > mc.frozen_goal_dist
         if abs(w.robot.v) < mc.frozen_speed and far:
             self.frozen += 1
@@ -143,6 +146,10 @@ class EpisodeMeter:
             crowdnav_outcome=self.crowdnav_outcome,
             crowdnav_time_s=self.crowdnav_time_s,
             fair_start_draws=episode.draws,
+            shortest_path_m=episode.shortest_m,
+            shortest_time_s=episode.shortest_m / w.scenario.robot.v_max,
+            personal_steps=self.personal,
+            human_wall_contacts=self.human_wall_hits,
         )
 
 

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ohsn_common.sim.layout import LayoutConfig
+
 
 @dataclass(frozen=True)
 class RobotConfig:
@@ -136,6 +138,9 @@ class MetricsConfig:
     discomfort_dist: float = 0.25  # m of surface distance (AIR)
     frozen_speed: float = 0.05  # m/s; slower than this away from the goal counts as frozen
     frozen_goal_dist: float = 1.0  # m; "away from the goal"
+    # m of surface distance: personal-space compliance (Francis et al. 2023's 0.5 m; surface,
+    # not centre, since two 0.3 m discs 0.5 m apart centre to centre have already collided)
+    personal_space_dist: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,9 @@ class Scenario:
     recorded: RecordedConfig = field(default_factory=RecordedConfig)
     fair_start: FairStartConfig = field(default_factory=FairStartConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    # Where the robot and people start and go among walls (docs/buildings.md); the default
+    # is the open plane's draw, so every scenario without a [layout] is as it was.
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
 
     def __post_init__(self) -> None:
         if self.dt <= 0 or self.time_limit <= self.dt:

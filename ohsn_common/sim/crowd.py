@@ -89,7 +89,7 @@ class OrcaCrowd:
         self._all_pos[n] = robot_pos
         self._all_vel[:n] = self.vel
         self._all_vel[n] = robot_vel
-        preferred_velocities(self.pos, self.goals, self.v_pref, sc.dt, self._pref[:n])
+        preferred_velocities(self.pos, self._aim_points(), self.v_pref, sc.dt, self._pref[:n])
         new_vel = orca_velocities(
             self._all_pos,
             self._all_vel,
@@ -111,6 +111,13 @@ class OrcaCrowd:
         self._step_count += 1
         self._update_goals()
 
+    def _aim_points(self) -> np.ndarray:
+        """Where each human heads now: its goal in the open plane (a waypoint among walls)."""
+        return self.goals
+
+    def _new_goal(self, i: int) -> np.ndarray:
+        return circle_point(self._goal_rngs[i], self.scenario)
+
     def clone(self) -> OrcaCrowd:
         """An independent copy (random streams included) to roll forward without side effects."""
         return copy.deepcopy(self)
@@ -125,7 +132,7 @@ class OrcaCrowd:
             change = draw and self._goal_rngs[i].random() < hc.goal_change_prob
             arrived = np.hypot(*(self.goals[i] - self.pos[i])) < hc.goal_tolerance
             if change or arrived:
-                self.goals[i] = circle_point(self._goal_rngs[i], self.scenario)
+                self.goals[i] = self._new_goal(i)
 
 
 def circle_point(rng: np.random.Generator, scenario: Scenario) -> np.ndarray:

@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-OUTCOMES = ("success", "collision", "timeout")
+# "collision" is a person touched; "wall_collision" a wall (worlds with walls only).
+OUTCOMES = ("success", "collision", "wall_collision", "timeout")
 
 
 @dataclass
@@ -43,6 +44,11 @@ class EpisodeRecord:
     crowdnav_outcome: str = ""  # the CrowdNav rule: contacts at step instants, timeout at T - 1 s
     crowdnav_time_s: float = 0.0
     fair_start_draws: int = 1  # draws the fair-start rule needed for this episode
+    # Worlds with walls (docs/buildings.md); in the open plane l is the straight line.
+    shortest_path_m: float = 0.0  # l of SPL: the robot disc's shortest path start -> goal
+    shortest_time_s: float = 0.0  # l / v_max: the time ratio's denominator
+    personal_steps: int = 0  # steps ending with robot-human surface distance < personal_space_dist
+    human_wall_contacts: int = 0  # person-wall contacts (simulator sanity, like human_collisions)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -79,6 +85,7 @@ def summarize(records: list[EpisodeRecord]) -> dict[str, Any]:
         "seed": records[0].seed,
         "sr": counts["success"] / n,
         "cr": counts["collision"] / n,
+        "wall_cr": counts["wall_collision"] / n,
         "or": counts["timeout"] / n,
         "sr_ci95": [lo, hi],
         "ant_s": _mean([r.time_s for r in succ]),
@@ -94,6 +101,7 @@ def summarize(records: list[EpisodeRecord]) -> dict[str, Any]:
         "human_collisions_per_episode": sum(r.human_collisions for r in records) / n,
         "fallback_rate": sum(r.fallbacks for r in records) / max(total_steps, 1),
     }
+    out.update(path_metrics(records))
     cn = Counter(r.crowdnav_outcome for r in records)
     lo_c, hi_c = wilson_interval(cn["success"], n)
     out["crowdnav"] = {
@@ -116,6 +124,49 @@ def summarize(records: list[EpisodeRecord]) -> dict[str, Any]:
             "max": float(arr.max()),
         }
     return out
+
+
+def path_metrics(records: list[EpisodeRecord]) -> dict[str, Any]:
+    """SPL, time ratio, stalled time, personal-space compliance, wall CR (docs/buildings.md).
+
+    SPL (Anderson et al. 2018) = mean of S_i l_i / max(p_i, l_i); time ratio = mean over
+    successes of T_i / (l_i / v_max); stalled time = the `frozen` steps in seconds, mean
+    per episode; personal-space compliance = mean over episodes of the share of steps NOT
+    ending within personal_space_dist (surface to surface) of a person.
+    """
+    n = len(records)
+    spl = [
+        (r.outcome == "success") * r.shortest_path_m / max(r.path_length_m, r.shortest_path_m)
+        if r.shortest_path_m > 0
+        else 0.0
+        for r in records
+    ]
+    ratios = [
+        r.time_s / r.shortest_time_s
+        for r in records
+        if r.outcome == "success" and r.shortest_time_s > 0
+    ]
+    stalled = [r.frozen_steps * r.time_s / r.steps if r.steps else 0.0 for r in records]
+    comply = [1.0 - r.personal_steps / max(r.steps, 1) for r in records]
+    walls = sum(r.outcome == "wall_collision" for r in records)
+    return {
+        "spl": float(np.mean(spl)),
+        "spl_ci95": mean_ci(spl),
+        "time_ratio": _mean(ratios),
+        "stalled_s": float(np.mean(stalled)),
+        "personal_space": float(np.mean(comply)),
+        "personal_space_ci95": mean_ci(comply),
+        "wall_cr_ci95": list(wilson_interval(walls, n)),
+        "human_wall_contacts_per_episode": sum(r.human_wall_contacts for r in records) / n,
+    }
+
+
+def mean_ci(xs: list[float], z: float = 1.96) -> list[float]:
+    """Normal-approximation 95 % interval of a mean (the episodes' values are bounded)."""
+    if len(xs) < 2:
+        return [float(xs[0]), float(xs[0])] if xs else [0.0, 0.0]
+    m, se = float(np.mean(xs)), float(np.std(xs, ddof=1)) / math.sqrt(len(xs))
+    return [m - z * se, m + z * se]
 
 
 def _min_sep(records: list[EpisodeRecord]) -> dict[str, Any]:

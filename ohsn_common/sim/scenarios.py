@@ -27,9 +27,12 @@ import numpy as np
 
 from ohsn_common.dataconf import from_dict, load_toml
 from ohsn_common.errors import ConfigError
+from ohsn_common.maps.geometry import EMPTY_WALLS, Walls
 from ohsn_common.sim.config import HumanConfig, Scenario
 from ohsn_common.sim.crowd import OrcaCrowd
 from ohsn_common.sim.geometry import swept_min_distances
+from ohsn_common.sim.open_plane import orca_crowd as _orca_crowd
+from ohsn_common.sim.open_plane import robot_start_goal as _robot_start_goal
 from ohsn_common.sim.recorded import RecordedCrowd, Recording, load_recording
 
 # Bumped whenever episode generation changes (caches of simulated data key on it).
@@ -185,8 +188,15 @@ def _changed_fields(obj: Any, default: Any) -> dict[str, Any]:
             if sub:
                 out[f.name] = sub
         elif v != d:
-            out[f.name] = list(v) if isinstance(v, tuple) else v
+            out[f.name] = _plain(v)
     return out
+
+
+def _plain(v: Any) -> Any:
+    """A field value as JSON can hold it (tuples of numbers or of tables, e.g. layout.flows)."""
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    return dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v  # type: ignore[arg-type]
 
 
 def scenario_fingerprint(scenario: Scenario) -> str:
@@ -221,9 +231,22 @@ class Episode:
     crowd: OrcaCrowd | RecordedCrowd
     noise_rng: np.random.Generator
     draws: int = 1  # how many draws the fair-start rule took
+    walls: Walls = EMPTY_WALLS  # the world's static geometry (empty: the open plane)
+    shortest_path_m: float | None = None  # robot's shortest path on the map (None: straight)
+
+    @property
+    def shortest_m(self) -> float:
+        """The shortest path from start to goal (SPL's l): on the map, else the straight line."""
+        if self.shortest_path_m is not None:
+            return self.shortest_path_m
+        return float(np.hypot(*(self.goal - self.robot_start[:2])))
 
 
 def make_episode(scenario: Scenario, base_seed: int, index: int) -> Episode:
+    from ohsn_common.sim.buildings import building_episode, is_building
+
+    if is_building(scenario):
+        return building_episode(scenario, base_seed, index)
     ss = episode_seed(base_seed, scenario, index)
     init_ss, noise_ss, humans_ss = ss.spawn(3)
     rng = np.random.default_rng(init_ss)
@@ -259,17 +282,23 @@ def make_episode(scenario: Scenario, base_seed: int, index: int) -> Episode:
 
 
 def is_fair(
-    scenario: Scenario, start: np.ndarray, goal: np.ndarray, crowd: OrcaCrowd | RecordedCrowd
+    scenario: Scenario,
+    start: np.ndarray,
+    goal: np.ndarray,
+    crowd: OrcaCrowd | RecordedCrowd,
+    path_m: float | None = None,
 ) -> bool:
     """Nobody reaches the unmoving robot early, nobody stands on the goal at arrival.
 
     The crowd is rolled forward on a copy with the robot standing at its start:
-    exactly what happens to a robot that does not move (the `stay` method).
+    exactly what happens to a robot that does not move (the `stay` method). Among walls
+    the arrival is timed on the shortest path `path_m` (default: the straight line).
     """
     fs = scenario.fair_start
     dt = scenario.dt
     clear = scenario.robot.radius + scenario.humans.radius + fs.margin
-    t_arrive = float(np.hypot(*(goal - start))) / scenario.robot.v_max
+    dist = float(np.hypot(*(goal - start))) if path_m is None else path_m
+    t_arrive = dist / scenario.robot.v_max
     n_start = math.ceil(fs.window_s / dt - 1e-9)
     k_goal_lo = max(0, math.floor((t_arrive - fs.goal_window_s) / dt))
     k_goal_hi = math.ceil((t_arrive + fs.goal_window_s) / dt)
@@ -290,70 +319,6 @@ def is_fair(
                 return False
     here = crowd.pos[crowd.present]
     return not (here.size and np.min(np.hypot(*(here - start).T)) < clear)
-
-
-def _robot_start_goal(
-    scenario: Scenario, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    sp = scenario.spawn
-    for _ in range(10_000):
-        start = rng.uniform(-sp.arena_half, sp.arena_half, 2)
-        goal = rng.uniform(-sp.arena_half, sp.arena_half, 2)
-        if np.linalg.norm(goal - start) >= sp.min_start_goal_dist:
-            return start, goal
-    raise ConfigError("spawn: cannot place robot start and goal min_start_goal_dist apart")
-
-
-def _orca_crowd(
-    scenario: Scenario,
-    rng: np.random.Generator,
-    start: np.ndarray,
-    goal: np.ndarray,
-    humans_ss: np.random.SeedSequence,
-) -> OrcaCrowd:
-    hc = scenario.humans
-    sp = scenario.spawn
-    r = hc.radius
-    need = 2 * r + sp.clearance
-    need_robot = r + scenario.robot.radius + sp.clearance
-    starts: list[np.ndarray] = []
-    goals: list[np.ndarray] = []
-    for _ in range(hc.count):
-        for _attempt in range(10_000):
-            a = rng.uniform(0.0, 2.0 * math.pi)
-            ring = np.array([math.cos(a), math.sin(a)]) * sp.circle_radius
-            p = ring + rng.uniform(-sp.noise, sp.noise, 2)
-            g = -ring + rng.uniform(-sp.noise, sp.noise, 2)
-            ok_p = all(np.linalg.norm(p - q) >= need for q in starts)
-            ok_g = all(np.linalg.norm(g - q) >= need for q in goals)
-            ok_robot = (
-                np.linalg.norm(p - start) >= need_robot and np.linalg.norm(p - goal) >= need_robot
-            )
-            if ok_p and ok_g and ok_robot:
-                starts.append(p)
-                goals.append(g)
-                break
-        else:
-            raise ConfigError(
-                f"humans: cannot place {hc.count} humans on a circle of radius "
-                f"{sp.circle_radius} m without overlap; use fewer humans or a larger spawn.circle_radius"
-            )
-    if hc.v_pref_range:
-        v_pref = rng.uniform(hc.v_pref_range[0], hc.v_pref_range[1], hc.count)
-    else:
-        v_pref = np.full(hc.count, hc.v_pref)
-    # Which humans cooperate is drawn, not positional, so ids carry no label.
-    coop = np.zeros(hc.count, dtype=bool)
-    coop[rng.permutation(hc.count)[: hc.cooperative]] = True
-    goal_rngs = [np.random.default_rng(s) for s in humans_ss.spawn(hc.count)]
-    return OrcaCrowd(
-        scenario,
-        np.array(starts).reshape(-1, 2),
-        np.array(goals).reshape(-1, 2),
-        v_pref,
-        coop,
-        goal_rngs,
-    )
 
 
 def _recorded_draw(

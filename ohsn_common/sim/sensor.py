@@ -1,4 +1,5 @@
-"""Ray-cast sensing: which humans the robot sees, with range, field of view and occlusion."""
+"""Ray-cast sensing: which humans the robot sees, with range, field of view and occlusion
+(by other people and, among walls, by the walls: a ray stops at the first wall)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,10 @@ import math
 
 import numpy as np
 from numba import njit
+
+from ohsn_common.maps.geometry import ray_wall_hits
+
+NO_WALLS = np.empty((0, 4))
 
 
 @njit(cache=True)
@@ -19,7 +24,26 @@ def visible_mask(
     fov: float,
     n_rays: int,
 ) -> np.ndarray:
-    """Boolean mask of the humans some ray hits first, among those within `sensor_range`.
+    """Boolean mask of the humans some ray hits first, among those within `sensor_range`."""
+    return visible_mask_walls(
+        origin, heading, pos, radius, present, sensor_range, fov, n_rays, NO_WALLS
+    )
+
+
+@njit(cache=True)
+def visible_mask_walls(
+    origin: np.ndarray,
+    heading: float,
+    pos: np.ndarray,
+    radius: np.ndarray,
+    present: np.ndarray,
+    sensor_range: float,
+    fov: float,
+    n_rays: int,
+    walls: np.ndarray,
+) -> np.ndarray:
+    """Boolean mask of the humans some ray hits first, among those within `sensor_range`;
+    a ray that meets a wall (`walls`, (m, 4) segments) before a person does not see them.
 
     `n_rays` rays are spread evenly over the field of view `fov` (radians,
     centred on `heading`; 2*pi means all around). Each human is only cast
@@ -56,12 +80,19 @@ def visible_mask(
         out[inside] = True
         return out
     r2 = sensor_range * sensor_range
+    ang = np.empty(1)
+    wall_t = np.empty(1)
     for k in range(n_rays):
         j = ray_owner[k]
         if j >= 0 and not out[j]:
             cx = pos[j, 0] - origin[0]
             cy = pos[j, 1] - origin[1]
             if cx * cx + cy * cy <= r2:
+                if walls.shape[0] > 0:
+                    ang[0] = start + k * step
+                    ray_wall_hits(origin[0], origin[1], ang, ray_t[k], walls, wall_t)
+                    if wall_t[0] < ray_t[k]:
+                        continue  # a wall stops this ray before the person
                 out[j] = True
     return out
 

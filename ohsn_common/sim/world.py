@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
 from ohsn_common.sim.config import RobotConfig, Scenario
 from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_distances
 from ohsn_common.sim.kinematics import unicycle_step
 from ohsn_common.sim.scenarios import Episode
-from ohsn_common.sim.sensor import visible_mask
+from ohsn_common.sim.sensor import visible_mask, visible_mask_walls
 from ohsn_common.state import Command, Observation, RobotState
 
 
@@ -36,15 +37,19 @@ class StepInfo:
     )
     human_collisions: int  # human-human pairs that touched during the step
     crowdnav_outcome: str = "running"
+    wall_collision: bool = False  # the robot's disc touched a wall during the step (swept)
+    human_wall_contacts: int = 0  # people whose disc touched a wall during the step
 
     @property
     def done(self) -> bool:
-        return self.collision or self.success or self.timeout
+        return self.collision or self.wall_collision or self.success or self.timeout
 
     @property
     def outcome(self) -> str:
         if self.collision:
-            return "collision"
+            return "collision"  # a person touched in the same step as a wall counts as a person
+        if self.wall_collision:
+            return "wall_collision"
         if self.success:
             return "success"
         if self.timeout:
@@ -79,10 +84,27 @@ class World:
         self._noise = episode.noise_rng
         self._fov = math.radians(sc.sensor.fov_deg)
         self._swept = np.empty(self.crowd.n)
+        self.walls = episode.walls
+        self._segs = episode.walls.segments
+
+    # Walls within this of the robot travel in the observation (sensor range + this margin).
+    WALL_MARGIN = 1.0  # m
 
     # -- what the robot senses -------------------------------------------------
     def visible(self) -> np.ndarray:
         sc = self.scenario
+        if self._segs.shape[0]:
+            return visible_mask_walls(
+                self.robot.position,
+                self.robot.theta,
+                self.crowd.pos,
+                self.crowd.radius,
+                self.crowd.present,
+                sc.sensor.range,
+                self._fov,
+                sc.sensor.n_rays,
+                self._segs,
+            )
         return visible_mask(
             self.robot.position,
             self.robot.theta,
@@ -103,7 +125,11 @@ class World:
             pos += self._noise.normal(0.0, sens.position_noise, pos.shape)
         if sens.velocity_noise > 0:
             vel += self._noise.normal(0.0, sens.velocity_noise, vel.shape)
-        return Observation(t=self.t, ids=self.crowd.ids[mask].copy(), pos=pos, vel=vel)
+        ids = self.crowd.ids[mask].copy()
+        if not self._segs.shape[0]:
+            return Observation(t=self.t, ids=ids, pos=pos, vel=vel)
+        near = self.walls.near(self.robot.position, sens.range + self.WALL_MARGIN)
+        return Observation(t=self.t, ids=ids, pos=pos, vel=vel, walls=near)
 
     # -- dynamics ----------------------------------------------------------------
     @property
@@ -147,24 +173,62 @@ class World:
         reached = float(np.hypot(*(r1 - self.goal))) < rc.goal_tolerance
         open_ = not self.done
         collision = open_ and min_surface < 0.0
-        success = open_ and not collision and reached
-        timeout = open_ and not collision and not success and self.steps >= sc.max_steps
-        if self.crowdnav_outcome == "running":
-            # CrowdNav's order: its earlier time limit first, then contact, then the goal.
-            if self.t >= sc.time_limit - 1.0 - 1e-9:
-                self.crowdnav_outcome = "timeout"
-            elif touching_now:
-                self.crowdnav_outcome = "collision"
-            elif reached:
-                self.crowdnav_outcome = "success"
+        wall_hit = bool(self._segs.shape[0]) and swept_disc_hits(r0, r1, rc.radius, self._segs)
+        wall = open_ and not collision and wall_hit
+        success = open_ and not collision and not wall and reached
+        timeout = open_ and not (collision or wall or success) and self.steps >= sc.max_steps
+        self._crowdnav(touching_now, reached, r1)
         human_hits = count_swept_pair_collisions(h0, h1, self.crowd.radius, present & present0)
         info = StepInfo(
-            self.t, collision, success, timeout, min_surface, human_hits, self.crowdnav_outcome
+            self.t,
+            collision,
+            success,
+            timeout,
+            min_surface,
+            human_hits,
+            self.crowdnav_outcome,
+            wall,
+            self._human_wall_contacts(h0, h1, present),
         )
         if info.done:
             self.done = True
             self.outcome = info.outcome
         return info
+
+    def _crowdnav(self, touching_now: bool, reached: bool, r1: np.ndarray) -> None:
+        """CrowdNav's order: its earlier time limit first, then contact, then the goal."""
+        if self.crowdnav_outcome != "running":
+            return
+        sc = self.scenario
+        if self.t >= sc.time_limit - 1.0 - 1e-9:
+            self.crowdnav_outcome = "timeout"
+        elif touching_now:
+            self.crowdnav_outcome = "collision"
+        elif self._segs.shape[0] and (
+            point_wall_distance(float(r1[0]), float(r1[1]), self._segs) < sc.robot.radius
+        ):
+            self.crowdnav_outcome = "wall_collision"
+        elif reached:
+            self.crowdnav_outcome = "success"
+
+    def _human_wall_contacts(self, h0: np.ndarray, h1: np.ndarray, present: np.ndarray) -> int:
+        """People whose disc touched a wall this step (the simulator's sanity, like human_hits)."""
+        if not self._segs.shape[0]:
+            return 0
+        r = self.crowd.radius
+        return sum(
+            bool(present[i]) and swept_disc_hits(h0[i], h1[i], float(r[i]), self._segs)
+            for i in range(self.crowd.n)
+        )
+
+    def wall_distance(self) -> float:
+        """Robot surface to the nearest wall (inf in the open plane)."""
+        if not self._segs.shape[0]:
+            return math.inf
+        p = self.robot.position
+        return (
+            point_wall_distance(float(p[0]), float(p[1]), self._segs) - self.scenario.robot.radius
+        )
 
     def surface_distances(self) -> np.ndarray:
         """Robot-surface to human-surface distance of every present human (truth, for metrics)."""

@@ -1,0 +1,184 @@
+"""Shortest paths on the free space of a world with walls, for a disc of radius r.
+
+A visibility graph (docs/buildings.md, "Routes"): around every wall end point and
+polygon vertex sit 8 nodes on an octagon that circumscribes the circle of radius
+r + EPS, and two nodes are joined when a disc of radius r can move straight from
+one to the other without touching a wall (`swept_disc_hits`, exact). All-pairs
+shortest paths over the nodes are computed once per world (scipy's Dijkstra); a
+query a -> b is then the best of "straight" and "a -> visible node i -> ... ->
+visible node j -> b": two visibility sweeps and one (|Va|, |Vb|) minimum.
+
+Chosen over a grid + scikit-image's MCP by measurement and need: a 24 m room with
+pillars builds in ~20 ms and answers a query in ~0.1 ms (a 5 cm grid of the same
+room is 230 k cells, ~50 ms per Dijkstra, and would cost a new dependency); the
+path is within a few millimetres of the true shortest path (the octagon's corner
+slack, bounded by (1/cos(pi/8) - 1)(r + EPS) ≈ 3 cm per vertex turned around).
+
+Solid obstacles (counter-clockwise polygons) are filled: a point inside one is
+not free even far from its edges; a clockwise polygon bounds the free space.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from ohsn_common.maps.geometry import Walls, point_wall_distance, swept_disc_hits
+
+EPS = 0.02  # m of slack between a node's disc and the walls it turns around
+N_AROUND = 8  # nodes per vertex
+
+
+def signed_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _inside(p: np.ndarray, poly: np.ndarray) -> bool:
+    """Even-odd rule (ray to +x)."""
+    x, y = float(p[0]), float(p[1])
+    inside = False
+    k = poly.shape[0]
+    for i in range(k):
+        x0, y0 = poly[i]
+        x1, y1 = poly[(i + 1) % k]
+        if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+            inside = not inside
+    return inside
+
+
+def in_solid(p: np.ndarray, walls: Walls) -> bool:
+    """p is inside a solid obstacle or outside a bounding wall."""
+    for poly in walls.polygons:
+        if poly.shape[0] < 3:
+            continue
+        if signed_area(poly) > 0.0:
+            if _inside(p, poly):
+                return True
+        elif not _inside(p, poly):
+            return True
+    return False
+
+
+def is_free(p: np.ndarray, walls: Walls, r: float) -> bool:
+    """A disc of radius r centred at p touches no wall and is not inside an obstacle."""
+    if walls.empty:
+        return True
+    if point_wall_distance(float(p[0]), float(p[1]), walls.segments) < r:
+        return False
+    return not in_solid(p, walls)
+
+
+@njit(cache=True)
+def _visible_from(
+    p: np.ndarray, nodes: np.ndarray, r: float, segs: np.ndarray, out: np.ndarray
+) -> None:
+    for i in range(nodes.shape[0]):
+        out[i] = not swept_disc_hits(p, nodes[i], r, segs)
+
+
+@njit(cache=True)
+def _edges(nodes: np.ndarray, r: float, segs: np.ndarray) -> np.ndarray:
+    k = nodes.shape[0]
+    w = np.zeros((k, k))
+    for i in range(k):
+        for j in range(i + 1, k):
+            if not swept_disc_hits(nodes[i], nodes[j], r, segs):
+                d = math.hypot(nodes[i, 0] - nodes[j, 0], nodes[i, 1] - nodes[j, 1])
+                w[i, j] = d
+                w[j, i] = d
+    return w
+
+
+def _candidates(walls: Walls, r: float) -> np.ndarray:
+    ends = walls.segments.reshape(-1, 2)
+    pts = [ends] + [p for p in walls.polygons]
+    verts = np.unique(np.round(np.vstack(pts), 9), axis=0) if ends.size else np.empty((0, 2))
+    rho = (r + EPS) / math.cos(math.pi / N_AROUND)
+    ang = (np.arange(N_AROUND) + 0.5) * (2 * math.pi / N_AROUND)
+    ring = rho * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    return (verts[:, None, :] + ring[None, :, :]).reshape(-1, 2)
+
+
+@dataclass(frozen=True, eq=False)
+class RouteGraph:
+    """The visibility graph of one world for one disc radius (build with `route_graph`)."""
+
+    walls: Walls
+    radius: float
+    nodes: np.ndarray  # (k, 2)
+    dist: np.ndarray  # (k, k) shortest node-to-node path lengths (inf: not connected)
+    pred: np.ndarray  # (k, k) Dijkstra predecessors
+
+    def _visible(self, p: np.ndarray, r: float) -> np.ndarray:
+        out = np.zeros(self.nodes.shape[0], dtype=np.bool_)
+        if self.nodes.shape[0]:
+            _visible_from(np.asarray(p, float), self.nodes, r, self.walls.segments, out)
+        return out
+
+    def clear(self, a: np.ndarray, b: np.ndarray, r: float | None = None) -> bool:
+        """The disc (of radius r, default the graph's) can move straight from a to b."""
+        return not swept_disc_hits(
+            np.asarray(a, float),
+            np.asarray(b, float),
+            self.radius if r is None else r,
+            self.walls.segments,
+        )
+
+    def route(
+        self, a: np.ndarray, b: np.ndarray, start_radius: float | None = None
+    ) -> np.ndarray | None:
+        """Waypoints after a, ending at b ((j, 2)), or None when b cannot be reached.
+
+        `start_radius` (smaller than the graph's) is the clearance asked of the first leg
+        only: someone already pushed closer to a wall than the graph's margin can still
+        leave."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        ra = self.radius if start_radius is None else start_radius
+        if self.clear(a, b, ra):
+            return b[None, :].copy()
+        va = np.flatnonzero(self._visible(a, ra))
+        vb = np.flatnonzero(self._visible(b, self.radius))
+        if va.size == 0 or vb.size == 0:
+            return None
+        da = np.hypot(*(self.nodes[va] - a).T)
+        db = np.hypot(*(self.nodes[vb] - b).T)
+        total = da[:, None] + self.dist[np.ix_(va, vb)] + db[None, :]
+        flat = int(np.argmin(total))
+        if not math.isfinite(float(total.flat[flat])):
+            return None
+        i, j = va[flat // vb.size], vb[flat % vb.size]
+        chain = [j]
+        while chain[-1] != i:
+            chain.append(int(self.pred[i, chain[-1]]))
+        return np.vstack([self.nodes[chain[::-1]], b[None, :]])
+
+    def length(self, a: np.ndarray, b: np.ndarray) -> float:
+        """Shortest path length from a to b (inf when unreachable)."""
+        wps = self.route(a, b)
+        if wps is None:
+            return math.inf
+        pts = np.vstack([np.asarray(a, float)[None, :], wps])
+        return float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
+
+
+def route_graph(walls: Walls, r: float) -> RouteGraph:
+    """Build the visibility graph of `walls` for a disc of radius r."""
+    if walls.empty:
+        z = np.empty((0, 2))
+        return RouteGraph(walls, r, z, np.empty((0, 0)), np.empty((0, 0), dtype=np.int64))
+    cand = _candidates(walls, r)
+    keep = [i for i, p in enumerate(cand) if is_free(p, walls, r + 0.5 * EPS)]
+    nodes = np.ascontiguousarray(cand[keep])
+    w = _edges(nodes, r, walls.segments)
+    dist, pred = dijkstra(csr_matrix(w), directed=False, return_predecessors=True)
+    return RouteGraph(walls, r, nodes, dist, pred)
+
+
+def path_length(points: np.ndarray) -> float:
+    return float(np.sum(np.hypot(*np.diff(np.asarray(points, float), axis=0).T)))
