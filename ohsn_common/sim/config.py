@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from ohsn_common.maps.config import MapConfig
 from ohsn_common.sim.layout import LayoutConfig
 
 
@@ -157,6 +158,7 @@ class Scenario:
     recorded: RecordedConfig = field(default_factory=RecordedConfig)
     fair_start: FairStartConfig = field(default_factory=FairStartConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    map: MapConfig = field(default_factory=MapConfig)  # static walls; empty = the open plane
     # Where the robot and people start and go among walls (docs/buildings.md); the default
     # is the open plane's draw, so every scenario without a [layout] is as it was.
     layout: LayoutConfig = field(default_factory=LayoutConfig)
