@@ -39,9 +39,26 @@ def base_walls(sc: Scenario) -> Walls:
     m = _map_of(sc)
     if m is None or m.empty:
         return EMPTY_WALLS
-    from ohsn_common.maps.load import walls_of
-
+    try:
+        from ohsn_common.maps.load import walls_of  # type: ignore[import-not-found,unused-ignore]
+    except ImportError:  # INTERIM until maps/load.py lands: hand-given walls only
+        return _interim_walls(m)
     return walls_of(m)
+
+
+def _interim_walls(m) -> Walls:  # type: ignore[no-untyped-def]
+    polys = []
+    for poly in m.polygons:
+        p = np.asarray(poly, dtype=float)
+        polys.append(p if _area(p) > 0 else p[::-1].copy())
+    edges = [np.hstack([p, np.roll(p, -1, axis=0)]) for p in polys]
+    segs = np.vstack([np.asarray(m.segments, dtype=float).reshape(-1, 4), *edges])
+    lines = [np.asarray(s, dtype=float).reshape(2, 2) for s in m.segments]
+    return Walls(segs, (*polys, *lines))
+
+
+def _area(p: np.ndarray) -> float:
+    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
 
 
 def rectangle(cx: float, cy: float, w: float, h: float, angle: float = 0.0) -> np.ndarray:
@@ -157,6 +174,47 @@ def _human_pair(
     return (p, g) if graph.route(p, g) is not None else None
 
 
+PLACE_RESTARTS = 20  # a sequential placement can box itself in: start it over
+
+
+def _place(
+    sc: Scenario,
+    rng: np.random.Generator,
+    walls: Walls,
+    graph: RouteGraph,
+    slots: list[int],
+    robot: tuple[np.ndarray, np.ndarray],
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Starts and goals of every person: free, reachable, apart from each other and the robot."""
+    hc, sp = sc.humans, sc.spawn
+    need, need_robot = 2 * hc.radius + sp.clearance, hc.radius + sc.robot.radius + sp.clearance
+    for _restart in range(PLACE_RESTARTS):
+        starts: list[np.ndarray] = []
+        goals: list[np.ndarray] = []
+        for f in slots:
+            for _ in range(DRAWS // PLACE_RESTARTS):
+                pair = _human_pair(sc, rng, f, walls, graph)
+                if pair is None:
+                    continue
+                p, g = pair
+                if (
+                    all(np.hypot(*(p - q)) >= need for q in starts)
+                    and all(np.hypot(*(g - q)) >= need for q in goals)
+                    and min(np.hypot(*(p - robot[0])), np.hypot(*(p - robot[1]))) >= need_robot
+                ):
+                    starts.append(p)
+                    goals.append(g)
+                    break
+            else:
+                break
+        if len(starts) == len(slots):
+            return starts, goals
+    raise ConfigError(
+        f"{sc.name}: cannot place {len(slots)} people in free space in their start and goal "
+        "regions without overlap; use fewer people or larger regions"
+    )
+
+
 def draw_humans(
     sc: Scenario,
     rng: np.random.Generator,
@@ -165,32 +223,10 @@ def draw_humans(
     goal: np.ndarray,
     humans_ss: np.random.SeedSequence,
 ) -> RoutedCrowd:
-    hc, sp = sc.humans, sc.spawn
+    hc = sc.humans
     graph = graph_of(walls, hc.radius + ROUTE_MARGIN)
     slots = _human_slots(sc)
-    need, need_robot = 2 * hc.radius + sp.clearance, hc.radius + sc.robot.radius + sp.clearance
-    starts: list[np.ndarray] = []
-    goals: list[np.ndarray] = []
-    for f in slots:
-        for _ in range(DRAWS):
-            pair = _human_pair(sc, rng, f, walls, graph)
-            if pair is None:
-                continue
-            p, g = pair
-            if (
-                all(np.hypot(*(p - q)) >= need for q in starts)
-                and all(np.hypot(*(g - q)) >= need for q in goals)
-                and min(np.hypot(*(p - start)), np.hypot(*(p - goal))) >= need_robot
-            ):
-                starts.append(p)
-                goals.append(g)
-                break
-        else:
-            where = "the circle" if f < 0 else f"flow {f}'s boxes"
-            raise ConfigError(
-                f"{sc.name}: cannot place {len(slots)} people in free space on {where} "
-                "without overlap; use fewer people or larger regions"
-            )
+    starts, goals = _place(sc, rng, walls, graph, slots, (start, goal))
     n = len(slots)
     v_pref = (
         rng.uniform(hc.v_pref_range[0], hc.v_pref_range[1], n)

@@ -59,6 +59,24 @@ SETS: dict[str, tuple[tuple[str, float], ...]] = {
 }
 
 
+# Scenario suites shipped with the package: `--scenarios buildings` is the walls suite
+# (docs/buildings.md), TOML files in sim/suite/, in this order.
+SUITE_DIR = Path(__file__).resolve().parent / "suite"
+SUITES: dict[str, tuple[str, ...]] = {
+    "buildings": (
+        "corridor_frontal",
+        "pedestrian_overtaking",
+        "robot_overtaking",
+        "doorway",
+        "intersection",
+        "blind_corner",
+        "parallel_traffic",
+        "pillars_room",
+        "random_rooms",
+    ),
+}
+
+
 def ethucy_dir() -> Path:
     """The ETH/UCY data: $OHSN_ETHUCY_DIR, else shared/data/ethucy beside the checkout."""
     env = os.environ.get("OHSN_ETHUCY_DIR")
@@ -88,7 +106,7 @@ def load_scenario(spec: str, frame_period_s: float | None = None) -> Scenario:
     elif path.suffix == ".toml":
         sc = scenario_from_toml(path)
     else:
-        sets = f", a set ({', '.join(SETS)})" if SETS else ""
+        sets = f", a set ({', '.join([*SETS, *SUITES])})"
         raise ConfigError(
             f"unknown scenario {spec!r}: use one of {', '.join(BUILTIN)}{sets}, a .toml scenario "
             "file or an ETH/UCY .txt trajectory file"
@@ -112,7 +130,11 @@ def load_scenarios(spec: str, frame_period_s: float | None = None) -> list[Scena
         raise ConfigError("--frame-period applies to ETH/UCY .txt files given in --scenarios")
     out: list[tuple[str, Scenario]] = []
     for part in parts:
-        if part in SETS:
+        if part in SUITES:
+            for stem in SUITES[part]:
+                file = SUITE_DIR / f"{stem}.toml"
+                out.append((str(file), load_scenario(str(file))))
+        elif part in SETS:
             base = ethucy_dir()
             for file, set_period in SETS[part]:
                 out.append(
