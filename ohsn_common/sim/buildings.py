@@ -8,7 +8,8 @@ keeps its own draw in scenarios.py, untouched, so its episodes stay bit-identica
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from ohsn_common.maps.geometry import EMPTY_WALLS, Walls
 from ohsn_common.maps.route import RouteGraph, is_free, route_graph
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.layout import LayoutConfig, RoomsConfig
+from ohsn_common.sim.orca_obstacles import ObstacleVertices, obstacle_vertices
 from ohsn_common.sim.routed import RoutedCrowd, draw_in_box
 
 if TYPE_CHECKING:
@@ -94,18 +96,30 @@ def combine(walls: Walls, polygons: list[np.ndarray]) -> Walls:
     return Walls(segs, (*walls.polygons, *polygons))
 
 
-_GRAPHS: dict[tuple[bytes, float], RouteGraph] = {}
+_CACHE: dict[tuple[bytes, float], Any] = {}
+
+
+def _cached(walls: Walls, r: float, build: Callable[[], Any]) -> Any:
+    """Per-world objects (route graphs, ORCA obstacles), shared by every episode of a map."""
+    key = (walls.segments.tobytes() + b"".join(p.tobytes() for p in walls.polygons), r)
+    hit = _CACHE.get(key)
+    if hit is None:
+        if len(_CACHE) >= 96:  # random rooms: a new world each episode
+            _CACHE.pop(next(iter(_CACHE)))
+        hit = _CACHE[key] = build()
+    return hit
 
 
 def graph_of(walls: Walls, r: float) -> RouteGraph:
-    """The route graph of `walls` for radius r, shared by every episode of a fixed map."""
-    key = (walls.segments.tobytes() + b"".join(p.tobytes() for p in walls.polygons), r)
-    graph = _GRAPHS.get(key)
-    if graph is None:
-        if len(_GRAPHS) >= 64:  # random rooms: a new world each episode
-            _GRAPHS.pop(next(iter(_GRAPHS)))
-        graph = _GRAPHS[key] = route_graph(walls, r)
+    """The route graph of `walls` for a disc of radius r."""
+    graph: RouteGraph = _cached(walls, r, lambda: route_graph(walls, r))
     return graph
+
+
+def obstacles_of(walls: Walls) -> ObstacleVertices:
+    """RVO2's obstacle vertices of `walls` (r = -1 keys them apart from the graphs)."""
+    obst: ObstacleVertices = _cached(walls, -1.0, lambda: obstacle_vertices(walls.polygons))
+    return obst
 
 
 def _free_point(
@@ -245,6 +259,7 @@ def draw_humans(
         walls,
         graph,
         np.array(slots, dtype=np.int64),
+        obstacles_of(walls),
     )
 
 

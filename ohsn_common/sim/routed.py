@@ -19,6 +19,7 @@ from ohsn_common.maps.geometry import Walls
 from ohsn_common.maps.route import RouteGraph, is_free
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.crowd import OrcaCrowd, circle_point
+from ohsn_common.sim.orca_obstacles import ObstacleVertices
 
 GOAL_DRAWS = 200  # tries for a free, reachable goal before the old one is kept
 
@@ -41,8 +42,9 @@ class RoutedCrowd(OrcaCrowd):
         walls: Walls,
         graph: RouteGraph,
         flow: np.ndarray,
+        obstacles: ObstacleVertices | None = None,
     ) -> None:
-        super().__init__(scenario, pos, goals, v_pref, cooperative, goal_rngs)
+        super().__init__(scenario, pos, goals, v_pref, cooperative, goal_rngs, obstacles)
         self.walls = walls
         self.graph = graph
         self.flow = flow.astype(np.int64)
@@ -96,7 +98,9 @@ class RoutedCrowd(OrcaCrowd):
     def clone(self) -> RoutedCrowd:
         # The walls and the graph are shared, read-only: copying them per roll-out would
         # cost more than the roll-out.
-        memo = {id(self.walls): self.walls, id(self.graph): self.graph}
+        memo: dict[int, object] = {id(self.walls): self.walls, id(self.graph): self.graph}
+        if self.obstacles is not None:
+            memo[id(self.obstacles)] = self.obstacles
         return copy.deepcopy(self, memo)
 
 
