@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ohsn_common.interfaces.episode import Trace
+from ohsn_common.maps.route import signed_area
 from ohsn_common.sim.scenarios import Episode
 
 COOP_COLOR = "#2ca02c"
@@ -51,6 +52,16 @@ def _xy(p: np.ndarray) -> tuple[float, float]:
     return float(p[0]), float(p[1])
 
 
+def _draw_walls(ax: Any, episode: Episode) -> None:
+    """Solid obstacles filled, every wall segment drawn (nothing in the open plane)."""
+    walls = episode.walls
+    for poly in walls.polygons:
+        if poly.shape[0] >= 3 and signed_area(poly) > 0:  # clockwise = a border: not filled
+            ax.add_patch(plt.Polygon(poly, closed=True, color="0.55", alpha=0.6, lw=0))
+    for x0, y0, x1, y1 in walls.segments:
+        ax.plot([x0, x1], [y0, y1], "-", color="0.2", lw=2, solid_capstyle="butt")
+
+
 def render_episode(
     episode: Episode, trace: Trace, cooperative: np.ndarray, title: str, path: Path
 ) -> None:
@@ -60,6 +71,7 @@ def render_episode(
     humans = np.array(trace.humans)  # (T, n, 2)
     present = np.array(trace.present)
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    _draw_walls(ax, episode)
     for j in range(humans.shape[1]):
         color = COOP_COLOR if cooperative[j] else NONCOOP_COLOR
         pts = np.where(present[:, j, None], humans[:, j], np.nan)
@@ -93,7 +105,13 @@ def render_episode(
     ax.plot([], [], "o", color=COOP_COLOR, label="cooperative")
     ax.plot([], [], "o", color=NONCOOP_COLOR, label="non-cooperative")
     lim = max(sc.spawn.circle_radius, float(np.nanmax(np.abs(robot[:, :2])))) + 1
-    if sc.humans_source == "recorded":
+    segs = episode.walls.segments
+    if segs.shape[0]:  # among walls: frame the map (and whoever strays outside it)
+        pts = np.vstack([segs.reshape(-1, 2), robot[:, :2], episode.goal[None, :]])
+        lo, hi = pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+    elif sc.humans_source == "recorded":
         allp = humans[present]
         lo, hi = allp.min(axis=0) - 1, allp.max(axis=0) + 1
         ax.set_xlim(lo[0], hi[0])

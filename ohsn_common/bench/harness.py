@@ -26,6 +26,7 @@ from ohsn_common.bench import methods
 from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.progress import progress as progress_bar
+from ohsn_common.sim.buildings import is_building
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize
 from ohsn_common.sim.scenarios import make_episode, recording_of, scenario_fingerprint
@@ -178,6 +179,10 @@ def bench(
     from ohsn_common.bench.figures import plot_success_rates
 
     plot_success_rates(rows, out / "success_rates.png")
+    if any(is_building(sc) for sc in scenarios):
+        from ohsn_common.bench.buildings_report import buildings_tables
+
+        (out / "buildings.md").write_text(buildings_tables(rows))
     if docs is not None:
         from ohsn_common.bench.report import write_results_md
 
