@@ -41,26 +41,13 @@ def base_walls(sc: Scenario) -> Walls:
     m = _map_of(sc)
     if m is None or m.empty:
         return EMPTY_WALLS
-    try:
-        from ohsn_common.maps.load import walls_of  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:  # INTERIM until maps/load.py lands: hand-given walls only
-        return _interim_walls(m)
-    return walls_of(m)
+    from ohsn_common.maps.load import walls_of
 
-
-def _interim_walls(m) -> Walls:  # type: ignore[no-untyped-def]
-    polys = []
-    for poly in m.polygons:
-        p = np.asarray(poly, dtype=float)
-        polys.append(p if _area(p) > 0 else p[::-1].copy())
-    edges = [np.hstack([p, np.roll(p, -1, axis=0)]) for p in polys]
-    segs = np.vstack([np.asarray(m.segments, dtype=float).reshape(-1, 4), *edges])
-    lines = [np.asarray(s, dtype=float).reshape(2, 2) for s in m.segments]
-    return Walls(segs, (*polys, *lines))
-
-
-def _area(p: np.ndarray) -> float:
-    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+    w = walls_of(m)
+    # walls_of lists the table's free segments among the edges only; RVO2 (the humans' ORCA)
+    # needs each as a two-vertex obstacle too (docs/buildings.md).
+    lines = tuple(np.asarray(s, dtype=float).reshape(2, 2) for s in m.segments)
+    return Walls(w.segments, (*w.polygons, *lines)) if lines else w
 
 
 def rectangle(cx: float, cy: float, w: float, h: float, angle: float = 0.0) -> np.ndarray:
