@@ -81,10 +81,10 @@ def test_driving_into_a_wall_is_a_wall_collision_counted_apart():
     assert world.wall_distance() < 0.5  # it stopped at the wall, not somewhere else
 
 
-def _rec(outcome: str, path: float, l: float, t: float, personal: int = 0) -> EpisodeRecord:
+def _rec(outcome: str, path: float, short: float, t: float, personal: int = 0) -> EpisodeRecord:
     return EpisodeRecord(
         "m", "s", 0, 0, outcome, t, path, 40, 0, 0, None, 0,
-        shortest_path_m=l, shortest_time_s=l / 1.0, personal_steps=personal,
+        shortest_path_m=short, shortest_time_s=short / 1.0, personal_steps=personal,
     )  # fmt: skip
 
 
@@ -120,7 +120,7 @@ def test_the_open_plane_is_no_building_and_impossible_regions_fail_in_one_line()
     inside = dataclasses.replace(
         sc.layout, robot_start=(-8.0, 1.4, -7.0, 1.6), robot_goal=sc.layout.robot_goal
     )
-    with pytest.raises(ConfigError, match="robot_start .* no free place"):
+    with pytest.raises(ConfigError, match=r"robot_start .* no free place"):
         make_episode(dataclasses.replace(sc, layout=inside), 0, 0)
     with pytest.raises(ValueError, match="start box and a goal box"):
         LayoutConfig(flows=(FlowConfig(count=1),))

@@ -91,9 +91,11 @@ class OrcaRobot(RobotPolicy):
         pref = to_aim / d_aim * speed if d_aim > 1e-9 else np.zeros(2)
         walls = Walls(obs.walls, tuple(s.reshape(2, 2) for s in obs.walls))
         obst = obstacle_vertices(walls.polygons)
+        o = obstacle_args(obst)
         agent_velocity_obst(
             0, pos, vel, radius, float(pref[0]), float(pref[1]), sc.robot.v_max,
             np.ones(len(obs) + 1, dtype=np.bool_), cfg.neighbor_dist, cfg.max_neighbors,
-            cfg.time_horizon, cfg.time_horizon_obst, sc.dt, *obstacle_args(obst), self._out,
+            cfg.time_horizon, cfg.time_horizon_obst, sc.dt,
+            o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], self._out,
         )  # fmt: skip
         return velocity_to_unicycle(robot, self._out, sc.robot, sc.dt)

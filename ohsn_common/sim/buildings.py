@@ -28,18 +28,13 @@ DRAWS = 2000  # tries for one free start or goal
 ROUTE_MARGIN = 0.1  # m people keep from walls on their routes (beyond their radius)
 
 
-def _map_of(sc: Scenario):  # type: ignore[no-untyped-def]
-    return getattr(sc, "map", None)
-
-
 def is_building(sc: Scenario) -> bool:
-    m = _map_of(sc)
-    return sc.layout != LayoutConfig() or (m is not None and not m.empty)
+    return sc.layout != LayoutConfig() or not sc.map.empty
 
 
 def base_walls(sc: Scenario) -> Walls:
-    m = _map_of(sc)
-    if m is None or m.empty:
+    m = sc.map
+    if m.empty:
         return EMPTY_WALLS
     from ohsn_common.maps.load import walls_of
 

@@ -135,8 +135,8 @@ def load_scenarios(spec: str, frame_period_s: float | None = None) -> list[Scena
     for part in parts:
         if part in SUITES:
             for stem in SUITES[part]:
-                file = SUITE_DIR / f"{stem}.toml"
-                out.append((str(file), load_scenario(str(file))))
+                toml = str(SUITE_DIR / f"{stem}.toml")
+                out.append((toml, load_scenario(toml)))
         elif part in SETS:
             base = ethucy_dir()
             for file, set_period in SETS[part]:
@@ -332,8 +332,8 @@ def is_fair(
     fs = scenario.fair_start
     dt = scenario.dt
     clear = scenario.robot.radius + scenario.humans.radius + fs.margin
-    dist = float(np.hypot(*(goal - start))) if path_m is None else path_m
-    t_arrive = dist / scenario.robot.v_max
+    trip = float(np.hypot(*(goal - start))) if path_m is None else path_m
+    t_arrive = trip / scenario.robot.v_max
     n_start = math.ceil(fs.window_s / dt - 1e-9)
     k_goal_lo = max(0, math.floor((t_arrive - fs.goal_window_s) / dt))
     k_goal_hi = math.ceil((t_arrive + fs.goal_window_s) / dt)
