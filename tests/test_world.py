@@ -127,7 +127,9 @@ def test_observation_hides_truth_and_uses_stable_ids():
     o1 = w.observe()
     w.step(Command(0.5, 0.0))
     o2 = w.observe()
-    assert set(vars(o1)) == {"t", "ids", "pos", "vel"}
+    # walls: the map near the robot (a localised robot knows it), empty in the open plane
+    assert set(vars(o1)) == {"t", "ids", "pos", "vel", "walls"}
+    assert o1.walls.shape == (0, 4)
     common = set(o1.ids) & set(o2.ids)
     for i in common:
         j1 = int(np.flatnonzero(o1.ids == i)[0])
