@@ -97,13 +97,18 @@ class OrcaCrowd:
         self._all_vel[n] = robot_vel
         preferred_velocities(self.pos, self._aim_points(), self.v_pref, sc.dt, self._pref[:n])
         new_vel = self._orca()
-        limit_velocities(
-            new_vel, self.vel, self.v_pref, math.radians(sc.humans.max_heading_change_deg)
-        )
+        self._limit(new_vel)
         self.vel = new_vel
         self.pos = self.pos + new_vel * sc.dt
         self._step_count += 1
         self._update_goals()
+
+    def _limit(self, new_vel: np.ndarray) -> None:
+        """The speed and curvature limits on ORCA's output, in place."""
+        sc = self.scenario
+        limit_velocities(
+            new_vel, self.vel, self.v_pref, math.radians(sc.humans.max_heading_change_deg)
+        )
 
     def _aim_points(self) -> np.ndarray:
         """Where each human heads now: its goal in the open plane (a waypoint among walls)."""

@@ -162,11 +162,11 @@ def path_metrics(records: list[EpisodeRecord]) -> dict[str, Any]:
 
 
 def mean_ci(xs: list[float], z: float = 1.96) -> list[float]:
-    """Normal-approximation 95 % interval of a mean (the episodes' values are bounded)."""
+    """Normal-approximation 95 % interval of the mean of values in [0, 1], clipped to [0, 1]."""
     if len(xs) < 2:
         return [float(xs[0]), float(xs[0])] if xs else [0.0, 0.0]
     m, se = float(np.mean(xs)), float(np.std(xs, ddof=1)) / math.sqrt(len(xs))
-    return [m - z * se, m + z * se]
+    return [max(0.0, m - z * se), min(1.0, m + z * se)]
 
 
 def _min_sep(records: list[EpisodeRecord]) -> dict[str, Any]:

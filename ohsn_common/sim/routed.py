@@ -15,7 +15,7 @@ import copy
 
 import numpy as np
 
-from ohsn_common.maps.geometry import Walls
+from ohsn_common.maps.geometry import Walls, swept_disc_hits
 from ohsn_common.maps.route import RouteGraph, is_free
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.crowd import OrcaCrowd, circle_point
@@ -68,6 +68,22 @@ class RoutedCrowd(OrcaCrowd):
                 wps = self._routes[i] = wps[1:]
             self._aim[i] = wps[0]
         return self._aim
+
+    def _limit(self, new_vel: np.ndarray) -> None:
+        """The curvature limit turns ORCA's velocity and can turn it into a wall (measured:
+        ~3-15 person-wall contacts per corridor episode with it, none without). Walls are
+        hard in RVO2, so where the limited velocity would touch a wall within the step and
+        ORCA's own would not, ORCA's stands (still capped at v_pref)."""
+        orca = new_vel.copy()
+        super()._limit(new_vel)
+        segs, dt, r = self.walls.segments, self.scenario.dt, self.radius
+        for i in range(self.n):
+            p = self.pos[i]
+            if swept_disc_hits(p, p + new_vel[i] * dt, r[i], segs) and not swept_disc_hits(
+                p, p + orca[i] * dt, r[i], segs
+            ):
+                sp = float(np.hypot(*orca[i]))
+                new_vel[i] = orca[i] * min(1.0, self.v_pref[i] / sp) if sp > 0 else orca[i]
 
     # -- goals --------------------------------------------------------------------
     def _target_box(self, i: int) -> tuple[float, ...]:
