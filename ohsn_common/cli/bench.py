@@ -68,10 +68,18 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
     from ohsn_common.sim.benchmark import bench_orca_walls, bench_sim
+    from ohsn_common.sim.scenarios import SUITE_DIR
 
     res = bench_sim(args.scenario, args.steps, args.seed)
     res["orca_walls"] = bench_orca_walls(args.scenario, args.steps, args.seed)
-    print_json(res) if args.json else print(res["text"] + "\n" + res["orca_walls"]["text"])
+    # The whole step among walls (routes, wall contacts, occluded sensing, walls observed):
+    # the suite's room with pillars and tables, 20 people like the open plane's.
+    room = bench_sim(str(SUITE_DIR / "pillars_room.toml"), args.steps, args.seed)
+    room["ratio_to_open"] = room["median_ms"] / res["median_ms"]
+    room["text"] += f"; {room['ratio_to_open']:.2f} x the open plane's (target <= 2)"
+    res["room"] = room
+    texts = (res["text"], res["room"]["text"], res["orca_walls"]["text"])
+    print_json(res) if args.json else print("\n".join(texts))
     return 0
 
 

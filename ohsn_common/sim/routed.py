@@ -12,8 +12,10 @@ boxes, or the circle) and only where they are free and reachable.
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
+from numba import njit
 
 from ohsn_common.maps.geometry import Walls, swept_disc_hits
 from ohsn_common.maps.route import RouteGraph, is_free
@@ -26,6 +28,46 @@ GOAL_DRAWS = 200  # tries for a free, reachable goal before the old one is kept
 
 def draw_in_box(rng: np.random.Generator, box: tuple[float, ...]) -> np.ndarray:
     return np.array([rng.uniform(box[0], box[2]), rng.uniform(box[1], box[3])])
+
+
+@njit(cache=True)
+def keep_walls_hard(
+    pos: np.ndarray,
+    orca: np.ndarray,
+    new: np.ndarray,
+    radius: np.ndarray,
+    v_pref: np.ndarray,
+    dt: float,
+    segs: np.ndarray,
+) -> None:
+    """Where `new` (limited) would touch a wall within dt and `orca` would not, take orca."""
+    end_new = np.empty(2)
+    end_orca = np.empty(2)
+    for i in range(pos.shape[0]):
+        end_new[0] = pos[i, 0] + new[i, 0] * dt
+        end_new[1] = pos[i, 1] + new[i, 1] * dt
+        if not swept_disc_hits(pos[i], end_new, radius[i], segs):
+            continue
+        end_orca[0] = pos[i, 0] + orca[i, 0] * dt
+        end_orca[1] = pos[i, 1] + orca[i, 1] * dt
+        if swept_disc_hits(pos[i], end_orca, radius[i], segs):
+            continue
+        sp = math.sqrt(orca[i, 0] ** 2 + orca[i, 1] ** 2)
+        scale = min(1.0, v_pref[i] / sp) if sp > 0.0 else 1.0
+        new[i, 0] = orca[i, 0] * scale
+        new[i, 1] = orca[i, 1] * scale
+
+
+@njit(cache=True)
+def count_wall_contacts(
+    h0: np.ndarray, h1: np.ndarray, radius: np.ndarray, present: np.ndarray, segs: np.ndarray
+) -> int:
+    """People whose disc, moving h0 -> h1, touched a wall."""
+    hits = 0
+    for i in range(h0.shape[0]):
+        if present[i] and swept_disc_hits(h0[i], h1[i], radius[i], segs):
+            hits += 1
+    return hits
 
 
 class RoutedCrowd(OrcaCrowd):
@@ -58,13 +100,13 @@ class RoutedCrowd(OrcaCrowd):
         return self.goals[i][None, :].copy() if wps is None else wps
 
     def _aim_points(self) -> np.ndarray:
-        r = self.radius
+        r, segs, pos = self.radius, self.walls.segments, self.pos
         for i in range(self.n):
             wps = self._routes[i]
-            if wps.shape[0] > 1 and not self.graph.clear(self.pos[i], wps[0], r[i]):
+            if wps.shape[0] > 1 and swept_disc_hits(pos[i], wps[0], r[i], segs):
                 wps = self._routes[i] = self._plan(i)
             # Skip every waypoint the person can already walk past in a straight line.
-            while wps.shape[0] > 1 and self.graph.clear(self.pos[i], wps[1], r[i]):
+            while wps.shape[0] > 1 and not swept_disc_hits(pos[i], wps[1], r[i], segs):
                 wps = self._routes[i] = wps[1:]
             self._aim[i] = wps[0]
         return self._aim
@@ -76,14 +118,9 @@ class RoutedCrowd(OrcaCrowd):
         ORCA's own would not, ORCA's stands (still capped at v_pref)."""
         orca = new_vel.copy()
         super()._limit(new_vel)
-        segs, dt, r = self.walls.segments, self.scenario.dt, self.radius
-        for i in range(self.n):
-            p = self.pos[i]
-            if swept_disc_hits(p, p + new_vel[i] * dt, r[i], segs) and not swept_disc_hits(
-                p, p + orca[i] * dt, r[i], segs
-            ):
-                sp = float(np.hypot(*orca[i]))
-                new_vel[i] = orca[i] * min(1.0, self.v_pref[i] / sp) if sp > 0 else orca[i]
+        keep_walls_hard(
+            self.pos, orca, new_vel, self.radius, self.v_pref, self.scenario.dt, self.walls.segments
+        )
 
     # -- goals --------------------------------------------------------------------
     def _target_box(self, i: int) -> tuple[float, ...]:

@@ -17,6 +17,7 @@ from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
 from ohsn_common.sim.config import RobotConfig, Scenario
 from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_distances
 from ohsn_common.sim.kinematics import unicycle_step
+from ohsn_common.sim.routed import count_wall_contacts
 from ohsn_common.sim.scenarios import Episode
 from ohsn_common.sim.sensor import visible_mask, visible_mask_walls
 from ohsn_common.state import Command, Observation, RobotState
@@ -215,11 +216,7 @@ class World:
         """People whose disc touched a wall this step (the simulator's sanity, like human_hits)."""
         if not self._segs.shape[0]:
             return 0
-        r = self.crowd.radius
-        return sum(
-            bool(present[i]) and swept_disc_hits(h0[i], h1[i], float(r[i]), self._segs)
-            for i in range(self.crowd.n)
-        )
+        return int(count_wall_contacts(h0, h1, self.crowd.radius, present, self._segs))
 
     def wall_distance(self) -> float:
         """Robot surface to the nearest wall (inf in the open plane)."""
