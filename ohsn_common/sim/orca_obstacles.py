@@ -25,7 +25,7 @@ from numba import njit
 
 from ohsn_common.errors import ConfigError
 from ohsn_common.sim.orca import RVO_EPSILON, _det, _lp2, _lp3, _neighbours, _orca_u
-from ohsn_common.sim.orca_obstacle_lines import obstacle_line
+from ohsn_common.sim.orca_obstacle_lines import obstacle_line, obstacle_neighbours
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,74 +201,31 @@ def _build_tree(
 
 
 @njit(cache=True)
-def _insert_obstacle(
-    o1: int, px: float, py: float, points: np.ndarray, nxt: np.ndarray, range_sq: float,
-    nb_idx: np.ndarray, nb_d2: np.ndarray, count: int,
-) -> int:  # fmt: skip
-    """Agent::insertObstacleNeighbor: keep edge o1 if its segment is within range, sorted."""
-    o2 = nxt[o1]
-    ex, ey = points[o2, 0] - points[o1, 0], points[o2, 1] - points[o1, 1]
-    r = ((px - points[o1, 0]) * ex + (py - points[o1, 1]) * ey) / (ex * ex + ey * ey)
-    if r < 0.0:
-        dx, dy = px - points[o1, 0], py - points[o1, 1]
-    elif r > 1.0:
-        dx, dy = px - points[o2, 0], py - points[o2, 1]
-    else:
-        dx, dy = px - (points[o1, 0] + r * ex), py - (points[o1, 1] + r * ey)
-    d2 = dx * dx + dy * dy
-    if d2 >= range_sq:
-        return count
-    slot = count
-    while slot > 0 and d2 < nb_d2[slot - 1]:
-        nb_d2[slot] = nb_d2[slot - 1]
-        nb_idx[slot] = nb_idx[slot - 1]
-        slot -= 1
-    nb_d2[slot] = d2
-    nb_idx[slot] = o1
-    return count + 1
-
-
-@njit(cache=True)
-def obstacle_neighbours(
-    px: float, py: float, range_sq: float, points: np.ndarray, nxt: np.ndarray,
-    tree_vertex: np.ndarray, tree_left: np.ndarray, tree_right: np.ndarray,
-    nb_idx: np.ndarray, nb_d2: np.ndarray,
-) -> int:  # fmt: skip
-    """KdTree::queryObstacleTreeRecursive for an agent at (px, py): the edges it is on the
-    outer (right) side of, within range, nearest first (ties in the tree's order); returns
-    how many. In-order walk with an explicit stack: phase 0 = near side, 1 = this node."""
-    n_nodes = tree_vertex.shape[0]
-    if n_nodes == 0:
-        return 0
-    stack = np.empty(2 * n_nodes, dtype=np.int64)
-    phase = np.empty(2 * n_nodes, dtype=np.int64)
-    stack[0] = 0
-    phase[0] = 0
-    top = 1
-    count = 0
-    while top > 0:
-        top -= 1
-        node, ph = stack[top], phase[top]
-        o1 = tree_vertex[node]
-        o2 = nxt[o1]
-        ex, ey = points[o2, 0] - points[o1, 0], points[o2, 1] - points[o1, 1]
-        left_of = _det(points[o1, 0] - px, points[o1, 1] - py, ex, ey)
-        near = tree_left[node] if left_of >= 0.0 else tree_right[node]
-        far = tree_right[node] if left_of >= 0.0 else tree_left[node]
-        if ph == 0:
-            stack[top], phase[top] = node, 1
-            top += 1
-            if near >= 0:
-                stack[top], phase[top] = near, 0
-                top += 1
-            continue
-        if left_of * left_of / (ex * ex + ey * ey) < range_sq:
-            if left_of < 0.0:
-                count = _insert_obstacle(o1, px, py, points, nxt, range_sq, nb_idx, nb_d2, count)
-            if far >= 0:
-                stack[top], phase[top] = far, 0
-                top += 1
-    return count
+def _obstacle_lines(
+    px: float, py: float, vx: float, vy: float, radius: float, max_speed: float,
+    time_horizon_obst: float, extra: int, o_points: np.ndarray, o_dirs: np.ndarray,
+    o_next: np.ndarray, o_prev: np.ndarray, o_convex: np.ndarray, o_tree_vertex: np.ndarray,
+    o_tree_left: np.ndarray, o_tree_right: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, int]:  # fmt: skip
+    """An agent's obstacle ORCA lines (RVO2's obstacle neighbours within
+    time_horizon_obst * max_speed + radius), in arrays with `extra` rows to spare."""
+    n_vert = o_points.shape[0]
+    ob_idx = np.empty(max(n_vert, 1), dtype=np.int64)
+    ob_d2 = np.empty(max(n_vert, 1))
+    reach = time_horizon_obst * max_speed + radius
+    n_ob = obstacle_neighbours(
+        px, py, reach * reach, o_points, o_next, o_tree_vertex, o_tree_left, o_tree_right,
+        ob_idx, ob_d2,
+    )  # fmt: skip
+    pts = np.empty((max(n_ob + extra, 1), 2))
+    dirs = np.empty((max(n_ob + extra, 1), 2))
+    n_obst = 0
+    for m in range(n_ob):
+        n_obst = obstacle_line(
+            ob_idx[m], px, py, vx, vy, radius, 1.0 / time_horizon_obst,
+            o_points, o_dirs, o_next, o_prev, o_convex, pts, dirs, n_obst,
+        )  # fmt: skip
+    return pts, dirs, n_obst
 
 
 @njit(cache=True)
@@ -284,26 +241,14 @@ def agent_velocity_obst(
     computeNewVelocity); with no obstacle vertices it returns the same bits."""
     px, py = pos[i, 0], pos[i, 1]
     vix, viy = vel[i, 0], vel[i, 1]
-    n_vert = o_points.shape[0]
-    ob_idx = np.empty(max(n_vert, 1), dtype=np.int64)
-    ob_d2 = np.empty(max(n_vert, 1))
-    reach = time_horizon_obst * max_speed + radius[i]
-    n_ob = obstacle_neighbours(
-        px, py, reach * reach, o_points, o_next, o_tree_vertex, o_tree_left, o_tree_right,
-        ob_idx, ob_d2,
-    )  # fmt: skip
     k = min(max_neighbors, pos.shape[0])
     nb_idx = np.empty(max(k, 1), dtype=np.int64)
     nb_d2 = np.empty(max(k, 1))
     count = _neighbours(i, pos, sees_row, neighbor_dist, k, nb_idx, nb_d2)
-    pts = np.empty((max(n_ob + count, 1), 2))
-    dirs = np.empty((max(n_ob + count, 1), 2))
-    n_obst = 0
-    for m in range(n_ob):
-        n_obst = obstacle_line(
-            ob_idx[m], px, py, vix, viy, radius[i], 1.0 / time_horizon_obst,
-            o_points, o_dirs, o_next, o_prev, o_convex, pts, dirs, n_obst,
-        )  # fmt: skip
+    pts, dirs, n_obst = _obstacle_lines(
+        px, py, vix, viy, radius[i], max_speed, time_horizon_obst, count, o_points, o_dirs,
+        o_next, o_prev, o_convex, o_tree_vertex, o_tree_left, o_tree_right,
+    )  # fmt: skip
     inv_th = 1.0 / time_horizon
     for m in range(count):
         j = nb_idx[m]
@@ -344,6 +289,36 @@ def orca_velocities_obst(
         out[a, 0] = tmp[0]
         out[a, 1] = tmp[1]
     return out
+
+
+@njit(cache=True)
+def keep_obstacle_lines(
+    limited: np.ndarray, orca: np.ndarray, pos: np.ndarray, vel: np.ndarray,
+    radius: np.ndarray, max_speed: np.ndarray, agents: np.ndarray, time_horizon_obst: float,
+    o_points: np.ndarray, o_dirs: np.ndarray, o_next: np.ndarray, o_prev: np.ndarray,
+    o_convex: np.ndarray, o_tree_vertex: np.ndarray, o_tree_left: np.ndarray,
+    o_tree_right: np.ndarray,
+) -> int:  # fmt: skip
+    """Where a limit applied after ORCA (the crowd's heading limit) turned agents[a]'s velocity
+    into one that breaks an obstacle line of its state, take ORCA's velocity back: walls stay
+    hard. In place on `limited`; returns how many were taken back."""
+    taken = 0
+    for a in range(agents.shape[0]):
+        i = agents[a]
+        vx, vy = limited[a, 0], limited[a, 1]
+        if vx == orca[a, 0] and vy == orca[a, 1]:
+            continue
+        pts, dirs, n = _obstacle_lines(
+            pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1], radius[i], max_speed[i],
+            time_horizon_obst, 0, o_points, o_dirs, o_next, o_prev, o_convex, o_tree_vertex,
+            o_tree_left, o_tree_right,
+        )  # fmt: skip
+        for m in range(n):
+            if _det(dirs[m, 0], dirs[m, 1], pts[m, 0] - vx, pts[m, 1] - vy) > RVO_EPSILON:
+                limited[a, 0], limited[a, 1] = orca[a, 0], orca[a, 1]
+                taken += 1
+                break
+    return taken
 
 
 def obstacle_args(obst: ObstacleVertices) -> tuple[np.ndarray, ...]:

@@ -12,7 +12,6 @@ boxes, or the circle) and only where they are free and reachable.
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 from numba import njit
@@ -28,34 +27,6 @@ GOAL_DRAWS = 200  # tries for a free, reachable goal before the old one is kept
 
 def draw_in_box(rng: np.random.Generator, box: tuple[float, ...]) -> np.ndarray:
     return np.array([rng.uniform(box[0], box[2]), rng.uniform(box[1], box[3])])
-
-
-@njit(cache=True)
-def keep_walls_hard(
-    pos: np.ndarray,
-    orca: np.ndarray,
-    new: np.ndarray,
-    radius: np.ndarray,
-    v_pref: np.ndarray,
-    dt: float,
-    segs: np.ndarray,
-) -> None:
-    """Where `new` (limited) would touch a wall within dt and `orca` would not, take orca."""
-    end_new = np.empty(2)
-    end_orca = np.empty(2)
-    for i in range(pos.shape[0]):
-        end_new[0] = pos[i, 0] + new[i, 0] * dt
-        end_new[1] = pos[i, 1] + new[i, 1] * dt
-        if not swept_disc_hits(pos[i], end_new, radius[i], segs):
-            continue
-        end_orca[0] = pos[i, 0] + orca[i, 0] * dt
-        end_orca[1] = pos[i, 1] + orca[i, 1] * dt
-        if swept_disc_hits(pos[i], end_orca, radius[i], segs):
-            continue
-        sp = math.sqrt(orca[i, 0] ** 2 + orca[i, 1] ** 2)
-        scale = min(1.0, v_pref[i] / sp) if sp > 0.0 else 1.0
-        new[i, 0] = orca[i, 0] * scale
-        new[i, 1] = orca[i, 1] * scale
 
 
 @njit(cache=True)
@@ -110,17 +81,6 @@ class RoutedCrowd(OrcaCrowd):
                 wps = self._routes[i] = wps[1:]
             self._aim[i] = wps[0]
         return self._aim
-
-    def _limit(self, new_vel: np.ndarray) -> None:
-        """The curvature limit turns ORCA's velocity and can turn it into a wall (measured:
-        ~3-15 person-wall contacts per corridor episode with it, none without). Walls are
-        hard in RVO2, so where the limited velocity would touch a wall within the step and
-        ORCA's own would not, ORCA's stands (still capped at v_pref)."""
-        orca = new_vel.copy()
-        super()._limit(new_vel)
-        keep_walls_hard(
-            self.pos, orca, new_vel, self.radius, self.v_pref, self.scenario.dt, self.walls.segments
-        )
 
     # -- goals --------------------------------------------------------------------
     def _target_box(self, i: int) -> tuple[float, ...]:
