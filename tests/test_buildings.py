@@ -15,6 +15,7 @@ from ohsn_common.sim.buildings import is_building
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.layout import FlowConfig, LayoutConfig
 from ohsn_common.sim.metrics import EpisodeRecord, summarize
+from ohsn_common.sim.routed import count_wall_contacts
 from ohsn_common.sim.scenarios import BUILTIN, SUITES, load_scenarios, make_episode
 from ohsn_common.sim.sensor import visible_mask_walls
 from ohsn_common.sim.world import World
@@ -124,3 +125,23 @@ def test_the_open_plane_is_no_building_and_impossible_regions_fail_in_one_line()
         make_episode(dataclasses.replace(sc, layout=inside), 0, 0)
     with pytest.raises(ValueError, match="start box and a goal box"):
         LayoutConfig(flows=(FlowConfig(count=1),))
+
+
+def test_people_follow_routes_through_the_door_and_never_touch_a_wall():
+    sc = next(s for s in load_scenarios("buildings") if s.name == "doorway")
+    ep = make_episode(sc, 0, 0)
+    crowd = ep.crowd
+    side0 = np.sign(crowd.pos[:, 0])
+    crossed = np.zeros(crowd.n, dtype=bool)
+    contacts = 0
+    away = np.array([50.0, 50.0])  # the robot out of the way: people only
+    for _ in range(120):
+        p0 = crowd.pos.copy()
+        crowd.step(away, np.zeros(2))
+        contacts += count_wall_contacts(
+            p0, crowd.pos, crowd.radius, crowd.present, ep.walls.segments
+        )
+        crossed |= np.sign(crowd.pos[:, 0]) != side0
+    # Everyone's goal is in the other room: ORCA alone would press them against the wall.
+    assert crossed.all()
+    assert contacts == 0

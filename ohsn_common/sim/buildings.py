@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from ohsn_common.sim.scenarios import Episode
 
 DRAWS = 2000  # tries for one free start or goal
-ROUTE_MARGIN = 0.1  # m people keep from walls on their routes (beyond their radius)
+ROUTE_MARGIN = 0.05  # m people's routes keep from walls beyond ORCA's radius + safety_space
 
 
 def is_building(sc: Scenario) -> bool:
@@ -220,7 +220,7 @@ def draw_humans(
     humans_ss: np.random.SeedSequence,
 ) -> RoutedCrowd:
     hc = sc.humans
-    graph = graph_of(walls, hc.radius + ROUTE_MARGIN)
+    graph = graph_of(walls, hc.radius + sc.orca.safety_space + ROUTE_MARGIN)
     slots = _human_slots(sc)
     starts, goals = _place(sc, rng, walls, graph, slots, (start, goal))
     n = len(slots)

@@ -71,10 +71,12 @@ class RoutedCrowd(OrcaCrowd):
         return self.goals[i][None, :].copy() if wps is None else wps
 
     def _aim_points(self) -> np.ndarray:
-        r, segs, pos = self.radius, self.walls.segments, self.pos
+        # ORCA keeps radius + safety_space off the walls: a line closer than that it will not
+        # walk, so the waypoints are skipped and checked with ORCA's radius.
+        r, segs, pos = self._orca_radius, self.walls.segments, self.pos
         for i in range(self.n):
             wps = self._routes[i]
-            if wps.shape[0] > 1 and swept_disc_hits(pos[i], wps[0], r[i], segs):
+            if swept_disc_hits(pos[i], wps[0], r[i], segs):  # pushed off the route: plan again
                 wps = self._routes[i] = self._plan(i)
             # Skip every waypoint the person can already walk past in a straight line.
             while wps.shape[0] > 1 and not swept_disc_hits(pos[i], wps[1], r[i], segs):
