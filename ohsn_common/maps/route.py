@@ -8,11 +8,14 @@ shortest paths over the nodes are computed once per world (scipy's Dijkstra); a
 query a -> b is then the best of "straight" and "a -> visible node i -> ... ->
 visible node j -> b": two visibility sweeps and one (|Va|, |Vb|) minimum.
 
-Chosen over a grid + scikit-image's MCP by measurement and need: a 24 m room with
-pillars builds in ~20 ms and answers a query in ~0.1 ms (a 5 cm grid of the same
-room is 230 k cells, ~50 ms per Dijkstra, and would cost a new dependency); the
-path is within a few millimetres of the true shortest path (the octagon's corner
-slack, bounded by (1/cos(pi/8) - 1)(r + EPS) ≈ 3 cm per vertex turned around).
+Chosen over a grid + shortest path by measurement (shared 2-core machine): the
+suite's 20 m room with pillars and tables gives 160 nodes, built once in ~0.3 s,
+then a query takes ~0.15 ms; one scipy Dijkstra over an 8-connected 5 cm grid of
+the same room (160 k cells) takes ~26 ms, and a person needs a query at every goal
+change (scikit-image's MCP, the other candidate, is not installed). The path is
+within millimetres of the true shortest path for the disc: the octagon's corner
+slack is at most (1/cos(pi/8) - 1)(r + EPS) ≈ 3 cm per vertex turned around, and
+through a 1 m door it costs 9 mm (16 nodes per vertex: 2 mm, at twice the nodes).
 
 Solid obstacles (counter-clockwise polygons) are filled: a point inside one is
 not free even far from its edges; a clockwise polygon bounds the free space.
