@@ -13,9 +13,10 @@ suite's 20 m room with pillars and tables gives 160 nodes, built once in ~0.3 s,
 then a query takes ~0.15 ms; one scipy Dijkstra over an 8-connected 5 cm grid of
 the same room (160 k cells) takes ~26 ms, and a person needs a query at every goal
 change (scikit-image's MCP, the other candidate, is not installed). The path is
-within millimetres of the true shortest path for the disc: the octagon's corner
-slack is at most (1/cos(pi/8) - 1)(r + EPS) ≈ 3 cm per vertex turned around, and
-through a 1 m door it costs 9 mm (16 nodes per vertex: 2 mm, at twice the nodes).
+near the true shortest path for the disc: the octagon's corner slack is at most
+(1/cos(pi/8) - 1)(r + EPS) ≈ 3 cm per vertex turned around; through a 1 m door
+the route is within 9 mm of the straight line, a lower bound (16 nodes per
+vertex: 2 mm, at twice the nodes).
 
 Solid obstacles (counter-clockwise polygons) are filled: a point inside one is
 not free even far from its edges; a clockwise polygon bounds the free space.
