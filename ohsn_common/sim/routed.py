@@ -71,15 +71,17 @@ class RoutedCrowd(OrcaCrowd):
         return self.goals[i][None, :].copy() if wps is None else wps
 
     def _aim_points(self) -> np.ndarray:
-        # ORCA keeps radius + safety_space off the walls: a line closer than that it will not
-        # walk, so the waypoints are skipped and checked with ORCA's radius.
-        r, segs, pos = self._orca_radius, self.walls.segments, self.pos
+        # A waypoint is skipped only when the next one is in reach with ORCA's radius
+        # (radius + safety_space: ORCA will not walk a line closer to a wall than that); a
+        # route is planned again only when the disc itself cannot reach its waypoint (pushed
+        # off it). Checking both with ORCA's radius re-planned at every step anyone stood
+        # near a wall (measured: 10x the open plane's step).
+        r, r_orca, segs, pos = self.radius, self._orca_radius, self.walls.segments, self.pos
         for i in range(self.n):
             wps = self._routes[i]
             if swept_disc_hits(pos[i], wps[0], r[i], segs):  # pushed off the route: plan again
                 wps = self._routes[i] = self._plan(i)
-            # Skip every waypoint the person can already walk past in a straight line.
-            while wps.shape[0] > 1 and not swept_disc_hits(pos[i], wps[1], r[i], segs):
+            while wps.shape[0] > 1 and not swept_disc_hits(pos[i], wps[1], r_orca[i], segs):
                 wps = self._routes[i] = wps[1:]
             self._aim[i] = wps[0]
         return self._aim
