@@ -145,3 +145,34 @@ def test_people_follow_routes_through_the_door_and_never_touch_a_wall():
     # Everyone's goal is in the other room: ORCA alone would press them against the wall.
     assert crossed.all()
     assert contacts == 0
+
+
+def test_the_buildings_table_has_one_table_per_scenario_and_marks_learned_rows():
+    from ohsn_common.bench.buildings_report import buildings_tables
+
+    rows = []
+    for method, scenario in (("orca", "a"), ("dsrnn", "a"), ("orca", "b")):
+        recs = [_rec("success", 12.0, 10.0, 15.0), _rec("wall_collision", 3.0, 10.0, 3.0)]
+        for r in recs:
+            r.method, r.scenario = method, scenario
+        rows.append(summarize(recs))
+    text = buildings_tables(rows)
+    assert text.count("### ") == 2 and "### a" in text and "### b" in text
+    assert "| dsrnn (trained in the open plane) |" in text
+    assert "| orca | 2 | 50.0 (9.5–90.5) | 0.0 | 50.0 (9.5–90.5) |" in text
+
+
+def test_social_force_is_pushed_off_a_wall_and_orca_robot_stays_off_it():
+    from ohsn_common.baselines.orca_robot import OrcaRobot
+    from ohsn_common.baselines.social_force import SocialForceConfig, wall_force
+
+    wall = np.array([[-5.0, 0.0, 5.0, 0.0]])
+    f = wall_force(np.array([0.0, 0.5]), wall, 0.3, SocialForceConfig())
+    assert f[1] > 0 and abs(f[0]) < 1e-9
+    # The ORCA robot drives along a corridor to a goal beyond a wall end; it never touches it.
+    sc = corridor()
+    ep = make_episode(sc, 0, 3)
+    world, robot = World(ep), OrcaRobot(sc)
+    while not world.done:
+        world.step(robot.act(world.robot, world.goal, world.observe()))
+    assert world.outcome != "wall_collision"
