@@ -57,7 +57,7 @@ def nav_reward(
     surface_dist: float, dt: float, pred_intrusion_step: int | None,
 ) -> float:  # fmt: skip
     """Terminal, discomfort, potential, spin, backward, and (GST-RL) predicted intrusion."""
-    if info.collision:
+    if info.collision or info.wall_collision:  # a wall hit ends the episode as badly
         return cfg.collision
     if info.success:
         return cfg.success
