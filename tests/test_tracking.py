@@ -47,7 +47,7 @@ def test_straight_walkers_are_smoothed():
 
 def test_perfect_tracker_passes_tracks_through():
     pos, vel, ids = walkers()
-    f = TrackFilter(for_sensor(SensorConfig()))
+    f = TrackFilter(for_sensor(SensorConfig(miss_prob=0.01)))  # no noise, not exact
     turn = np.array([[0.0, -1.0], [1.0, 0.0]])
     p = pos.copy()
     for k in range(24):
@@ -165,3 +165,23 @@ def test_latency_is_carried_forward():
         t = k * DT
         out = f.step(Observation(t, ids, pos + (t - 0.2) * vel, vel))  # describes t - 0.2 s
     np.testing.assert_allclose(out.pos, pos + out.t * vel, atol=1e-3)
+
+
+def test_an_exact_tracker_passes_its_reports_unchanged():
+    cfg = for_sensor(SensorConfig())  # the simulator's perfect sensing
+    assert cfg.exact
+    pos, vel, ids = walkers(4)
+    f = TrackFilter(cfg)
+    walls = np.array([[0.0, 0.0, 1.0, 0.0]])
+    for k in range(3):
+        o = Observation(k * DT, ids, pos + k * DT * vel, vel, walls=walls)
+        out = f.step(o)
+        assert out.ids is o.ids and out.pos is o.pos and out.vel is o.vel and out.walls is walls
+        assert out.cov is not None and not out.cov.any()
+    bad = o.pos.copy()
+    bad[2, 1] = np.nan
+    out = f.step(Observation(3 * DT, np.array([0, 1, 2, 2]), np.vstack([bad[:3], bad[3:]]),
+                             vel))  # fmt: skip
+    assert out.ids.tolist() == [0, 1] and f.counts["nonfinite_tracks"] == 1
+    assert f.step(Observation(0.5, ids, pos, vel)).t == 3 * DT  # stale: the last answer
+    assert not for_sensor(SensorConfig(position_noise=0.1)).exact

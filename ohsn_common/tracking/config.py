@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 from ohsn_common.sim.config import SensorConfig
 
-# A perfect tracker still gets a filter, calibrated to almost nothing: it then passes the
-# tracks through (to ~1e-3 m), so perfect tracks plan as they did without a filter.
+# Floors of a simulated tracker's noise for the filter: a tracker with no noise but misses
+# or false tracks still gets a (nearly pass-through) filter.
 POS_STD_FLOOR_M = 0.01
 VEL_STD_FLOOR = 0.02
 
@@ -39,7 +39,7 @@ class TrackFilterConfig:
     # tracks says nothing about where they went. Needs the robot's pose (TrackFilter.step).
     unseen_coast_s: float = 2.0
     fov_deg: float = 360.0
-    range: float = math.inf  # m
+    range: float = 1.0e5  # m (the default: no limit)
     # The tracker's delay: its reports describe the world this long before their stamp; the
     # filter's output is carried forward by it (constant velocity).
     latency_s: float = 0.0
@@ -49,6 +49,9 @@ class TrackFilterConfig:
     # ... unless the tracker insists: this many refusals in a row restart the track there (the
     # tracker re-assigned the id, or the person really moved).
     restart_after: int = 3
+    # An exact tracker (the simulator's perfect sensing: no noise, no misses, no false tracks):
+    # the filter's limit for zero measurement noise, which takes each report as it is.
+    exact: bool = False
 
     def __post_init__(self) -> None:
         values = (self.pos_std, self.vel_std, self.steady_accel_std, self.turn_accel_std,
@@ -68,10 +71,13 @@ class TrackFilterConfig:
 
 def for_sensor(sensor: SensorConfig, base: TrackFilterConfig | None = None) -> TrackFilterConfig:
     """The filter calibrated to a simulated tracker: its noise (at least the floors), its field
-    of view, range and delay."""
+    of view, range and delay; for perfect sensing, exact (the reports pass unchanged, so the
+    ideal case plans exactly as it did before there was a filter)."""
     base = base or TrackFilterConfig()
+    perfect = SensorConfig(range=sensor.range, fov_deg=sensor.fov_deg, n_rays=sensor.n_rays)
     return dataclasses.replace(
         base,
+        exact=sensor == perfect,
         pos_std=max(sensor.position_noise, POS_STD_FLOOR_M),
         vel_std=max(sensor.velocity_noise, VEL_STD_FLOOR),
         fov_deg=sensor.fov_deg,

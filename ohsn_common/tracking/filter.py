@@ -17,6 +17,8 @@ forward by the tracker's latency.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ohsn_common.state import Observation, RobotState
@@ -42,6 +44,7 @@ class TrackFilter:
         self._ids = np.zeros(capacity, dtype=np.int64)
         self._slot: dict[int, int] = {}
         self._t: float | None = None
+        self._exact_last = Observation(0.0)
 
     def reset(self) -> None:
         """A new episode (or a restarted tracker): no track, no time."""
@@ -54,7 +57,11 @@ class TrackFilter:
         `robot`: where the robot is (without it, every lost track coasts for coast_s)."""
         if self._t is not None and not obs.t > self._t:
             self.counts["stale_tracks"] += len(obs)
-            return self._output(self._t, [])
+            return self._exact_last if self.cfg.exact else self._output(self._t, [], obs)
+        if self.cfg.exact:
+            self._t = obs.t
+            self._exact_last = self._exact(obs)
+            return self._exact_last
         if self._t is not None:
             dt = obs.t - self._t
             kalman.predict(
@@ -63,7 +70,24 @@ class TrackFilter:
         self._t = obs.t
         reported = self._fuse(obs)
         self._drop_lost(obs.t, robot)
-        return self._output(obs.t, reported)
+        return self._output(obs.t, reported, obs)
+
+    def _exact(self, obs: Observation) -> Observation:
+        """An exact tracker's reports (no noise, no misses): the limit of the filter, which then
+        takes each report as it is. Only what no tracker may send is refused."""
+        z = np.concatenate([obs.pos, obs.vel], axis=1).reshape(-1, 4)
+        keep = np.all(np.isfinite(z), axis=1)
+        self.counts["nonfinite_tracks"] += len(obs) - int(np.count_nonzero(keep))
+        _, first = np.unique(obs.ids, return_index=True)
+        if keep.all() and len(first) == len(obs):
+            return dataclasses.replace(obs, cov=np.zeros((len(obs), 3)))
+        once = np.zeros(len(obs), dtype=bool)
+        once[first] = True
+        rows = np.flatnonzero(keep & once)  # the first report of each id, in report order
+        return dataclasses.replace(
+            obs, ids=obs.ids[rows], pos=obs.pos[rows], vel=obs.vel[rows],
+            cov=np.zeros((len(rows), 3)),
+        )  # fmt: skip
 
     # -- one update ----------------------------------------------------------------------------
     def _fuse(self, obs: Observation) -> list[int]:
@@ -141,7 +165,7 @@ class TrackFilter:
         off = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi)
         return near & (off <= np.radians(c.fov_deg) / 2)
 
-    def _output(self, t: float, reported: list[int]) -> Observation:
+    def _output(self, t: float, reported: list[int], obs: Observation) -> Observation:
         rows = np.array(reported, dtype=np.int64)
         coasting = self._active.copy()
         coasting[rows] = False
@@ -156,7 +180,10 @@ class TrackFilter:
             st[:, :2] += lat * st[:, 2:]
             cov[:, 0] += 2.0 * lat * cov[:, 1] + lat * lat * cov[:, 2]
             cov[:, 1] += lat * cov[:, 2]
-        return Observation(t, self._ids[rows].copy(), st[:, :2], st[:, 2:], cov)
+        # What else the observation carries (the walls near the robot) passes through.
+        return dataclasses.replace(
+            obs, t=t, ids=self._ids[rows].copy(), pos=st[:, :2], vel=st[:, 2:], cov=cov
+        )
 
     # -- slots -----------------------------------------------------------------------------------
     def _new_slot(self, track_id: int) -> int:
