@@ -6,6 +6,7 @@ Layout of a recording (`recordings/<run>.rrd`):
   world/truth/people        simulator truth (cooperation flags), when the simulator runs
   world/robot, world/goal   robot pose, heading and sensing range (world/robot/sensing), goal
   world/mpc/plan            the MPC's planned path
+  world/map/walls           the walls of the latest Map window (drawn when it changes, not on re-sends)
   plots/horizon, plots/solve_ms, plots/speed   Stage II horizon, MPC solve time, robot speed (odometry)
   log/mpc_mode, log/episodes, log/health           mode changes, episode outcomes, service states
 Timelines: `wall_time` (arrival, ns) and `sim_time` (the messages' own t, s; a simulated
@@ -64,9 +65,11 @@ MAX_SERVICES = 64  # services whose health states are drawn
 VIEW_MAX_HZ = 20.0  # behind: drawings per topic and second of arrival time, at most
 VIEW_MIN_NS = int(1e9 / VIEW_MAX_HZ)
 ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
+WALL_RGB = [200, 200, 200]
+WALL_RADIUS_M = 0.05  # drawn half-width of a wall line
 log = logging.getLogger("recording")
 # Topics drawn once per message (the others only keep state or log a rare change)
-DRAWN = (tp.TRACKS, tp.TRUTH, tp.ODOM, tp.GOAL, tp.PLAN, tp.HORIZON)
+DRAWN = (tp.TRACKS, tp.TRUTH, tp.ODOM, tp.GOAL, tp.PLAN, tp.HORIZON, tp.MAP)
 
 
 def next_segment(path: Path) -> Path:
@@ -139,6 +142,7 @@ class Recorder:
         self._data_desc = rr.ComponentDescriptor("RawMessage:data", archetype="RawMessage")
         self._coop: dict[int, float] = {}
         self._mode = ""
+        self._map: tuple | None = None  # the Map window drawn last (a re-send is not redrawn)
         self._health: dict[str, str] = {}
         self._t0 = self._t_end = 0.0  # sim_time: the current episode's start, the latest time
         self._entities: set[str] = set()
@@ -269,6 +273,8 @@ class Recorder:
                 rec.log("log/mpc_mode", rr.TextLog(f"MPC mode: {msg['mode']}"))
         elif topic is tp.HORIZON:
             rec.log("plots/horizon", rr.Scalars(float(msg["h"])))
+        elif topic is tp.MAP:
+            self._walls(msg)
         elif topic is tp.EPISODE:
             text = f"{msg['event']} {msg['scenario']} #{msg['index']} {msg['outcome']} {msg['metrics']}"
             rec.log("log/episodes", rr.TextLog(text))
@@ -277,6 +283,27 @@ class Recorder:
                 return
             self._health[msg["service"]] = msg["state"]
             rec.log("log/health", rr.TextLog(f"{msg['service']}: {msg['state']}"))
+
+    def _walls(self, msg: m.Message) -> None:
+        """The walls, on both timelines (not rerun-static: random rooms change them every
+        episode, and scrubbing back must show the walls of that episode). A window is drawn
+        once: its re-sends (once a second) add no rows."""
+        segs = msg["segments"]  # compared by content: the id is only the sender's word
+        window = (
+            msg["map_id"],
+            msg["cx"],
+            msg["cy"],
+            msg["radius"],
+            msg["complete"],
+            segs.tobytes(),
+        )
+        if window == self._map:
+            return
+        self._map = window
+        strips = segs.reshape(-1, 2, 2)  # an empty map clears the walls drawn before
+        self._views.log(
+            "world/map/walls", _rr().LineStrips2D(strips, radii=WALL_RADIUS_M, colors=WALL_RGB)
+        )
 
     def move_to(self, path: Path) -> None:
         """Go on in a new file: the same stream with a new file sink, the layout sent again. A
@@ -289,6 +316,7 @@ class Recorder:
         self.marker.write_text(str(time.time_ns()))
         self.rec.set_sinks(_rr().FileSink(str(path)))
         recording_view.send(self.rec)
+        self._map = None  # each segment draws its walls again when the next window comes
         self.count = self._raw_chunks = self._views.rows = 0
 
     @property

@@ -215,6 +215,17 @@ def test_with_the_simulator_the_scenario_wins(tmp_path):
     assert flag(cmds["sim_source"], "--scenario") == ["mid"] and "scenario mid" in note
 
 
+def test_a_suite_scenario_by_name_is_its_file(tmp_path):
+    from ohsn_common.sim.scenarios import SUITE_DIR
+
+    profile = load_profile(profile_file(tmp_path, ""))
+    cmds, note = launched_commands(profile, tmp_path, scenario="doorway")
+    assert flag(cmds["sim_source"], "--scenario") == [str(SUITE_DIR / "doorway.toml")]
+    assert "from the scenario doorway" in note
+    with pytest.raises(ConfigError, match="unknown scenario 'doorwya'"):
+        launched_commands(profile, tmp_path, scenario="doorwya")
+
+
 @pytest.mark.parametrize(
     ("tables", "message"),
     [

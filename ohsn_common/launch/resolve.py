@@ -20,6 +20,16 @@ def last_flag(args: list[str], name: str, default: str | None = None) -> str | N
     return values[-1] if values else default
 
 
+def suite_scenario(spec: str) -> str:
+    """A scenario of a shipped suite by its name (`doorway`: the buildings suite's
+    sim/suite/doorway.toml); any other spec as it is. A built-in name wins."""
+    from ohsn_common.sim.scenarios import BUILTIN, SUITE_DIR, SUITES
+
+    if spec not in BUILTIN and any(spec in names for names in SUITES.values()):
+        return str(SUITE_DIR / f"{spec}.toml")
+    return spec
+
+
 def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParams, str]:
     """The services' parameters and the log line saying where they come from.
 
@@ -27,7 +37,8 @@ def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParam
     scenario's robot, humans.radius, orca and dt replace the profile's, so that `ohsn up`
     plans as the in-process `ohsn bench` does on that scenario. The scenario is loaded here,
     so a bad one stops the profile before anything starts, and opts["scenario"] is set to it:
-    the simulator then runs exactly the world the parameters came from.
+    the simulator then runs exactly the world the parameters came from. A suite's scenario may
+    be named (`--scenario doorway`): the simulator gets its file.
     """
     from ohsn_common.sim.scenarios import DEFAULT_SCENARIO, load_scenario
 
@@ -36,7 +47,9 @@ def resolve_params(profile: Profile, opts: dict[str, Any]) -> tuple[ServiceParam
     if source is None:  # a real robot (ros2_bridge): the profile's tables are the robot
         return profile.params, f"parameters: {', '.join(own) or 'the defaults'} from the profile"
     # sim_source's default, passed to it explicitly, so that parameters and world agree
-    spec = str(opts.get("scenario") or last_flag(source.args, "--scenario", DEFAULT_SCENARIO))
+    spec = suite_scenario(
+        str(opts.get("scenario") or last_flag(source.args, "--scenario", DEFAULT_SCENARIO))
+    )
     sc = load_scenario(spec, _frame_period(opts, source.args))
     opts["scenario"] = spec
     replaced = set_fields(profile.params, FROM_SCENARIO)

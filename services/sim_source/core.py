@@ -4,6 +4,12 @@ Pure core: `begin()` and `step(cmd)` return the messages to publish, in the
 order they must go out (odometry before tracks, so a Tracks message always
 finds its Odometry). Metrics accumulate in the same `EpisodeMeter` as
 `ohsn bench`, so a distributed episode is scored exactly like an in-process one.
+
+The world's walls go out as `Map` messages (docs/maps.md): a window around the robot, cut
+at each episode start (random rooms differ per episode) and again when the robot has moved
+half its radius, each time ahead of that step's perception; `map_out()` is the current
+window again, which the loop re-sends once a second for late joiners. The open plane sends
+an empty window. Nothing here reads the Map back: the episodes are those of `ohsn bench`.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.interfaces.episode import EpisodeMeter
+from ohsn_common.maps.window import MapWindow, cut_window, map_id
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode, make_episode
@@ -51,6 +58,8 @@ class SimSource:
         self.world: World | None = None
         self.episode: Episode | None = None
         self.meter: EpisodeMeter | None = None
+        self.map_window: MapWindow | None = None  # the window of walls last cut
+        self.map_id = ""  # the current world's map
 
     @property
     def finished(self) -> bool:
@@ -67,7 +76,25 @@ class SimSource:
         self.world = World(self.episode)
         self.meter = EpisodeMeter(self.world)
         start = self._event("start", "", {})
-        return [start, *self.perceive()]
+        self.map_id = map_id(self.world.walls)
+        return [start, self._cut_map(), *self.perceive()]
+
+    def _cut_map(self) -> Out:
+        w = self.world
+        assert w is not None
+        self.map_window = cut_window(w.walls, w.robot.position)
+        out = self.map_out()
+        assert out is not None  # a world and its window exist
+        return out
+
+    def map_out(self) -> Out | None:
+        """The current window of walls as a Map message (None between runs: no world)."""
+        w, win = self.world, self.map_window
+        if w is None or win is None:
+            return None
+        body = {"t": w.t, "map_id": self.map_id, "cx": win.center[0], "cy": win.center[1],
+                "radius": win.radius, "complete": win.complete, "segments": win.segments}  # fmt: skip
+        return Out(tp.MAP, m.MAP, body)
 
     def perceive(self) -> list[Out]:
         w = self.world
@@ -90,7 +117,9 @@ class SimSource:
         info = w.step(cmd)
         meter.after_step(info, stats or {}, 0.0)
         if not w.finished:  # after a swept-only contact the CrowdNav rule still runs
-            return self.perceive()
+            win = self.map_window
+            fresh = [self._cut_map()] if win is not None and win.stale(w.robot.position) else []
+            return [*fresh, *self.perceive()]
         rec = meter.record(self.method, self.episode)
         self.records.append(rec)
         metrics = {"time_s": rec.time_s, "path_length_m": rec.path_length_m, "steps": rec.steps,

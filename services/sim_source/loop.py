@@ -5,6 +5,10 @@ briefly). With the MPC alive and no command after LOCKSTEP_CMD_TIMEOUT_S the mes
 answer) was lost: step with zero, so the run resumes within 1 s. While the MPC is down the
 simulation waits for it instead, and steps as soon as it is back. Realtime: one step every
 `dt`, with the freshest command (zero if none came within three steps).
+
+Either clock, the current Map window is re-sent once a second of wall time (also while the
+simulation waits for a dead MPC), so a service or recorder that joins late has the walls
+within a second; a new window (an episode start, a robot that moved on) goes out at once.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
+from ohsn_common.maps.window import RESEND_PERIOD_S
 from ohsn_common.state import Command
 from services.pairing import Peers
 from services.sim_source.core import Out, SimSource
@@ -84,6 +89,20 @@ class SimLoop:
         self.last_cmd: tuple[m.Message, float] | None = None  # (command, arrival)
         self.seq = -1  # the current Tracks
         self.waiting_for_mpc = False
+        self.map_sent_at = -math.inf  # monotonic time of the latest Map message
+
+    def publish(self, outs: list[Out]) -> tuple[int, float]:
+        """publish_all, noting when a Map went out (the re-send clock restarts)."""
+        if any(o.topic is tp.MAP for o in outs):
+            self.map_sent_at = self.rt.clock()
+        return publish_all(self.rt, outs)
+
+    def resend_map(self, now: float) -> None:
+        if now - self.map_sent_at < RESEND_PERIOD_S:
+            return
+        out = self.src.map_out()
+        if out is not None:
+            self.publish([out])
 
     def stats(self, clock: str) -> dict[str, Any]:
         return {"latency": latency_stats(self.latencies, self.sent.count), "clock": clock}
@@ -92,7 +111,7 @@ class SimLoop:
         """Serve the episodes until they are done (or the runtime is told to stop); call
         `on_episode` after each one that ended."""
         rt = self.rt
-        self.seq, t = publish_all(rt, self.src.begin())
+        self.seq, t = self.publish(self.src.begin())
         self.sent.add(self.seq, t, rt.clock())
         next_tick = rt.clock() + self.dt
         while not rt.stop.is_set() and not self.src.finished:
@@ -100,6 +119,7 @@ class SimLoop:
             self.ingest(rt.inbox.pop_all())
             now = rt.clock()
             rt.beat(now)
+            self.resend_map(now)
             if self.lockstep:
                 cmd = self.lockstep_command(now)
             elif now < next_tick:
@@ -168,7 +188,7 @@ class SimLoop:
         for table in (self.cmds, self.plans):
             for k in [k for k in table if k <= seq]:
                 del table[k]
-        seq_new, t = publish_all(self.rt, outs)
+        seq_new, t = self.publish(outs)
         if seq_new >= 0:
             self.seq = seq_new
             self.sent.add(seq_new, t, self.rt.clock())
