@@ -13,7 +13,7 @@ and the robot id (`<role>.<robot_id>.ohsn`):
 The router enforces a deny-by-default access control list by those names
 (`router_acl`); onboard services reach the router over a plain-text listener
 on 127.0.0.1, which nothing off the robot can reach. The threat model is in
-README.md ("Two machines, authenticated"). This module builds plain dicts;
+docs/deployment.md ("Two machines, authenticated"). This module builds plain dicts;
 ohsn_common.bus turns them into a Zenoh config (the only zenoh import).
 """
 

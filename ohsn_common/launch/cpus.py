@@ -5,7 +5,7 @@ without `cpus` runs on the CPUs that no entry claimed. Why: when a Tracks messag
 the MPC, Stage I and Stage II all wake at once. On this 2-core machine, with everything free
 to run anywhere, the command came back in 5.4 ms at the median (`ohsn bench-stack`). Pinning
 the source of tracks and the MPC to CPU 0, and the inference and the router to CPU 1, cut
-that to 2.7 ms (README, "Latency"): the MPC gets its core when it needs it, and its caches
+that to 2.7 ms (docs/latency.md): the MPC gets its core when it needs it, and its caches
 and the source's stay warm on that core.
 
 When a claim cannot be honoured (a CPU this machine lacks, or no CPU left for the others),

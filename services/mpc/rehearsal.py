@@ -8,7 +8,7 @@ Tracks come at a steady rate, the loop runs the last step again `LEAD_S` before 
 is due, on a twin planner (Planner.twin: the same solvers and kernels, none of the state),
 encodes what it would have sent, and throws it all away. Nothing is published and nothing the
 real planner holds changes, so every command is what it would have been; it only comes
-sooner (README, "Latency", has the figures).
+sooner (docs/latency.md has the figures).
 
 Not in lockstep: there the next Tracks follows our own command at once, with nothing to
 predict and no time to fill.

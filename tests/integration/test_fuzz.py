@@ -1,6 +1,6 @@
 """`ohsn fuzz` as a user runs it: its own stack (`ohsn up local --clock realtime`), hostile traffic
 of every category on every subscribed key, a report on stdout that is pure JSON. The long run
-(100 000 per key) is the benchmark command `ohsn fuzz --count 100000` (README)."""
+(100 000 per key) is the benchmark command `ohsn fuzz --count 100000` (docs/deployment.md)."""
 
 from __future__ import annotations
 
