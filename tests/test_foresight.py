@@ -57,3 +57,33 @@ def test_closed_loop_crossing_column_is_passed_without_contact():
     assert rec.outcome == "success"
     assert rec.min_separation_m is not None and rec.min_separation_m > 0.0
     assert math.isfinite(rec.time_s)
+
+
+def no_people(steps):
+    return Prediction(np.zeros((0, steps + 1, 2)), np.zeros((0, steps + 1)), 0.25)
+
+
+def test_a_free_approach_keeps_top_speed_to_the_goal_replanned_every_step():
+    # Nobody about, the goal 3 m ahead: replanning every step as the planner does, the chosen
+    # plan drives at top speed until it is inside the goal tolerance. A one-step lag in the
+    # switch price (the previous plan compared a step late) and counting where a candidate
+    # stands after arriving both made it creep at 0.6 m/s over the last 1.5 m.
+    fs = Foresight(RC, 0.3)
+    x, v, goal, steps = np.array([0.0, 0.0, 0.0]), 1.0, np.array([3.0, 0.0]), 24
+    speeds = []
+    while np.hypot(*(x[:2] - goal)) >= RC.goal_tolerance:
+        plan = fs.plan(x, v, goal, no_people(steps), np.zeros(0), steps=steps)
+        v = float(plan.inputs[0, 0])
+        x = plan.states[1]
+        speeds.append(v)
+    assert min(speeds) == RC.v_max and len(speeds) == math.ceil((3.0 - RC.goal_tolerance) / 0.25)
+
+
+def test_the_previous_plan_is_compared_at_the_same_times():
+    fs = Foresight(RC, 0.3)
+    x0, goal, steps = np.array([0.0, 0.0, 0.0]), np.array([8.0, 0.0]), 24
+    plan = fs.plan(x0, 1.0, goal, no_people(steps), np.zeros(0), steps=steps)
+    prev = fs.previous_plan(steps)
+    assert prev is not None
+    # Planned a step ago: its states[1] is now, so what it intends next is states[2].
+    np.testing.assert_array_equal(prev[0], plan.states[2, :2])
