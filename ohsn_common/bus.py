@@ -93,8 +93,9 @@ class Inbox:
     ENTRY_OVERHEAD. When the byte budget is hit, keys of a lower priority class lose their
     oldest first (the fullest such key); then the key's own oldest; if other keys of the same
     class hold the budget, the newcomer is dropped. `priority(key)` gives a key's class
-    (0 is the highest; default: every key 0). Payloads over the protocol's size limit are
-    refused on arrival (`oversize`). `drops` counts the rest by reason: "full" (the key's
+    (0 is the highest; default: every key 0). Payloads over `max_payload` (the protocol's
+    size limit unless a foreign input needs more: a ROS map) are refused on arrival
+    (`oversize`). `drops` counts the rest by reason: "full" (the key's
     queue was at `depth`), "budget" (the byte budget); `dropped_by_class` by priority class.
     """
 
@@ -106,8 +107,10 @@ class Inbox:
         max_keys: int = 64,
         max_bytes: int = 16 << 20,
         priority: Callable[[str], int] | None = None,
+        max_payload: int = m.MAX_PAYLOAD_BYTES,
     ) -> None:
         self.depth = depth
+        self.max_payload = max_payload
         self.max_keys = max_keys
         self.max_bytes = max_bytes
         self._priority = priority or (lambda _key: 0)
@@ -124,7 +127,7 @@ class Inbox:
 
     def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         with self._cv:
-            if len(payload) > m.MAX_PAYLOAD_BYTES:
+            if len(payload) > self.max_payload:
                 self.oversize += 1
                 return
             q = self._queues.get(key)
@@ -289,6 +292,37 @@ class Bus:
 
         for k in key_exprs:
             self._subs.append(self.session.declare_subscriber(k, on_sample))
+
+    def subscribe_history(self, key_expr: str, inbox: Inbox, max_samples: int = 1) -> None:
+        """`subscribe`, plus what publishers with a cache hold (zenoh-ext's AdvancedPublisher:
+        rmw_zenoh's transient-local publishers, e.g. a map_server's /map): asked for now and
+        again whenever a late publisher appears (its liveliness), `max_samples` per publisher."""
+        import zenoh.ext as zext
+
+        def on_sample(sample: zenoh.Sample, _inbox: Inbox = inbox) -> None:
+            att = sample.attachment
+            _inbox.put(str(sample.key_expr), sample.payload.to_bytes(),
+                       None if att is None else att.to_bytes())  # fmt: skip
+
+        history = zext.HistoryConfig(detect_late_publishers=True, max_samples=max_samples)
+        self._subs.append(zext.declare_advanced_subscriber(
+            self.session, key_expr, on_sample, history=history, subscriber_detection=True
+        ))  # fmt: skip
+
+    def query_into(self, selector: str, inbox: Inbox, timeout: float = 2.0) -> None:
+        """Ask `selector` once, in the background; each reply goes into `inbox` under its own
+        key, whatever the selector (a cache behind a prefixed queryable answers with the data's
+        key: zenoh-bridge-ros2dds' `@ros2_pub_cache/<bridge>/<topic>`)."""
+
+        def on_reply(reply: zenoh.Reply, _inbox: Inbox = inbox) -> None:
+            s = reply.ok
+            if s is not None:
+                att = s.attachment
+                _inbox.put(str(s.key_expr), s.payload.to_bytes(),
+                           None if att is None else att.to_bytes())  # fmt: skip
+
+        self.session.get(selector, on_reply, accept_replies=zenoh.ReplyKeyExpr.ANY,
+                         timeout=timeout)  # fmt: skip
 
     def zid(self) -> str:
         return str(self.session.info.zid())

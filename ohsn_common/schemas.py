@@ -250,15 +250,18 @@ COUNTERS: dict[str, str] = {
     "clamped": "commands clamped to the robot's limits before they went out",
     "zero_twists": "ros2_bridge: zero Twists sent because no fresh command came for 0.45 s",
     "goals": "ros2_bridge: goals taken from the ROS goal topic (geometry_msgs/PoseStamped)",
+    "maps": "ros2_bridge: new maps taken from the ROS map topic (nav_msgs/OccupancyGrid) and "
+    "converted to walls (the same map again is not counted)",
     "unknown_key": "ros2_bridge: samples on a key that is none of its ROS topics (also rejected)",
     "wrong_type": "ros2_bridge (rmw_zenoh): samples whose key has another type or type hash than "
     "the topic's (also rejected)",
     "bad_attachment": "ros2_bridge (rmw_zenoh): samples without rmw_zenoh's 33-byte attachment "
     "(also rejected)",
-    "wrong_frame": "ros2_bridge: people, odometry or goals in a frame that is neither the "
+    "wrong_frame": "ros2_bridge: people, odometry, goals or maps in a frame that is neither the "
     "odometry frame nor a configured fixed transform (also rejected)",
     "bad_cdr": "ros2_bridge: payloads that are not valid CDR of the topic's type, or carry "
-    "implausible values (also rejected)",
+    "implausible values: a map whose size does not add up, too large (over 2^23 cells), not "
+    "finite, out of range or without a free cell (also rejected)",
     "recorded": "recorder: messages written to the recording",
     "not_recorded": "recorder: undecodable payloads counted (as `rejected`) but not kept raw: "
     "those over 4 KiB, and all of them while the recorder is `degraded` (behind)",

@@ -35,7 +35,7 @@ def test_hashes_of_the_types_we_use_are_the_published_ones(distro):
 
 
 def test_every_type_we_use_has_a_hash_and_agrees_across_stores():
-    used = [*PEOPLE_TYPES, types.GOAL, *types.CMD.values(), types.ODOM]
+    used = [*PEOPLE_TYPES, types.GOAL, *types.CMD.values(), types.ODOM, types.MAP]
     for name in used:
         h = types.type_hash(name, "jazzy")
         assert h.startswith("RIHS01_") and len(h) == 7 + 64
@@ -140,12 +140,12 @@ def test_graph_tokens_name_our_node_and_endpoints():
     link = Link(Ros2Config(transport="rmw_zenoh", namespace="/robot1", domain_id=2))
     node, *ends = link.tokens("aabbcc")
     assert node == "@ros2_lv/2/aabbcc/0/0/NN/%/%robot1/ohsn_bridge"
-    assert len(ends) == 4  # odom, people, goal in; cmd_vel out
+    assert len(ends) == 5  # odom, people, goal, map in; cmd_vel out
     sub = ends[0].split("/")
     assert sub[5] == "MS" and sub[9:12] == ["%robot1%odom", "nav_msgs::msg::dds_::Odometry_",
                                             PUBLISHED[types.ODOM]]  # fmt: skip
     assert ends[-1].split("/")[5] == "MP" and "%robot1%cmd_vel" in ends[-1]
-    assert len({e.split("/")[4] for e in ends}) == 4  # one entity id each
+    assert len({e.split("/")[4] for e in ends}) == 5  # one entity id each
 
 
 def test_a_profile_carries_the_table_to_the_bridge_only(tmp_path):

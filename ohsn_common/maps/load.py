@@ -71,11 +71,19 @@ def build_map(
     clock.lap("distance_field_s")
     cells = grid_polygons(free)
     clock.lap("contours_s")
-    x0, y0, yaw = meta.origin
-    rot = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])
-    polys = tuple(p @ (res * rot) + (x0, y0) for p in cells)
+    polys = to_world(cells, res, meta.origin)
     clock.lap("to_world_s")
     return grid, polys
+
+
+def to_world(
+    cells: list[np.ndarray], resolution: float, origin: tuple[float, float, float]
+) -> tuple[np.ndarray, ...]:
+    """grid_polygons' cell-unit polygons in world coordinates (origin: the pose of cell
+    (0, 0)'s lower-left corner, as map_server's YAML and an OccupancyGrid's info give it)."""
+    x0, y0, yaw = origin
+    rot = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])
+    return tuple(p @ (resolution * rot) + (x0, y0) for p in cells)
 
 
 class Stopwatch:

@@ -27,6 +27,10 @@ import numpy as np
 from ohsn_common.errors import ConfigError
 
 MODES = ("trinary", "scale", "raw")
+# map_saver's default free_thresh (Nav2): below 25 % occupancy a cell is free. The same rule
+# reads a nav_msgs/msg/OccupancyGrid message (`grid_free`), so a map means the same whether it
+# comes as files or from /map.
+FREE_THRESH = 0.25
 REQUIRED = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
 
 
@@ -194,3 +198,12 @@ def read_free(meta: MapMeta) -> np.ndarray:
     table = _free_table(meta, channels, full)
     free = table[values]
     return np.ascontiguousarray(free[::-1])  # Nav2 flips the rows: image row 0 is the top
+
+
+def grid_free(data: np.ndarray, width: int, height: int, free_thresh: float = FREE_THRESH):
+    """(height, width) bool, True where free, of an OccupancyGrid message's `data` (int8, -1
+    unknown, 0..100 occupancy in %, row-major from cell (0, 0) at the origin: row 0 is already
+    the bottom, no flip). Free below `free_thresh` as for an image; unknown and occupied are
+    solid (no one walks into unmapped space)."""
+    v = np.asarray(data).reshape(height, width)
+    return np.ascontiguousarray((v >= 0) & (v < free_thresh * 100.0))

@@ -11,7 +11,8 @@ second, for late joiners. A window that would hold more than `max_segments` shri
 the `max_segments` nearest (its `radius` says how far it is complete). A map that fits
 whole is sent whole (`complete`), and never needs a new cut.
 
-Pure: the sender (sim_source) turns a `MapWindow` into the message body.
+Pure: the sender (sim_source; ros2_bridge through `MapFeed`) turns a `MapWindow` into the
+message body (`map_body`).
 """
 
 from __future__ import annotations
@@ -68,3 +69,30 @@ def cut_window(
         radius = float(np.partition(d, max_segments)[max_segments])  # the first left out
         keep = d < radius
     return MapWindow(c, radius, False, segs[keep])
+
+
+def map_body(mid: str, win: MapWindow, t: float) -> dict:
+    """The Map message's body of window `win` of map `mid`, at data time `t`."""
+    return {"t": t, "map_id": mid, "cx": win.center[0], "cy": win.center[1],
+            "radius": win.radius, "complete": win.complete, "segments": win.segments}  # fmt: skip
+
+
+class MapFeed:
+    """When a sender of one map sends which window: a cut at the first call, a new cut when
+    the robot has moved half the radius (MapWindow.stale), otherwise the same window again
+    every RESEND_PERIOD_S (for late joiners)."""
+
+    def __init__(self, walls: Walls) -> None:
+        self.walls = walls
+        self.map_id = map_id(walls)
+        self.window: MapWindow | None = None
+        self.sent_at = -math.inf
+
+    def due(self, position: np.ndarray, now: float) -> MapWindow | None:
+        """The window to send at `now` (monotonic s) for a robot at `position`, or None."""
+        if self.window is None or self.window.stale(position):
+            self.window = cut_window(self.walls, position)
+        elif now - self.sent_at < RESEND_PERIOD_S:
+            return None
+        self.sent_at = now
+        return self.window

@@ -66,9 +66,11 @@ class Ros2Config:
     cmd_frame: str = "base_link"  # TwistStamped's header.frame_id
     goal_topic: str = "goal_pose"  # geometry_msgs/msg/PoseStamped (RViz, Nav2); "" = none
     goal_ttl_s: float = 600.0  # how long a goal from ROS holds after it arrived
-    map_topic: str = "map"  # reserved: nav_msgs/msg/OccupancyGrid is not read yet
+    # nav_msgs/msg/OccupancyGrid (map_server, slam_toolbox), in odom_frame or a fixed frame
+    # whose parent is "odom"; re-published as our Map windows; "" = none
+    map_topic: str = "map"
     path_topic: str = "plan"  # reserved: nav_msgs/msg/Path is not read yet
-    odom_frame: str = "odom"  # the frame odometry, people and goals must be in
+    odom_frame: str = "odom"  # the frame odometry, people, goals and the map must be in
     fixed_frames: tuple[FixedFrame, ...] = ()  # other people frames, with their transform
 
     def __post_init__(self) -> None:

@@ -19,6 +19,7 @@ from ohsn_common.ros2.wire import NO_HASH
 STORES = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
 ODOM = "nav_msgs/msg/Odometry"
 GOAL = "geometry_msgs/msg/PoseStamped"
+MAP = "nav_msgs/msg/OccupancyGrid"
 CMD = {"Twist": "geometry_msgs/msg/Twist", "TwistStamped": "geometry_msgs/msg/TwistStamped"}
 
 

@@ -24,6 +24,10 @@ GID_LEN = 16
 ATTACHMENT_LEN = 8 + 8 + 1 + GID_LEN
 DEFAULT_QOS = "::,10:,:,:,,"  # rmw_zenoh's token for the default QoS (reliable, volatile, depth 10)
 ADMIN = "@ros2_lv"
+# zenoh-bridge-ros2dds: a transient-local DDS writer's samples are kept in a PublicationCache
+# whose queryable is `<this>/<bridge id>/<key>` (remote queries only); its own querying
+# subscribers ask `<this>/*/<key>` (route_publisher.rs, route_subscriber.rs)
+BRIDGE_CACHE = "@ros2_pub_cache"
 
 
 def dds_type(ros_type: str) -> str:

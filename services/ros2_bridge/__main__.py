@@ -3,7 +3,9 @@
 The profile's [ros2] table (`--params`) says how: through zenoh-bridge-ros2dds (`transport =
 "bridge"`) or straight to rmw_zenoh nodes (`"rmw_zenoh"`: typed keys, attachments, graph
 tokens). People (the profile's tracker type) and `nav_msgs/msg/Odometry` become Tracks with
-their Odometry; a goal comes from `/goal_pose` (or `--goal`); the MPC's cmd_vel goes back as
+their Odometry; a goal comes from `/goal_pose` (or `--goal`); the map from `/map` becomes our
+Map windows (converted once per new map, latched maps fetched from the publisher's cache);
+the MPC's cmd_vel goes back as
 `Twist` or `TwistStamped`, only when it answers a Tracks this bridge sent lately, clamped, and
 zero when no fresh command came. Every sample refused is counted by its reason.
 """
@@ -11,6 +13,7 @@ zero when no fresh command came. Every sample refused is counted by its reason.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import time
 
 import numpy as np
@@ -18,8 +21,10 @@ import numpy as np
 from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common.bus import Received
+from ohsn_common.bus import Inbox, Received
+from ohsn_common.maps.window import MapFeed, map_body
 from ohsn_common.params import add_params_arg, load_params
+from ohsn_common.ros2.occupancy import MAX_GRID_BYTES
 from ohsn_common.ros2.people import FrameRejected
 from ohsn_common.state import RobotState
 from services.common import Runtime, add_common_args, run_main
@@ -40,6 +45,13 @@ class Bridge:
         self.gate = CmdGate(params.robot)
         self.cmd_key = tp.key(args.robot_id, tp.CMD_VEL)
         self.odom: tuple[RobotState, float] | None = None  # (state, arrival time)
+        self.odom_t = -1.0  # the latest odometry's stamp (a Map's data time)
+        # A map is far over the protocol's 1 MiB: its own small inbox takes it (two at most)
+        self.map_inbox = Inbox(2, 4, 3 * MAX_GRID_BYTES, max_payload=MAX_GRID_BYTES)
+        self.map_oversize = 0  # of map_inbox.oversize, those counted already
+        self.map_digest = b""  # the latest map taken: the same bytes again are not converted
+        self.feed: MapFeed | None = None
+        self.map_t = 0.0  # the map's own stamp (the Map's data time before any odometry)
         self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, monotonic deadline
 
     def twist(self, v: float, w: float) -> None:
@@ -65,7 +77,11 @@ class Bridge:
         try:
             role = self.link.classify(r.key, r.attachment).role
             if role == "odom":
-                self.odom = (self.ad.odometry(r.payload)[0], r.t_recv)
+                robot, self.odom_t = self.ad.odometry(r.payload)
+                self.odom = (robot, r.t_recv)
+                return
+            if role == "map":
+                self.take_map(r.payload)
                 return
             if role == "goal":
                 x, y = self.ad.goal(r.payload)
@@ -90,6 +106,41 @@ class Bridge:
             return
         self.send_tracks(bodies.tracks_body(obs), obs.t, r.t_recv)
 
+    def take_map(self, raw: bytes) -> None:
+        """A new map replaces the old one (converted once: the cache's copy of a map we got
+        live is the same bytes); its first window goes out at the next loop."""
+        digest = hashlib.sha256(raw).digest()
+        if digest == self.map_digest:
+            return
+        t0 = time.monotonic()
+        rm = self.ad.map(raw)
+        self.map_digest, self.feed, self.map_t = digest, MapFeed(rm.walls), rm.t
+        self.rt.count("maps")
+        self.rt.log.info("map %s from ROS (frame %s): %d wall segments, converted in %.2f s",
+                         self.feed.map_id, rm.frame, rm.walls.segments.shape[0],
+                         time.monotonic() - t0)  # fmt: skip
+
+    def send_map(self, now: float) -> None:
+        """The map's window around the robot when due (MapFeed: cut, re-cut, re-send)."""
+        if self.feed is None:
+            return
+        # before any odometry the robot is taken at the odometry frame's origin; the window
+        # is cut again once odometry shows it elsewhere
+        pos = np.array([self.odom[0].x, self.odom[0].y]) if self.odom else np.zeros(2)
+        win = self.feed.due(pos, now)
+        if win is not None:
+            t = min(max(self.odom_t if self.odom_t >= 0 else self.map_t, 0.0), m.T_MAX_S)
+            self.rt.publish(tp.MAP, m.MAP, map_body(self.feed.map_id, win, t))
+
+    def count_oversize_maps(self) -> None:
+        """Maps the map inbox refused for their size: counted like any refused sample."""
+        n = self.map_inbox.oversize - self.map_oversize
+        if n:
+            self.map_oversize += n
+            self.rt.count("rejected", n)
+            self.rt.count("bad_cdr", n)
+            self.rt.warn("map", "refused %d ROS map(s) over %d bytes", n, MAX_GRID_BYTES)
+
     def send_tracks(self, body: dict, t: float, now: float) -> None:
         rt, args = self.rt, self.args
         if self.odom is None or time.monotonic() - self.odom[1] > ODOM_MAX_AGE_S:
@@ -112,6 +163,15 @@ class Bridge:
     def run(self) -> int:
         rt = self.rt
         rt.bus.subscribe([*self.link.subscriptions(), self.cmd_key], rt.inbox)
+        map_sub = self.link.map_subscription()
+        if map_sub is not None:
+            key, cache = map_sub
+            if self.link.rmw:
+                rt.bus.subscribe_history(key, self.map_inbox)
+            else:
+                rt.bus.subscribe([key], self.map_inbox)
+            if cache is not None:
+                rt.bus.query_into(cache, self.map_inbox)
         for token in self.link.tokens(rt.bus.zid()):
             rt.bus.declare_token(token)  # rmw_zenoh: `ros2 node list` / `topic list` see us
         rt.state = "running"
@@ -121,7 +181,7 @@ class Bridge:
                     self.cfg.cmd_type)  # fmt: skip
         while not rt.stop.is_set():
             rt.inbox.wait(min(0.05, self.gate.next_due(time.monotonic())))
-            for r in rt.inbox.pop_all():
+            for r in [*rt.inbox.pop_all(), *self.map_inbox.pop_all()]:
                 try:
                     self.on_command(r) if r.key == self.cmd_key else self.on_robot_data(r)
                 except Exception as exc:  # never die on input; the base still gets its zeros
@@ -129,6 +189,11 @@ class Bridge:
             if self.gate.zero_due(time.monotonic()):
                 self.twist(0.0, 0.0)
                 rt.count("zero_twists")
+            try:
+                self.count_oversize_maps()
+                self.send_map(time.monotonic())
+            except Exception as exc:  # never die on a map: the base still gets its commands
+                rt.step_failed("ros2 bridge map", exc)
             rt.beat()
         self.twist(0.0, 0.0)  # leaving: the base must not keep the last command
         return 0

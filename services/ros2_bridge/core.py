@@ -3,8 +3,9 @@
 Whatever the transport (services/ros2_bridge/link.py), payloads are CDR, decoded with
 rosbags' pure-Python type system: people from the profile's tracker type (one adapter per
 type, ohsn_common/ros2/trackers/), odometry from `nav_msgs/msg/Odometry`, goals from
-`geometry_msgs/msg/PoseStamped`; our cmd_vel goes back as `geometry_msgs/msg/Twist` or
-`TwistStamped`. Odometry, people and goals must be in the odometry frame (people may be in a
+`geometry_msgs/msg/PoseStamped`, the map from `nav_msgs/msg/OccupancyGrid` (its walls:
+ohsn_common/ros2/occupancy.py); our cmd_vel goes back as `geometry_msgs/msg/Twist` or
+`TwistStamped`. Odometry, people, goals and the map must be in the odometry frame (people may be in a
 configured fixed frame): anything else is rejected (FrameRejected), never used as odom.
 """
 
@@ -16,6 +17,7 @@ from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common.ros2 import types
 from ohsn_common.ros2.config import Ros2Config
+from ohsn_common.ros2.occupancy import MAX_GRID_BYTES, RosMap, decode_grid
 from ohsn_common.ros2.people import FrameRejected, PeopleIn
 from ohsn_common.ros2.trackers import ADAPTERS
 from ohsn_common.ros2.trackers.base import stamp_s
@@ -77,6 +79,12 @@ class Ros2Adapter:
         if not all(math.isfinite(c) and f.lo <= c <= f.hi for c in (x, y)):
             raise ValueError("goal position is not finite or out of range")
         return x, y
+
+    def map(self, raw: bytes) -> RosMap:
+        """An OccupancyGrid -> its walls in the odometry frame (ValueError / FrameRejected)."""
+        if len(raw) > MAX_GRID_BYTES:  # before decoding: rosbags would copy it all first
+            raise ValueError(f"map of {len(raw)} bytes, over {MAX_GRID_BYTES}")
+        return decode_grid(self.ts.deserialize_cdr(raw, types.MAP), self.cfg)
 
     def command(self, v: float, omega: float, t_ns: int) -> bytes:
         """Twist, or TwistStamped (stamp = `t_ns`, frame = cmd_frame) as the profile says."""

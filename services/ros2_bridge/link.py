@@ -25,7 +25,7 @@ class Rejected(ValueError):
 
 @dataclass(frozen=True)
 class Topic:
-    role: str  # "odom", "people", "goal", "cmd"
+    role: str  # "odom", "people", "goal", "map", "cmd"
     fq: str  # the fully qualified name without its leading slash
     ros_type: str
     type_hash: str
@@ -41,7 +41,10 @@ class Link:
         roles = [("odom", c.odom_topic, types.ODOM), ("people", c.people_topic, c.people_type)]
         if c.goal_topic:
             roles.append(("goal", c.goal_topic, types.GOAL))
+        if c.map_topic:
+            roles.append(("map", c.map_topic, types.MAP))
         self.inputs = [self._topic(*r) for r in roles]
+        self.map = next((t for t in self.inputs if t.role == "map"), None)
         self.cmd = self._topic("cmd", c.cmd_vel_topic, types.CMD[c.cmd_type])
 
     def _topic(self, role: str, name: str, ros_type: str) -> Topic:
@@ -51,10 +54,28 @@ class Link:
     def rmw(self) -> bool:
         return self.cfg.transport == "rmw_zenoh"
 
+    def _key(self, t: Topic) -> str:
+        return wire.data_pattern(self.cfg.domain_id, t.fq) if self.rmw else t.fq
+
     def subscriptions(self) -> list[str]:
-        if not self.rmw:
-            return [t.fq for t in self.inputs]
-        return [wire.data_pattern(self.cfg.domain_id, t.fq) for t in self.inputs]
+        """The streaming inputs (the map has its own subscription: `map_subscription`)."""
+        return [self._key(t) for t in self.inputs if t.role != "map"]
+
+    def map_subscription(self) -> tuple[str, str | None] | None:
+        """(key expression, cache selector) of the map topic, None without one.
+
+        A ROS map is latched (transient local): published once, kept for late joiners. On
+        rmw_zenoh the publisher is a zenoh-ext AdvancedPublisher with a cache, so the key
+        expression is subscribed with history (Bus.subscribe_history): no selector. Through
+        zenoh-bridge-ros2dds the bridge keeps a transient-local writer's samples in a
+        PublicationCache that answers on `@ros2_pub_cache/<bridge id>/<key>`: the selector,
+        asked once at start (besides, the bridge creates its DDS reader when our subscriber
+        appears, and DDS hands that new reader the latched map, live)."""
+        if self.map is None:
+            return None
+        if self.rmw:
+            return self._key(self.map), None
+        return self.map.fq, f"{wire.BRIDGE_CACHE}/*/{self.map.fq}"
 
     def classify(self, key: str, attachment: bytes | None) -> Topic:
         """The input topic a sample is on; Rejected if it must not be decoded."""

@@ -23,7 +23,7 @@ from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.interfaces.episode import EpisodeMeter
-from ohsn_common.maps.window import MapWindow, cut_window, map_id
+from ohsn_common.maps.window import MapWindow, cut_window, map_body, map_id
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord
 from ohsn_common.sim.scenarios import Episode, make_episode
@@ -92,9 +92,7 @@ class SimSource:
         w, win = self.world, self.map_window
         if w is None or win is None:
             return None
-        body = {"t": w.t, "map_id": self.map_id, "cx": win.center[0], "cy": win.center[1],
-                "radius": win.radius, "complete": win.complete, "segments": win.segments}  # fmt: skip
-        return Out(tp.MAP, m.MAP, body)
+        return Out(tp.MAP, m.MAP, map_body(self.map_id, win, w.t))
 
     def perceive(self) -> list[Out]:
         w = self.world

@@ -16,6 +16,11 @@ STANDARD = {
     "geometry_msgs/msg/Twist": "Vector3 linear\nVector3 angular\n",
     "geometry_msgs/msg/TwistStamped": "std_msgs/Header header\nTwist twist\n",
     "geometry_msgs/msg/TwistWithCovariance": "Twist twist\nfloat64[36] covariance\n",
+    "nav_msgs/msg/MapMetaData": (
+        "builtin_interfaces/Time map_load_time\nfloat32 resolution\nuint32 width\nuint32 height\n"
+        "geometry_msgs/Pose origin\n"
+    ),
+    "nav_msgs/msg/OccupancyGrid": "std_msgs/Header header\nMapMetaData info\nint8[] data\n",
     "nav_msgs/msg/Odometry": (
         "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
         "geometry_msgs/TwistWithCovariance twist\n"
