@@ -22,10 +22,10 @@ RES = 0.1
 
 
 def grid_msg(values, frame="odom", origin=(-1.0, -1.0, 0.0), res=RES, width=None, height=None,
-             t=3.0):  # fmt: skip
-    """An OccupancyGrid of `values` ((h, w) array, row 0 the bottom as ROS has it)."""
-    ts = types.typestore()
-    T = ts.types
+             t=3.0, T=None):  # fmt: skip
+    """An OccupancyGrid of `values` ((h, w) array, row 0 the bottom as ROS has it), built
+    with the types of `T` (ours by default; the test peer's own)."""
+    T = types.typestore().types if T is None else T
     v = np.asarray(values, dtype=np.int8)
     x, y, yaw = origin
     stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=0)
