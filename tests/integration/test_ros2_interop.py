@@ -97,13 +97,14 @@ class SdkRobot:
         self.pubs: dict = {}
         self.sub = None
 
-    def graph(self) -> dict:
-        """`ros2 topic list --show-types` as the SDK sees it (asked again while its session's
-        routes are not there yet)."""
+    def graph(self, want: tuple[str, ...]) -> dict:
+        """`ros2 topic list --show-types` as the SDK sees it, asked again until it lists the
+        topics `want` (a liveliness query from a session just opened may come back empty, or
+        with the subscribers' tokens and not yet the publishers')."""
         deadline = time.monotonic() + 10
         while True:
             g = dict(self.z.get_topic_names_and_types(0, "127.0.0.1", self.port, timeout=1.0))
-            if g or time.monotonic() > deadline:
+            if all(w in g for w in want) or time.monotonic() > deadline:
                 return g
 
     def open(self) -> None:
@@ -185,7 +186,7 @@ def test_robot_side_by_independent_code(tmp_path, transport, cmd_type, people_ty
         assert wait_alive(probe, ["ros2_bridge"], 60) == {"ros2_bridge"}
         if transport == "rmw_zenoh":
             robot = SdkRobot(stack.port, cfg, tmp_path / "msgs")
-            graph = robot.graph()  # before its own endpoints: what it sees is ours
+            graph = robot.graph((f"/{NS}/cmd_vel", f"/{NS}/odom"))  # before its own endpoints
             assert graph.get(f"/{NS}/cmd_vel") == [types.CMD[cmd_type]], graph
             assert graph.get(f"/{NS}/odom") == [types.ODOM], graph
         else:
