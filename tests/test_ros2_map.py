@@ -186,6 +186,7 @@ def test_link_map_subscription(transport):
         assert (key, cache) == ("0/robotA/map/*/*", None)
         k = wire.data_key(0, "robotA/map", types.MAP, types.type_hash(types.MAP))
         assert link.classify(k, wire.Writer().next()).role == "map"
-        assert any("%robotA%map/nav_msgs::msg::dds_::OccupancyGrid_/" in t
-                   for t in link.tokens("abc"))  # fmt: skip
+        (token,) = [t for t in link.tokens("abc") if "%robotA%map/" in t]
+        assert "/MS/" in token and "/nav_msgs::msg::dds_::OccupancyGrid_/" in token
+        assert token.endswith("/" + wire.LATCHED_QOS)  # the graph says transient local
     assert Link(Ros2Config(transport=transport, map_topic="")).map_subscription() is None

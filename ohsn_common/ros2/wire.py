@@ -23,6 +23,9 @@ NO_HASH = "TypeHashNotSupported"  # what Humble's rmw_zenoh writes in place of t
 GID_LEN = 16
 ATTACHMENT_LEN = 8 + 8 + 1 + GID_LEN
 DEFAULT_QOS = "::,10:,:,:,,"  # rmw_zenoh's token for the default QoS (reliable, volatile, depth 10)
+# reliable, transient local, depth 1: a latched topic's subscription (map_server's /map); we
+# do fetch the publisher's cache, so the graph says so
+LATCHED_QOS = ":1:,1:,:,:,,"
 ADMIN = "@ros2_lv"
 # zenoh-bridge-ros2dds: a transient-local DDS writer's samples are kept in a PublicationCache
 # whose queryable is `<this>/<bridge id>/<key>` (remote queries only); its own querying
@@ -108,6 +111,8 @@ class Graph:
     def node_token(self) -> str:
         return self._head(0, "NN")
 
-    def endpoint_token(self, eid: int, kind: EntityKind, fq: str, ros_type: str, h: str) -> str:
+    def endpoint_token(
+        self, eid: int, kind: EntityKind, fq: str, ros_type: str, h: str, qos: str = DEFAULT_QOS
+    ) -> str:
         """A publisher (MP) or subscriber (MS) of topic `fq` ("robot1/odom")."""
-        return f"{self._head(eid, kind)}/{mangle('/' + fq)}/{dds_type(ros_type)}/{h}/{DEFAULT_QOS}"
+        return f"{self._head(eid, kind)}/{mangle('/' + fq)}/{dds_type(ros_type)}/{h}/{qos}"

@@ -116,6 +116,7 @@ class Link:
         g = wire.Graph(self.cfg.domain_id, zid, ns, self.cfg.node_name)
         ends = [(t, "MS") for t in self.inputs] + [(self.cmd, "MP")]
         return [g.node_token()] + [
-            g.endpoint_token(eid, kind, t.fq, t.ros_type, t.type_hash)  # type: ignore[arg-type]
+            g.endpoint_token(eid, kind, t.fq, t.ros_type, t.type_hash,  # type: ignore[arg-type]
+                             wire.LATCHED_QOS if t.role == "map" else wire.DEFAULT_QOS)
             for eid, (t, kind) in enumerate(ends, start=1)
-        ]
+        ]  # fmt: skip

@@ -58,6 +58,20 @@ class SdkMap:
     def put(self, values, frame="odom") -> None:
         self.pub.publish(**fields(grid_msg(values, frame=frame, T=self.T)))
 
+    def our_map_qos(self, port: int):
+        """Our subscription of /robotA/map as `ros2 topic info -v` would show it: the SDK's
+        own parse of our liveliness token and its own decoding of the QoS field."""
+        from zenoh_ros2_sdk import get_topic_info
+        from zenoh_ros2_sdk.qos import QosProfile
+
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # a liveliness query may miss tokens at first
+            info = get_topic_info(f"/{NS}/map", 0, "127.0.0.1", port, timeout=1.0, verbose=True)
+            ours = [e for e in (info.subscribers if info else []) if e.node_name == "ohsn_bridge"]
+            if ours:
+                return QosProfile.decode(ours[0].qos)
+        raise AssertionError("the SDK does not see our map subscription")
+
     def close(self) -> None:
         self.pub.close()
         self.sess.close()
@@ -161,7 +175,11 @@ def test_map_from_the_robot(tmp_path, transport, when):
         t0 = time.monotonic()
         again = wait_map(inbox, stack, timeout=3.0)  # re-sent for late joiners, same window
         assert 0.5 < time.monotonic() - t0 < 2.5 and again["map_id"] == msg["map_id"]
-        if robot is not None:  # hostile maps from the peer: another frame, then malformed CDR
+        if robot is not None:
+            from zenoh_ros2_sdk.qos import QosDurability
+
+            assert robot.our_map_qos(stack.port).durability == QosDurability.TRANSIENT_LOCAL
+            # hostile maps from the peer: another frame, then malformed CDR
             robot.put(room_with_wall(), frame="laser")
             key = wire.data_key(0, f"{NS}/map", types.MAP, types.type_hash(types.MAP))
             probe.put_raw(key, raw[:60], wire.Writer().next())
