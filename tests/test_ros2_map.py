@@ -15,7 +15,7 @@ from ohsn_common.ros2 import types, wire
 from ohsn_common.ros2.config import FixedFrame, Ros2Config
 from ohsn_common.ros2.occupancy import MAX_CELLS, MAX_GRID_BYTES
 from ohsn_common.ros2.people import FrameRejected
-from services.ros2_bridge.core import Ros2Adapter
+from services.ros2_bridge.core import MapIntake, Ros2Adapter
 from services.ros2_bridge.link import Link
 
 RES = 0.1
@@ -190,3 +190,19 @@ def test_link_map_subscription(transport):
         assert "/MS/" in token and "/nav_msgs::msg::dds_::OccupancyGrid_/" in token
         assert token.endswith("/" + wire.LATCHED_QOS)  # the graph says transient local
     assert Link(Ros2Config(transport=transport, map_topic="")).map_subscription() is None
+
+
+def test_intake_converts_each_map_once_and_at_most_once_a_second():
+    intake = MapIntake(period_s=1.0)
+    assert intake.due(0.0) is None  # nothing came
+    intake.offer(b"A")
+    assert intake.due(0.0) == b"A"
+    intake.offer(b"A")  # the cache's copy of the map that came live: not again
+    assert intake.due(5.0) is None
+    intake.offer(b"B")
+    assert intake.due(0.5) is None  # within a second of the last conversion
+    for raw in (b"C", b"D"):  # a flood: only the newest waits
+        intake.offer(raw)
+    assert intake.due(1.0) == b"D" and intake.due(9.0) is None
+    intake.offer(b"B")  # an older map again is a new map (the robot went back to it)
+    assert intake.due(2.0) == b"B"

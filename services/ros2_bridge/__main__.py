@@ -13,8 +13,9 @@ zero when no fresh command came. Every sample refused is counted by its reason.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -26,9 +27,9 @@ from ohsn_common.maps.window import MapFeed, map_body
 from ohsn_common.params import add_params_arg, load_params
 from ohsn_common.ros2.occupancy import MAX_GRID_BYTES
 from ohsn_common.ros2.people import FrameRejected
-from ohsn_common.state import RobotState
+from ohsn_common.state import Observation, RobotState
 from services.common import Runtime, add_common_args, run_main
-from services.ros2_bridge.core import ODOM_MAX_AGE_S, CmdGate, Ros2Adapter
+from services.ros2_bridge.core import ODOM_MAX_AGE_S, CmdGate, MapIntake, Ros2Adapter
 from services.ros2_bridge.link import Link, Rejected
 
 NAME = "ros2_bridge"
@@ -49,7 +50,7 @@ class Bridge:
         # A map is far over the protocol's 1 MiB: its own small inbox takes it (two at most)
         self.map_inbox = Inbox(2, 4, 3 * MAX_GRID_BYTES, max_payload=MAX_GRID_BYTES)
         self.map_oversize = 0  # of map_inbox.oversize, those counted already
-        self.map_digest = b""  # the latest map taken: the same bytes again are not converted
+        self.intake = MapIntake()
         self.feed: MapFeed | None = None
         self.map_t = 0.0  # the map's own stamp (the Map's data time before any odometry)
         self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, monotonic deadline
@@ -72,49 +73,53 @@ class Bridge:
                 rt.count("clamped")
 
     def on_robot_data(self, r: Received) -> None:
-        """Odometry and goals are kept; people become Tracks, with the odometry of that instant."""
+        """Odometry and goals are kept; people become Tracks, with the odometry of that instant;
+        a map waits for its conversion (MapIntake)."""
+        obs = self.guarded(r.key, self.take, r)
+        if obs is not None:
+            self.send_tracks(bodies.tracks_body(obs), obs.t, r.t_recv)
+
+    def take(self, r: Received) -> Observation | None:
+        """The sample decoded and kept; people are returned (Tracks to send)."""
+        rt = self.rt
+        role = self.link.classify(r.key, r.attachment).role
+        if role == "odom":
+            robot, self.odom_t = self.ad.odometry(r.payload)
+            self.odom = (robot, r.t_recv)
+        elif role == "map":
+            self.intake.offer(r.payload)
+        elif role == "goal":
+            x, y = self.ad.goal(r.payload)
+            self.goal = (x, y, r.t_recv + self.cfg.goal_ttl_s)
+            rt.count("goals")
+        else:
+            return self.ad.people(r.payload, self.odom[0] if self.odom else None)
+        return None
+
+    def guarded(self, key: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """fn(*args), or None with the refusal of the robot's sample counted by its reason."""
         rt = self.rt
         try:
-            role = self.link.classify(r.key, r.attachment).role
-            if role == "odom":
-                robot, self.odom_t = self.ad.odometry(r.payload)
-                self.odom = (robot, r.t_recv)
-                return
-            if role == "map":
-                self.take_map(r.payload)
-                return
-            if role == "goal":
-                x, y = self.ad.goal(r.payload)
-                self.goal = (x, y, r.t_recv + self.cfg.goal_ttl_s)
-                rt.count("goals")
-                return
-            obs = self.ad.people(r.payload, self.odom[0] if self.odom else None)
+            return fn(*args)
         except Rejected as exc:  # before decoding: a wrong key, type, hash or attachment
             rt.count("rejected")
             rt.count(exc.reason)
             rt.warn(exc.reason, "refused a ROS 2 sample: %s", str(exc)[:160])
-            return
         except FrameRejected as exc:
             rt.count("rejected")
             rt.count("wrong_frame")
             rt.warn("frame", "refused a ROS 2 message: %s", str(exc)[:160])
-            return
         except Exception as exc:  # a bad CDR payload from the robot: count it, keep serving
             rt.count("rejected")
             rt.count("bad_cdr")
-            rt.warn("cdr", "undecodable ROS 2 message on %s: %s", r.key, str(exc)[:120])
-            return
-        self.send_tracks(bodies.tracks_body(obs), obs.t, r.t_recv)
+            rt.warn("cdr", "undecodable ROS 2 message on %s: %s", key, str(exc)[:120])
+        return None
 
-    def take_map(self, raw: bytes) -> None:
-        """A new map replaces the old one (converted once: the cache's copy of a map we got
-        live is the same bytes); its first window goes out at the next loop."""
-        digest = hashlib.sha256(raw).digest()
-        if digest == self.map_digest:
-            return
+    def convert_map(self, raw: bytes) -> None:
+        """A new map replaces the old one; its first window goes out at once."""
         t0 = time.monotonic()
         rm = self.ad.map(raw)
-        self.map_digest, self.feed, self.map_t = digest, MapFeed(rm.walls), rm.t
+        self.feed, self.map_t = MapFeed(rm.walls), rm.t
         self.rt.count("maps")
         self.rt.log.info("map %s from ROS (frame %s): %d wall segments, converted in %.2f s",
                          self.feed.map_id, rm.frame, rm.walls.segments.shape[0],
@@ -189,6 +194,9 @@ class Bridge:
             if self.gate.zero_due(time.monotonic()):
                 self.twist(0.0, 0.0)
                 rt.count("zero_twists")
+            raw = self.intake.due(time.monotonic())
+            if raw is not None and self.link.map is not None:
+                self.guarded(self.link.map.fq, self.convert_map, raw)
             try:
                 self.count_oversize_maps()
                 self.send_map(time.monotonic())

@@ -11,6 +11,7 @@ configured fixed frame): anything else is rejected (FrameRejected), never used a
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 from ohsn_common import bodies
@@ -30,6 +31,10 @@ ODOM_MAX_AGE_S = 0.75  # three control periods: older odometry is not paired wit
 CMD_VEL_TIMEOUT_S = 0.45
 ZERO_PERIOD_S = 0.25  # while no fresh command comes, zero is repeated at the control rate
 SENT_WINDOW = 64  # Tracks whose commands are still accepted
+# At most one map conversion a second (~0.3 s for the largest map, in the bridge's loop): a
+# peer flooding big maps must not starve the commands; slam_toolbox re-publishes its growing
+# map every 5 s (map_update_interval), map_server once.
+MAP_PERIOD_S = 1.0
 
 
 def yaw_of(q) -> float:
@@ -141,3 +146,28 @@ class CmdGate:
         return max(
             0.0, max(self.last_fresh + CMD_VEL_TIMEOUT_S, self.last_zero + ZERO_PERIOD_S) - now
         )
+
+
+class MapIntake:
+    """Which ROS map to convert when, pure: the same bytes as the map converted last are not
+    converted again (the publisher cache's copy of a map that also came live, a re-publish),
+    at most one conversion every MAP_PERIOD_S, and of the maps that came meanwhile only the
+    newest. A map that fails is not retried (its bytes are the last converted)."""
+
+    def __init__(self, period_s: float = MAP_PERIOD_S) -> None:
+        self.period_s = period_s
+        self.digest = b""  # of the map converted last
+        self.pending: tuple[bytes, bytes] | None = None  # (payload, digest) waiting
+        self.last = -math.inf
+
+    def offer(self, raw: bytes) -> None:
+        d = hashlib.sha256(raw).digest()
+        self.pending = None if d == self.digest else (raw, d)
+
+    def due(self, now: float) -> bytes | None:
+        """The map to convert at `now` (monotonic s), or None."""
+        if self.pending is None or now - self.last < self.period_s:
+            return None
+        (raw, self.digest), self.pending = self.pending, None
+        self.last = now
+        return raw

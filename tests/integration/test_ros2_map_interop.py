@@ -179,8 +179,10 @@ def test_map_from_the_robot(tmp_path, transport, when):
             from zenoh_ros2_sdk.qos import QosDurability
 
             assert robot.our_map_qos(stack.port).durability == QosDurability.TRANSIENT_LOCAL
-            # hostile maps from the peer: another frame, then malformed CDR
+            # hostile maps from the peer: another frame, then malformed CDR (one at a time: of
+            # the maps that come within a second of a conversion only the newest is converted)
             robot.put(room_with_wall(), frame="laser")
+            c = counters_until(inbox, stack, {"wrong_frame": 1})
             key = wire.data_key(0, f"{NS}/map", types.MAP, types.type_hash(types.MAP))
             probe.put_raw(key, raw[:60], wire.Writer().next())
             c = counters_until(inbox, stack, {"wrong_frame": 1, "bad_cdr": 1, "maps": 1})
