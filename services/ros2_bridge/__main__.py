@@ -5,9 +5,9 @@ The profile's [ros2] table (`--params`) says how: through zenoh-bridge-ros2dds (
 tokens). People (the profile's tracker type) and `nav_msgs/msg/Odometry` become Tracks with
 their Odometry; a goal comes from `/goal_pose` (or `--goal`); the map from `/map` becomes our
 Map windows (converted once per new map, latched maps fetched from the publisher's cache);
-the MPC's cmd_vel goes back as
-`Twist` or `TwistStamped`, only when it answers a Tracks this bridge sent lately, clamped, and
-zero when no fresh command came. Every sample refused is counted by its reason.
+the MPC's cmd_vel goes back as `Twist` or `TwistStamped`, only when it answers a Tracks this
+bridge sent lately, clamped, and zero when no fresh command came. Every sample refused is
+counted by its reason.
 """
 
 from __future__ import annotations
