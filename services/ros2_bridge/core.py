@@ -3,19 +3,22 @@
 Whatever the transport (services/ros2_bridge/link.py), payloads are CDR, decoded with
 rosbags' pure-Python type system: people from the profile's tracker type (one adapter per
 type, ohsn_common/ros2/trackers/), odometry from `nav_msgs/msg/Odometry`, goals from
-`geometry_msgs/msg/PoseStamped`; our cmd_vel goes back as `geometry_msgs/msg/Twist` or
-`TwistStamped`. Odometry, people and goals must be in the odometry frame (people may be in a
+`geometry_msgs/msg/PoseStamped`, the map from `nav_msgs/msg/OccupancyGrid` (its walls:
+ohsn_common/ros2/occupancy.py); our cmd_vel goes back as `geometry_msgs/msg/Twist` or
+`TwistStamped`. Odometry, people, goals and the map must be in the odometry frame (people may be in a
 configured fixed frame): anything else is rejected (FrameRejected), never used as odom.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common.ros2 import types
 from ohsn_common.ros2.config import Ros2Config
+from ohsn_common.ros2.occupancy import MAX_GRID_BYTES, RosMap, decode_grid
 from ohsn_common.ros2.people import FrameRejected, PeopleIn
 from ohsn_common.ros2.trackers import ADAPTERS
 from ohsn_common.ros2.trackers.base import stamp_s
@@ -28,6 +31,10 @@ ODOM_MAX_AGE_S = 0.75  # three control periods: older odometry is not paired wit
 CMD_VEL_TIMEOUT_S = 0.45
 ZERO_PERIOD_S = 0.25  # while no fresh command comes, zero is repeated at the control rate
 SENT_WINDOW = 64  # Tracks whose commands are still accepted
+# At most one map conversion a second (~0.3 s for the largest map, in the bridge's loop): a
+# peer flooding big maps must not starve the commands; slam_toolbox re-publishes its growing
+# map every 5 s (map_update_interval), map_server once.
+MAP_PERIOD_S = 1.0
 
 
 def yaw_of(q) -> float:
@@ -77,6 +84,12 @@ class Ros2Adapter:
         if not all(math.isfinite(c) and f.lo <= c <= f.hi for c in (x, y)):
             raise ValueError("goal position is not finite or out of range")
         return x, y
+
+    def map(self, raw: bytes) -> RosMap:
+        """An OccupancyGrid -> its walls in the odometry frame (ValueError / FrameRejected)."""
+        if len(raw) > MAX_GRID_BYTES:  # before decoding: rosbags would copy it all first
+            raise ValueError(f"map of {len(raw)} bytes, over {MAX_GRID_BYTES}")
+        return decode_grid(self.ts.deserialize_cdr(raw, types.MAP), self.cfg)
 
     def command(self, v: float, omega: float, t_ns: int) -> bytes:
         """Twist, or TwistStamped (stamp = `t_ns`, frame = cmd_frame) as the profile says."""
@@ -133,3 +146,28 @@ class CmdGate:
         return max(
             0.0, max(self.last_fresh + CMD_VEL_TIMEOUT_S, self.last_zero + ZERO_PERIOD_S) - now
         )
+
+
+class MapIntake:
+    """Which ROS map to convert when, pure: the same bytes as the map converted last are not
+    converted again (the publisher cache's copy of a map that also came live, a re-publish),
+    at most one conversion every MAP_PERIOD_S, and of the maps that came meanwhile only the
+    newest. A map that fails is not retried (its bytes are the last converted)."""
+
+    def __init__(self, period_s: float = MAP_PERIOD_S) -> None:
+        self.period_s = period_s
+        self.digest = b""  # of the map converted last
+        self.pending: tuple[bytes, bytes] | None = None  # (payload, digest) waiting
+        self.last = -math.inf
+
+    def offer(self, raw: bytes) -> None:
+        d = hashlib.sha256(raw).digest()
+        self.pending = None if d == self.digest else (raw, d)
+
+    def due(self, now: float) -> bytes | None:
+        """The map to convert at `now` (monotonic s), or None."""
+        if self.pending is None or now - self.last < self.period_s:
+            return None
+        (raw, self.digest), self.pending = self.pending, None
+        self.last = now
+        return raw
