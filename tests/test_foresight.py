@@ -87,3 +87,28 @@ def test_the_previous_plan_is_compared_at_the_same_times():
     assert prev is not None
     # Planned a step ago: its states[1] is now, so what it intends next is states[2].
     np.testing.assert_array_equal(prev[0], plan.states[2, :2])
+
+
+def test_a_robot_that_cannot_see_behind_never_plans_to_back_up():
+    import dataclasses
+
+    from ohsn_common.mpc.planner import make_planner
+    from ohsn_common.sim.config import SensorConfig
+    from ohsn_common.state import Observation, RobotState
+
+    # Someone walking straight at the robot, close: with all-round sensing, backing off is
+    # among the plans; with a 270° lidar the rear is blind and no plan (nor the QP) reverses.
+    pos, vel = np.array([[1.2, 0.0]]), np.array([[-1.0, 0.0]])
+    obs = Observation(0.0, np.array([0]), pos, vel)
+    robot, goal = RobotState(0.0, 0.0, 0.0, 0.0, 0.0), np.array([6.0, 0.0])
+    for fov, may_reverse in ((360.0, True), (270.0, False)):
+        sc = Scenario(name="hand", sensor=dataclasses.replace(SensorConfig(), fov_deg=fov))
+        planner = make_planner(sc, "cv")
+        assert (planner.robot_cfg.v_min < 0) == may_reverse
+        assert (planner.foresight._specs[:, 2].min() < 0) == may_reverse  # backing-off plans
+        step = planner.step(robot, goal, obs, np.zeros(1), 6)
+        if not may_reverse:
+            assert step.result.inputs[:, 0].min() >= -1e-6
+            assert step.plan is not None and step.plan.inputs[:, 0].min() >= 0.0
+    # A service plans with its track filter's field of view, whatever the world model says.
+    assert make_planner(Scenario(name="hand"), "cv", fov_deg=90.0).robot_cfg.v_min == 0.0

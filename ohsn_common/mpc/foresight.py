@@ -42,7 +42,11 @@ class ForesightConfig:
     backoffs_s: tuple[float, ...] = (0.75, 1.5)
     clearance: float = 0.1  # m beyond r_r + r_i + d_safety(c_i)
     kappa_sigma: float = 0.0  # m of extra margin per m of prediction error std (measured: 0 best)
-    kappa_track: float = 0.0  # m of extra margin per m of the tracks' own error std
+    # m of extra margin per m of the tracks' own error std (the filter's covariance carried
+    # forward). 0 for perfect tracks (the filter is exact: no covariance). Measured with the
+    # lidar-tracker (mid, seed 4100, 100 episodes): 0: 79 %, 0.5: 85 %, 1: 82 % success; the
+    # QP's own kappa_track hurt (0.5: 81 %, 1: 78 %), it stays 0.
+    kappa_track: float = 0.5
     w_conflict: float = 40.0  # per m of margin penetration (summed over steps and people)
     decay: float = 0.9  # the weight of step k's conflicts is decay**k
     w_goal: float = 1.0  # per m still to go, averaged over the look-ahead

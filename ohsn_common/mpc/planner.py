@@ -11,6 +11,7 @@ solution).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -147,10 +148,23 @@ def make_planner(
     foresight: bool = True,
     cfg: MpcConfig | None = None,
     foresight_cfg: ForesightConfig | None = None,
+    fov_deg: float | None = None,
 ) -> Planner:
-    """Stage III for a scenario's robot and crowd: the methods, the horizon env and the service
+    """Stage III for a scenario's robot and crowd (and its people sensor's field of view: the
+    scenario's unless given, as a service gives its track filter's): the methods, the horizon env and the service
     build it here, so that they plan alike."""
     cfg = cfg or MpcConfig(dt=sc.dt)
     pred = make_predictor(predictor, sc)
-    fs = Foresight(sc.robot, sc.humans.radius, foresight_cfg, sc.dt) if foresight else None
-    return Planner(sc.robot, sc.humans.radius, cfg, pred, fs)
+    robot = planning_robot(sc.robot, sc.sensor.fov_deg if fov_deg is None else fov_deg)
+    fs = Foresight(robot, sc.humans.radius, foresight_cfg, sc.dt) if foresight else None
+    return Planner(robot, sc.humans.radius, cfg, pred, fs)
+
+
+def planning_robot(robot: RobotConfig, fov_deg: float) -> RobotConfig:
+    """The robot as the planner may drive it: never backwards when the people sensor cannot see
+    behind it (a field of view under 360°). Measured with the lidar-tracker's 270° alone (mid,
+    seed 4100, 100 episodes): 8 of 15 collisions were people behind the robot, 5 of them while
+    it backed off into the blind sector."""
+    if fov_deg >= 360.0:
+        return robot
+    return dataclasses.replace(robot, v_min=0.0)

@@ -30,10 +30,13 @@ def main(args: argparse.Namespace) -> int:
 
 
 def planner_of(args: argparse.Namespace, params: ServiceParams) -> Planner:
-    """The Stage III of the in-process methods: the same predictor and foresight by default."""
+    """The Stage III of the in-process methods: the same predictor and foresight by default,
+    and the same field of view (the track filter's: a robot's [tracking], or the simulated
+    sensor's), which decides whether the robot may back up."""
     if args.predictor == "future":
         raise OhsnError("--predictor future needs the simulator's truth; use it in `ohsn bench`")
-    return make_planner(params.world(), args.predictor, not args.no_foresight, params.mpc)
+    return make_planner(params.world(), args.predictor, not args.no_foresight, params.mpc,
+                        fov_deg=params.tracking.fov_deg)  # fmt: skip
 
 
 def parser() -> argparse.ArgumentParser:
