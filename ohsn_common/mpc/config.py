@@ -21,6 +21,14 @@ class MpcConfig:
     # whatever h. Measured (seed 4100, 100 episodes per crowd): success rises with the
     # look-ahead in `low` up to h = 10 (7.5 s), peaks at h = 6 in `high` (docs/stage3.md).
     lookahead_per_step: int = 3
+    # Among walls (docs/stage3.md, "Among walls"): the local goal is the point this far along
+    # the shortest route on the walls seen so far (or the farthest route point before it the
+    # robot can reach straight). In the open plane the goal is the goal.
+    route_lookahead: float = 3.0  # m
+    # Walls in the QP (mpc/walls.py): hard DTCBF half-planes keep the robot's disc r_r +
+    # wall_margin clear of the walls nearest each stage's reference.
+    wall_margin: float = 0.05  # m
+    wall_gamma: float = 0.6
     # Cost (eq 14). Position terms are divided by the current distance to the
     # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.
     q_goal: float = 1.0  # stage goal tracking, per step

@@ -20,6 +20,7 @@ from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.foresight import ForesightPlan
 from ohsn_common.mpc.qp import weights_vector
 from ohsn_common.mpc.solver import PiqpQp
+from ohsn_common.mpc.walls import W_ROWS, wall_rows
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import braking_speed, rollout
@@ -75,7 +76,8 @@ class MpcController:
         self._w = weights_vector(self.cfg)
         self._lim = np.array([robot.v_min, robot.v_max, robot.omega_max, robot.accel_max])
         self._v_reach = max(abs(robot.v_min), robot.v_max)
-        self._qps: dict[tuple[int, int], PiqpQp] = {}
+        # (h, slots): the people-only QP; (h, slots, W): with W wall rows per stage
+        self._qps: dict[tuple[int, ...], PiqpQp] = {}
         self.failures = 0
         self.reset()
 
@@ -105,11 +107,11 @@ class MpcController:
         that never solve at the same time (Planner.twin)."""
         self._qps = other._qps
 
-    def _qp(self, h: int, n_slots: int) -> PiqpQp:
-        key = (h, n_slots)
+    def _qp(self, h: int, n_slots: int, n_walls: int = 0) -> PiqpQp:
+        key = (h, n_slots, n_walls) if n_walls else (h, n_slots)
         qp = self._qps.get(key)
         if qp is None:
-            qp = self._qps[key] = PiqpQp(h, n_slots, self.cfg)
+            qp = self._qps[key] = PiqpQp(h, n_slots, self.cfg, n_walls)
         return qp
 
     def _reference_inputs(self, h: int, robot: RobotState) -> np.ndarray:
@@ -185,10 +187,12 @@ class MpcController:
         horizon: int,
         prediction: Prediction | None = None,
         reference: ForesightPlan | None = None,
+        walls: np.ndarray | None = None,
     ) -> MpcResult:
         """One MPC step. People move as `prediction` says (default: constant velocity from
         ped_pos, ped_vel); a foresight `reference` (a plan over several seconds) is tracked
-        and linearised around instead of the goal and the previous solution."""
+        and linearised around instead of the goal and the previous solution. `walls` ((j, 4)
+        segments near the robot) get hard rows (mpc/walls.py); none: today's QP exactly."""
         t_start = time.perf_counter()
         cfg = self.cfg
         x0, u_prev, goal, p_coop, h, prediction = self._checked(
@@ -205,8 +209,11 @@ class MpcController:
             + cfg.kappa_track * pred.track_sigma
         )
         ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
-        sqp = self._sqp(self._qp(h, n_slots), x0, u_prev, ref_u, target, w_target, pred.pos,
-                        radius, coop)  # fmt: skip
+        segs = None
+        if walls is not None and len(walls):
+            segs = _finite("walls", walls, (None, 4))
+        qp = self._qp(h, n_slots, W_ROWS if segs is not None else 0)
+        sqp = self._sqp(qp, x0, u_prev, ref_u, target, w_target, pred.pos, radius, coop, segs)
         if sqp.inputs is not None:
             self._prev_u = sqp.inputs
             cmd = Command(float(sqp.inputs[0, 0]), float(sqp.inputs[0, 1]))
@@ -262,6 +269,7 @@ class MpcController:
         traj: np.ndarray,
         radius: np.ndarray,
         coop: np.ndarray,
+        segs: np.ndarray | None = None,
     ) -> _SqpResult:
         """Solve, relinearise around the solution, again, up to sqp_iters or convergence."""
         cfg = self.cfg
@@ -271,9 +279,13 @@ class MpcController:
         max_slack = 0.0
         status = "not_run"
         iters = 0
+        r_wall = self.robot_cfg.radius + cfg.wall_margin
         for _ in range(cfg.sqp_iters):
+            rows = None
+            if segs is not None:
+                rows = wall_rows(h, qp.n_walls, x0, ref_x, segs, r_wall, cfg.wall_gamma)
             qp.fill(x0, ref_x, ref_u, u_prev, target, w_target, traj, radius, coop, self._lim,
-                    self._w)  # fmt: skip
+                    self._w, rows)  # fmt: skip
             ok, z, st = qp.solve()
             status = st.name if hasattr(st, "name") else str(st)
             if not ok:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
 from ohsn_common.predict.base import Prediction
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import rollout
@@ -47,6 +48,10 @@ class ForesightConfig:
     decay: float = 0.9  # the weight of step k's conflicts is decay**k
     w_goal: float = 1.0  # per m still to go, averaged over the look-ahead
     w_switch: float = 0.5  # per m of mean distance from the previous plan over its first 2 s
+    # Among walls: a candidate whose disc comes within r_r + wall_margin of a wall is out (this
+    # price, more the sooner it touches, so that when every candidate touches the latest wins).
+    wall_margin: float = 0.05  # m
+    w_wall: float = 1e6
 
 
 @dataclass(frozen=True)
@@ -192,6 +197,24 @@ def score_candidates(
     return cost, first
 
 
+@njit(cache=True)
+def wall_touch_steps(xs: np.ndarray, segs: np.ndarray, r: float) -> np.ndarray:
+    """(K,) first step at which each candidate's disc, swept from one state to the next, comes
+    closer than r to a wall (T + 1: never). A robot already closer than r may keep its distance
+    (its clearance now is the bar), so that moving away from a wall is never ruled out."""
+    k_n, t1 = xs.shape[0], xs.shape[1]
+    first = np.full(k_n, t1, dtype=np.int64)
+    if segs.shape[0] == 0:
+        return first
+    r_now = min(r, point_wall_distance(xs[0, 0, 0], xs[0, 0, 1], segs) - 1e-6)
+    for c in range(k_n):
+        for k in range(1, t1):
+            if swept_disc_hits(xs[c, k - 1, :2], xs[c, k, :2], r_now, segs):
+                first[c] = k
+                break
+    return first
+
+
 class Foresight:
     """Chooses the reference plan each step; keeps the last choice for continuity."""
 
@@ -243,6 +266,7 @@ class Foresight:
         margin: np.ndarray,  # (n,) r_r + r_i + d_safety(c_i)
         shifted_inputs: np.ndarray | None = None,  # the MPC's last solution, shifted (keep going)
         steps: int | None = None,  # look-ahead of this step (default: cfg.steps)
+        walls: np.ndarray | None = None,  # (j, 4) wall segments near the robot (None: none)
     ) -> ForesightPlan:
         c = self.cfg
         steps = steps or c.steps
@@ -266,6 +290,11 @@ class Foresight:
             xs, np.ascontiguousarray(p.pos), need, goal, self.robot.goal_tolerance, prev_arr,
             c.w_conflict, c.decay, c.w_goal, c.w_switch, round(2.0 / self.dt),
         )  # fmt: skip
+        if walls is not None and walls.shape[0]:  # the open plane skips this: costs unchanged
+            segs = np.ascontiguousarray(walls, dtype=float)
+            touch = wall_touch_steps(xs, segs, self.robot.radius + c.wall_margin)
+            t1 = xs.shape[1]
+            cost = cost + np.where(touch < t1, c.w_wall * (1.0 + (t1 - touch) / t1), 0.0)
         best = int(np.argmin(cost))
         chosen = ForesightPlan(us[best], xs[best], int(kinds[best]), float(cost[best]),
                                int(first[best]))  # fmt: skip

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ohsn_common.maps.known import KnownMap
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController, MpcResult
 from ohsn_common.mpc.foresight import Foresight, ForesightConfig, ForesightPlan
@@ -48,6 +49,7 @@ class Planner:
         self.mpc = MpcController(robot, human_radius, cfg)
         self.predictor = predictor
         self.foresight = foresight
+        self.known = KnownMap(robot.radius)  # the walls seen this episode, and the route on them
         self._last: MpcResult | None = None
 
     @property
@@ -57,6 +59,7 @@ class Planner:
     def reset(self, truth=None) -> None:
         """A new episode: no plan to continue from, and the predictor's histories forgotten."""
         self.forget()
+        self.known.reset()
         if self.predictor is not None:
             self.predictor.reset(truth)
 
@@ -81,7 +84,11 @@ class Planner:
     def step(
         self, robot: RobotState, goal: np.ndarray, obs: Observation, p_coop: np.ndarray, h: int
     ) -> Step:
-        """One control step; raises InvalidInputError (from the MPC) on non-finite input."""
+        """One control step; raises InvalidInputError (from the MPC) on non-finite input.
+
+        Among walls the goal the step plans for is a point along the route (`local_goal`)
+        and foresight rolls its candidates out against the walls near the robot."""
+        goal = self.local_goal(robot, goal, obs)
         p_coop = np.asarray(p_coop, dtype=float)
         if np.all((p_coop >= 0.0) & (p_coop <= 1.0)):  # the MPC rejects the rest, clearly
             p_coop = self.cfg.trusted(p_coop)
@@ -96,9 +103,26 @@ class Planner:
             margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)
             shifted = self._last.inputs[1:] if self._last is not None and self._last.ok else None
             x0 = np.array([robot.x, robot.y, robot.theta], dtype=float)  # one kernel signature
-            plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted, look)
-        self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan)
+            walls = self.near_walls(robot, look)
+            plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted, look, walls)
+        walls = self.near_walls(robot, h)
+        self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan, walls)
         return Step(self._last, plan)
+
+    def local_goal(self, robot: RobotState, goal: np.ndarray, obs: Observation) -> np.ndarray:
+        """The goal, or among walls the point `route_lookahead` along the shortest route on the
+        walls seen so far (the same object as `goal` when no wall was ever seen)."""
+        self.known.update(obs.walls)
+        if self.known.empty:
+            return goal
+        return self.known.lookahead(robot.position, goal, self.cfg.route_lookahead)
+
+    def near_walls(self, robot: RobotState, steps: int) -> np.ndarray | None:
+        """The known walls the robot could reach within `steps` (None in the open plane)."""
+        if self.known.empty:
+            return None
+        reach = self.robot_cfg.v_max * steps * self.cfg.dt + self.robot_cfg.radius + 0.5
+        return self.known.walls.near(robot.position, reach)
 
     def warm_up(self, max_peds: int = 16) -> float:
         """The controller's solver patterns, then two whole steps of a made-up crowd, then

@@ -13,6 +13,7 @@ import scipy.sparse as sp
 
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.qp import fill_qp, n_vars, nnz_counts
+from ohsn_common.mpc.walls import fill_wall_rows, wall_counts
 
 
 class PatternChangedError(RuntimeError):
@@ -44,14 +45,19 @@ class _Csc:
 
 
 class PiqpQp:
-    """One PIQP sparse solver for one (h, n_slots) pattern, set up once, updated in place."""
+    """One PIQP sparse solver for one (h, n_slots, wall rows per stage) pattern, set up once,
+    updated in place. With no wall rows it is exactly the people-only QP."""
 
-    def __init__(self, h: int, n_slots: int, cfg: MpcConfig) -> None:
+    def __init__(self, h: int, n_slots: int, cfg: MpcConfig, n_walls: int = 0) -> None:
         self.h = h
         self.n_slots = n_slots
+        self.n_walls = n_walls
         nv = n_vars(h, n_slots)
         nnz_p, nnz_a, nnz_g, rows_g = nnz_counts(h, n_slots)
         self.counts = (nnz_p, nnz_a, nnz_g, rows_g)
+        wall_nnz, wall_r = wall_counts(h, n_walls)
+        self.wall_counts = (nnz_g + wall_nnz, rows_g + wall_r)
+        nnz_g, rows_g = self.wall_counts
         self.nv = nv
         self.p = (np.zeros(nnz_p, np.int64), np.zeros(nnz_p, np.int64), np.zeros(nnz_p))
         self.a = (np.zeros(nnz_a, np.int64), np.zeros(nnz_a, np.int64), np.zeros(nnz_a))
@@ -82,8 +88,10 @@ class PiqpQp:
         ped_coop: np.ndarray,
         lim: np.ndarray,
         w: np.ndarray,
+        walls: np.ndarray | None = None,
     ) -> None:
-        """Write this SQP iteration's QP into the buffers (arguments as for fill_qp)."""
+        """Write this SQP iteration's QP into the buffers (arguments as for fill_qp; `walls`:
+        the (h, n_walls, 5) wall rows of mpc/walls.py, needed when the pattern has them)."""
         # Contiguous, as in warm_up: numba compiles one kernel per array layout, and a
         # foresight plan's slice (the target) or a prediction's (the people) is not: the
         # second compile was a 2 s stall at the first real step, once per install, that cost a
@@ -96,6 +104,12 @@ class PiqpQp:
         )  # fmt: skip
         if tuple(counts) != self.counts:  # the kernel and nnz_counts() disagree: a bug, not input
             raise AssertionError(f"QP fill wrote {tuple(counts)}, layout expects {self.counts}")
+        if self.n_walls:
+            assert walls is not None and walls.shape == (self.h, self.n_walls, 5)
+            wrote = fill_wall_rows(self.h, walls, *self.g, self.h_l, self.h_u, counts[2],
+                                   counts[3])  # fmt: skip
+            if (int(wrote[0]), int(wrote[1])) != self.wall_counts:
+                raise AssertionError(f"wall rows wrote {wrote}, expected {self.wall_counts}")
 
     def solve(self) -> tuple[bool, np.ndarray, piqp.Status]:
         """Solve the filled QP; (ok, z, status). Sets the solver up on first use."""

@@ -1,0 +1,93 @@
+"""Stage III among walls: the route's look-ahead goal, foresight against walls, wall rows in the QP."""
+
+import math
+
+import numpy as np
+
+from ohsn_common.maps.geometry import point_wall_distance
+from ohsn_common.maps.known import KnownMap
+from ohsn_common.mpc import walls as wallmod
+from ohsn_common.mpc.config import MpcConfig
+from ohsn_common.mpc.controller import MpcController
+from ohsn_common.mpc.foresight import Foresight
+from ohsn_common.predict.base import Prediction
+from ohsn_common.sim.config import RobotConfig
+from ohsn_common.sim.kinematics import unicycle_step
+from ohsn_common.state import RobotState
+
+RC = RobotConfig()
+CFG = MpcConfig()
+# A wall across the straight line from (0, 0) to (6, 0), with a gap above y = 2.
+BARRIER = np.array([[3.0, -4.0, 3.0, 2.0]])
+# A 3 m wide corridor along x.
+CORRIDOR = np.array([[-5.0, -1.5, 20.0, -1.5], [-5.0, 1.5, 20.0, 1.5]])
+
+
+def no_people(steps):
+    return Prediction(np.zeros((0, steps + 1, 2)), np.zeros((0, steps + 1)), 0.25)
+
+
+def test_known_map_lookahead_is_the_goal_in_the_open_and_rounds_a_wall():
+    km = KnownMap(RC.radius)
+    goal = np.array([6.0, 0.0])
+    assert km.lookahead(np.zeros(2), goal, 3.0) is goal  # nothing seen: the goal itself
+    km.update(BARRIER)
+    q = km.lookahead(np.zeros(2), goal, 3.0)
+    assert q[1] > 1.5 and q[0] < 3.0  # heads for the gap, not through the wall
+    assert np.hypot(*q) <= 3.0 + 1e-9
+    assert km._graph is not None and km._graph.clear(np.zeros(2), q, RC.radius)
+    km.update(np.empty((0, 4)))  # nothing new: the same graph
+    np.testing.assert_array_equal(km.lookahead(np.zeros(2), goal, 3.0), q)
+    open_goal = np.array([0.0, 1.0])  # straight and clear: the goal itself
+    assert km.lookahead(np.zeros(2), open_goal, 3.0) is open_goal
+
+
+def test_foresight_never_picks_a_plan_into_a_wall():
+    fs = Foresight(RC, 0.3)
+    x0, goal, steps = np.array([0.0, 0.0, 0.0]), np.array([6.0, 0.0]), 24
+    blind = fs.plan(x0, 1.0, goal, no_people(steps), np.zeros(0), steps=steps)
+    assert np.any(blind.states[:, 0] > 3.0)  # wall-blind: straight on through x = 3
+    fs.reset()
+    seen = fs.plan(x0, 1.0, goal, no_people(steps), np.zeros(0), steps=steps, walls=BARRIER)
+    d = [point_wall_distance(x, y, BARRIER) for x, y in seen.states[:, :2]]
+    assert min(d) >= RC.radius + fs.cfg.wall_margin - 1e-6
+
+
+def test_wall_rows_fill_the_declared_pattern_and_pad():
+    h, n_rows = 5, wallmod.W_ROWS
+    ref_x = np.column_stack([np.linspace(0, 2, h + 1), np.zeros(h + 1), np.zeros(h + 1)])
+    rows = wallmod.wall_rows(h, n_rows, ref_x[0], ref_x, CORRIDOR, 0.4, 0.6)
+    assert rows.shape == (h, n_rows, 5)
+    # two walls: rows 0-1 active (normals pointing into the corridor), 2-3 padding
+    np.testing.assert_allclose(np.sort(rows[:, :2, 1], axis=1), np.tile([-1.0, 1.0], (h, 1)))
+    assert np.all(rows[:, 2:, :4] == 0.0) and np.all(rows[:, 2:, 4] == -1.0)
+    nnz, nr = wallmod.wall_counts(h, n_rows)
+    big = 1000
+    g = [np.zeros(big, np.int64), np.zeros(big, np.int64), np.zeros(big)]
+    out = wallmod.fill_wall_rows(h, rows, *g, np.zeros(big), np.zeros(big), 7, 3)
+    assert tuple(out) == (7 + nnz, 3 + nr)
+
+
+def drive(walls, goal, start=(0.0, 0.0, 0.0), steps=60, h=8):
+    mpc = MpcController(RC, 0.3, CFG)
+    x, y, th = start
+    v = w = 0.0
+    closest = math.inf
+    pos, vel = np.array([[4.0, 0.0]]), np.zeros((1, 2))  # a person standing mid-corridor
+    for _ in range(steps):
+        r = mpc.solve(RobotState(x, y, th, v, w), goal, pos, vel, np.zeros(1), h, walls=walls)
+        v, w = r.command.v, r.command.omega
+        x, y, th = unicycle_step(x, y, th, v, w, 0.25)
+        if walls is not None:
+            closest = min(closest, point_wall_distance(x, y, walls))
+    return closest, mpc
+
+
+def test_qp_wall_rows_keep_the_robot_in_a_corridor_and_no_walls_is_todays_qp():
+    closest, mpc = drive(CORRIDOR, np.array([10.0, 0.0]))
+    assert closest >= RC.radius  # it passed the person without touching a wall
+    assert any(len(k) == 3 for k in mpc._qps)  # the pattern with wall rows was used
+    _, blind = drive(None, np.array([10.0, 0.0]), steps=5)
+    _, empty = drive(np.empty((0, 4)), np.array([10.0, 0.0]), steps=5)
+    assert all(len(k) == 2 for k in blind._qps) and set(blind._qps) == set(empty._qps)
+    np.testing.assert_array_equal(blind._prev_u, empty._prev_u)
