@@ -29,7 +29,7 @@ from ohsn_common.errors import ConfigError
 from ohsn_common.interfaces.fallback import FallbackConfig
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.ros2.config import Ros2Config
-from ohsn_common.sim.config import OrcaConfig, RobotConfig, Scenario
+from ohsn_common.sim.config import OBS_WALL_MARGIN, OrcaConfig, RobotConfig, Scenario
 from ohsn_common.tracking.config import TrackFilterConfig, for_sensor
 
 
@@ -67,8 +67,8 @@ class ServiceParams:
 
 TABLES = tuple(f.name for f in dataclasses.fields(ServiceParams))
 # What a simulated scenario decides (for_scenario): the profile's values of these are replaced.
-FROM_SCENARIO = ("robot", "humans", "orca", "mpc.dt", "fallback.period_s", "tracking.pos_std",
-                 "tracking.vel_std")  # fmt: skip
+FROM_SCENARIO = ("robot", "humans", "orca", "mpc.dt", "mpc.wall_reach", "fallback.period_s",
+                 "tracking.pos_std", "tracking.vel_std")  # fmt: skip
 
 
 def params_from(data: dict[str, Any], where: str) -> ServiceParams:
@@ -89,7 +89,7 @@ def for_scenario(params: ServiceParams, sc: Scenario) -> ServiceParams:
         robot=sc.robot,
         humans=PeopleModel(sc.humans.radius),
         orca=sc.orca,
-        mpc=dataclasses.replace(params.mpc, dt=sc.dt),
+        mpc=dataclasses.replace(params.mpc, dt=sc.dt, wall_reach=sc.sensor.range + OBS_WALL_MARGIN),
         fallback=dataclasses.replace(params.fallback, period_s=sc.dt),
     )
 

@@ -241,6 +241,11 @@ COUNTERS: dict[str, str] = {
     "coop_stale": "horizon_policy: decisions made without a fresh CoopProbs",
     "commands": "mpc: commands published in answer to a Tracks message",
     "stops": "mpc: zero commands sent because tracks or odometry went stale",
+    "maps": "mpc: Map messages taken (their walls near the robot are planned among)",
+    "map_rejected": "mpc: Map messages dropped as meaningless (a bad map_id, a partial window "
+    "of no radius); the last good window stays",
+    "stale_map": "mpc: zero commands sent because the latest Map window does not cover the walls "
+    "within mpc.wall_reach of the robot",
     "rehearsals": "mpc (realtime): steps run again on a twin planner just before the next "
     "Tracks was due, to have the caches warm for it; nothing was sent",
     "cmd_timeouts": "sim_source (lockstep): steps taken with a zero command because none came",

@@ -46,6 +46,7 @@ MAP = Topic(
     "sim_source",
     "the static walls near the robot (docs/maps.md); "
     "re-sent when the robot moves half the window's radius, and once a second",
+    ("mpc", "recorder"),
 )
 HEALTH = Topic("health/*", m.HEARTBEAT, "every service", "heartbeat of service `*`, 2 Hz",
                ("mpc (of coop_inference, horizon_policy)", "horizon_policy (of coop_inference)",

@@ -49,6 +49,14 @@ class MapWindow:
         dx, dy = float(position[0]) - self.center[0], float(position[1]) - self.center[1]
         return math.hypot(dx, dy) > 0.5 * self.radius
 
+    def covers(self, position: np.ndarray, reach: float) -> bool:
+        """Every wall within `reach` of `position` is in this window (the receiver's test: a
+        window it cannot trust near the robot is a map it does not have)."""
+        if self.complete:
+            return True
+        dx, dy = float(position[0]) - self.center[0], float(position[1]) - self.center[1]
+        return math.hypot(dx, dy) + reach <= self.radius
+
 
 def cut_window(
     walls: Walls,

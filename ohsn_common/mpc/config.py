@@ -28,6 +28,10 @@ class MpcConfig:
     # Walls in the QP (mpc/walls.py): hard DTCBF half-planes keep the robot's disc r_r +
     # wall_margin clear of the walls nearest each stage's reference.
     wall_margin: float = 0.05  # m
+    # The MPC service plans among the walls of the Map message within this of the robot: what
+    # the simulated robot's observation holds (sensor range 5 m + OBS_WALL_MARGIN), so that the
+    # services plan as the in-process run; params.for_scenario sets it from the scenario.
+    wall_reach: float = 6.0  # m
     wall_gamma: float = 0.6
     # Cost (eq 14). Position terms are divided by the current distance to the
     # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.

@@ -70,6 +70,12 @@ class OrcaConfig:
     safety_space: float = 0.15  # m added to every agent's radius inside ORCA
 
 
+# Walls within the sensor's range plus this travel in the robot's observation (sim/world.py):
+# what the simulated robot knows of its localised map. The MPC service cuts the same from the
+# Map message (MpcConfig.wall_reach, set from the scenario by params.for_scenario).
+OBS_WALL_MARGIN = 1.0  # m
+
+
 @dataclass(frozen=True)
 class SensorConfig:
     """What the robot's people tracker reports (docs/sensing.md; presets in sim/sensing.py).

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
-from ohsn_common.sim.config import RobotConfig, Scenario
+from ohsn_common.sim.config import OBS_WALL_MARGIN, RobotConfig, Scenario
 from ohsn_common.sim.geometry import count_swept_pair_collisions, swept_min_distances
 from ohsn_common.sim.kinematics import unicycle_step
 from ohsn_common.sim.routed import count_wall_contacts
@@ -92,7 +92,7 @@ class World:
         self._segs = episode.walls.segments
 
     # Walls within this of the robot travel in the observation (sensor range + this margin).
-    WALL_MARGIN = 1.0  # m
+    WALL_MARGIN = OBS_WALL_MARGIN  # m
 
     # -- what the robot senses -------------------------------------------------
     def visible(self) -> np.ndarray:

@@ -5,6 +5,11 @@ Pure (no transport). The rules of the robot:
   non-cooperative;
 - a horizon older than 0.5 s (or from a dead or frozen peer): the default horizon;
 - tracks or odometry older than three control periods, or no valid goal: stop;
+- among walls (a `Map` message came): the walls within `MpcConfig.wall_reach` of the robot,
+  cut from the latest valid window, are the observation's walls, as the simulated robot's
+  are (so the services plan as the in-process run); a window that no longer covers that
+  reach around the robot is a map the robot does not have: stop. A Map message that fails
+  `map_problem` is dropped (the caller counts it) and the last good window stays;
 - whatever happens inside, every command is finite and within the robot's limits
   (`safe`): a non-finite one becomes a brake, an out-of-range one is clamped.
 In lockstep (simulation) the node pairs inputs by the Tracks sequence number
@@ -14,12 +19,15 @@ instead of by age, so a distributed episode equals the in-process one.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ohsn_common import bodies
 from ohsn_common.interfaces.fallback import FallbackConfig
+from ohsn_common.maps.geometry import Walls
+from ohsn_common.maps.window import MapWindow
 from ohsn_common.messages import Message
 from ohsn_common.mpc.controller import InvalidInputError
 from ohsn_common.mpc.planner import Planner
@@ -27,12 +35,35 @@ from ohsn_common.tracking.config import TrackFilterConfig
 from services.pairing import Peers, Stamped
 from services.track_filter import FilteredTracks
 
+MAP_ID = re.compile(r"^[0-9a-f]{16}$")  # maps.window.map_id: 16 hex digits
+
+
+def map_problem(msg: Message) -> str:
+    """Why a decoded Map message cannot be planned on ("" if it can). Decoding checked shapes,
+    caps and finiteness; this checks what the fields mean to each other."""
+    if not MAP_ID.match(msg["map_id"]):
+        return "map_id is not 16 lowercase hex digits"
+    if not msg["complete"] and not msg["radius"] > 0.0:
+        return "a partial window with no radius covers nothing"
+    return ""
+
+
+@dataclass(frozen=True, eq=False)
+class KnownWindow:
+    """The latest valid window of walls, as planned on."""
+
+    map_id: str
+    window: MapWindow
+    walls: Walls  # its segments, for the distance queries
+
 
 @dataclass(frozen=True)
 class Decision:
     cmd: dict  # VelocityCmd body
     plan: dict  # MpcPlan body
-    note: str = ""  # "" | "clamped" | "nonfinite_outputs": what `safe` had to do (counted)
+    # "" | "clamped" | "nonfinite_outputs": what `safe` had to do; "stale_map": stopped for want
+    # of the walls around the robot (each counted under its name)
+    note: str = ""
 
 
 class MpcNode:
@@ -55,13 +86,40 @@ class MpcNode:
         rc = planner.robot_cfg
         self._v = (rc.v_min, rc.v_max)
         self._w = rc.omega_max
+        self.map: KnownWindow | None = None  # None: no Map message yet (the open plane's way)
 
     def twin(self) -> MpcNode:
         """A node that decides as this one does, on Planner.twin (shared solvers, state of its
         own), judging the same peers: what the loop rehearses on (rehearsal.py)."""
         t = MpcNode(self.planner.twin(), self.h_default, self.cfg, self.tracking)
         t.peers = self.peers
+        t.map = self.map
         return t
+
+    def take_map(self, msg: Message) -> str:
+        """Plan on this Map message's walls from now on; "" if taken, else why it was not (the
+        last good window stays). Another map_id is another world: the walls seen so far go."""
+        why = map_problem(msg)
+        if why:
+            return why
+        segs = np.asarray(msg["segments"], dtype=float).reshape(-1, 4)
+        win = MapWindow((float(msg["cx"]), float(msg["cy"])), float(msg["radius"]),
+                        bool(msg["complete"]), segs)  # fmt: skip
+        if self.map is not None and self.map.map_id != msg["map_id"]:
+            self.planner.known.reset()
+        self.map = KnownWindow(msg["map_id"], win, Walls(segs))
+        return ""
+
+    def walls_at(self, odom: Message) -> np.ndarray | None:
+        """The walls within reach of the robot (empty: no map, or none there); None: the window
+        does not cover the reach around the robot (stale: stop)."""
+        if self.map is None:
+            return np.zeros((0, 4))
+        xy = np.array([odom["x"], odom["y"]], dtype=float)
+        reach = self.mpc.cfg.wall_reach
+        if not self.map.window.covers(xy, reach):
+            return None
+        return self.map.walls.near(xy, reach)
 
     def _mode(self, coop_ok: bool, horizon_ok: bool) -> str:
         if coop_ok and horizon_ok:
@@ -96,6 +154,11 @@ class MpcNode:
         obs = self.tracks.of(tracks, odom)  # every Tracks, goal or not: the filter needs them all
         if goal is None:
             return self.stop(t, seq, "no goal", odom)
+        walls = self.walls_at(odom)
+        if walls is None:
+            return self.stop(t, seq, "stale_map", odom)
+        if walls.shape[0]:
+            obs = replace(obs, walls=walls)
         cfg = self.cfg
         pair = seq if lockstep else None
         coop_ok = self.usable(coop, now, cfg.coop_max_age_s, "coop_inference", pair)
@@ -119,6 +182,7 @@ class MpcNode:
         """Time ran backwards (a new episode): no tracks, no plan."""
         self.tracks.reset()
         self.planner.forget()
+        self.planner.known.reset()  # the walls seen in the last episode (its map may differ)
 
     def safe(self, d: Decision, odom: Message | None = None) -> Decision:
         """The last check before the wire: finite (else brake) and within the robot's limits."""
@@ -146,10 +210,12 @@ class MpcNode:
     def stop(
         self, t: float, seq: int, why: str = "stale_inputs", odom: Message | None = None
     ) -> Decision:
-        """Blind (tracks, odometry or goal missing or stale) or unusable input: zero."""
+        """Blind (tracks, odometry, goal or map missing or stale) or unusable input: zero. A
+        stale map is noted (`stale_map`: counted, and logged by the loop)."""
         fallback = "invalid_input" if why == "invalid_input" else "stale_inputs"
         self.planner.forget()  # no plan to warm-start from once stopped
-        return self.halt(t, seq, "stopped", fallback, odom)
+        d = self.halt(t, seq, "stopped", fallback, odom)
+        return replace(d, note="stale_map") if why == "stale_map" else d
 
     def brake(self, t: float, seq: int, odom: Message | None = None) -> Decision:
         """The answer to a step that failed inside (an exception, a non-finite result): zero."""

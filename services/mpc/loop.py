@@ -29,12 +29,13 @@ class MpcLoop:
         self.rt = rt
         self.node = node
         self.lockstep = lockstep
-        pairs = TracksWithOdom(rt, robot_id, lockstep, (tp.GOAL, tp.COOP, tp.HORIZON),
+        pairs = TracksWithOdom(rt, robot_id, lockstep, (tp.GOAL, tp.COOP, tp.HORIZON, tp.MAP),
                                on_reset=node.reset, peers=node.peers)  # fmt: skip
         self.pairs = pairs
         self.steps = Steps(rt, pairs, ANSWERS, node.peers)
         self.last_stop = -math.inf
         self.last_mode = ""
+        self.last_map: object = None  # the Map message last judged (pairs keeps the latest)
         self.twin = node.twin() if rehearse and not lockstep else None
         self.rehearsal = Rehearsal(self.rehearse) if self.twin else None
 
@@ -75,6 +76,7 @@ class MpcLoop:
         seq = tracks.header.seq
         coop, horizon = step.answers
         goal = self.pairs.goal_at(now)
+        self.take_map()
         inputs: tuple | None = (tracks, odom, goal, coop, horizon, now)
         try:
             d = self.node.decide(tracks, odom, goal, coop, horizon, now, self.lockstep)
@@ -87,6 +89,21 @@ class MpcLoop:
         self.rt.count("commands")
         if self.rehearsal:
             self.rehearsal.saw(step.arrived, inputs)
+
+    def take_map(self) -> None:
+        """The newest Map message, if new, judged once: taken, or dropped and counted."""
+        msg = self.pairs.latest.get(tp.MAP.topic)
+        if msg is None or msg is self.last_map:
+            return
+        self.last_map = msg
+        why = self.node.take_map(msg)
+        if why:
+            self.rt.count("map_rejected")
+            self.rt.warn("map_rejected", "dropped a Map message: %s", why)
+        else:
+            self.rt.count("maps")
+            if self.twin is not None:  # the rehearsal plans among the same walls
+                self.twin.map = self.node.map
 
     def rehearse(self, inputs) -> None:
         """The last step again on the twin, from decoding its inputs to encoding its outputs;
@@ -111,6 +128,9 @@ class MpcLoop:
         rt = self.rt
         if d.note:
             rt.count(d.note)
+        if d.note == "stale_map":
+            rt.warn("stale_map", "stopping the robot: the map does not cover the walls within "
+                    "%.1f m of it (no Map window around it)", self.node.mpc.cfg.wall_reach)  # fmt: skip
         safe = self.node.halt(d.cmd["t"], seq, "fallback", "brake")  # if d fails its own validation
         rt.publish(tp.CMD_VEL, m.VELOCITY_CMD, d.cmd, safe.cmd)
         rt.publish(tp.PLAN, m.MPC_PLAN, d.plan, safe.plan)
