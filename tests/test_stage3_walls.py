@@ -9,7 +9,7 @@ from ohsn_common.maps.known import KnownMap
 from ohsn_common.mpc import walls as wallmod
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController
-from ohsn_common.mpc.foresight import Foresight
+from ohsn_common.mpc.foresight import WAIT, Foresight
 from ohsn_common.predict.base import Prediction
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import unicycle_step
@@ -91,3 +91,27 @@ def test_qp_wall_rows_keep_the_robot_in_a_corridor_and_no_walls_is_todays_qp():
     _, empty = drive(np.empty((0, 4)), np.array([10.0, 0.0]), steps=5)
     assert all(len(k) == 2 for k in blind._qps) and set(blind._qps) == set(empty._qps)
     np.testing.assert_array_equal(blind._prev_u, empty._prev_u)
+
+
+def test_foresight_waits_before_a_doorway_while_someone_comes_through():
+    # A wall along x = 3 with a 1.2 m door at |y| < 0.6; the robot stands 1.4 m before the door,
+    # its goal beyond it; a person comes through the door towards the robot's side, diagonally.
+    door = np.array([[3.0, -6.0, 3.0, -0.6], [3.0, 0.6, 3.0, 6.0]])
+    steps = 24
+    t = np.arange(steps + 1) * 0.25
+    pos = np.array([4.5, 1.5])[None, :] + t[:, None] * np.array([-0.707, -0.707])[None, :]
+    pred = Prediction(pos[None], np.zeros((1, steps + 1)), 0.25)
+    margin = np.array([RC.radius + 0.3 + CFG.d_safety(0.0)])
+    x0, goal = np.array([1.6, 0.0, 0.0]), np.array([6.0, 0.0])
+    fs = Foresight(RC, 0.3)
+    blind = fs.plan(x0, 0.0, goal, pred, margin, steps=steps)
+    # Wall-blind, it slips past the person on a line through the wall beside the door.
+    assert min(point_wall_distance(x, y, door) for x, y in blind.states[:, :2]) < RC.radius
+    fs.reset()
+    seen = fs.plan(x0, 0.0, goal, pred, margin, steps=steps, walls=door)
+    assert seen.kind == WAIT
+    d = [point_wall_distance(x, y, door) for x, y in seen.states[:, :2]]
+    assert min(d) >= RC.radius + fs.cfg.wall_margin - 1e-6
+    assert seen.states[-1, 0] > 3.0  # ... and then goes through the door, after the person
+    gap = np.hypot(*(seen.states[:, :2] - pos).T)
+    assert gap.min() >= margin[0]  # never within the person's margin while waiting
