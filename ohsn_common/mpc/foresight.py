@@ -29,7 +29,8 @@ from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import rollout
 
 # Candidate kinds
-DETOUR, WAIT, BACKOFF, PREVIOUS = 0, 1, 2, 3
+DETOUR, WAIT, BACKOFF, PREVIOUS, LANE = 0, 1, 2, 3, 4
+LANE_LOOK = 1.0  # m: a lane candidate steers for the lane point this far ahead of it
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,16 @@ class ForesightConfig:
     # price, more the sooner it touches, so that when every candidate touches the latest wins).
     wall_margin: float = 0.05  # m
     w_wall: float = 1e6
+    # Among walls only, lanes: keep a line parallel to the goal line, this far left (+) or right
+    # of the robot, for a while, then head for the goal. A detour at a fixed heading crosses a
+    # 3 m corridor in a second or two and meets its wall; passing someone in a corridor (they
+    # walk its length, ahead or behind) means keeping beside them until past.
+    lanes_m: tuple[float, ...] = (0.3, -0.3, 0.6, -0.6, 1.0, -1.0)
+    lane_speeds: tuple[float, ...] = (1.0, 0.6)  # fractions of v_max
+    lane_hold_s: tuple[float, ...] = (3.0, 6.0)
+    # ... and shallow detours held long: nearly along the corridor, beside someone ahead.
+    shallow_deg: tuple[float, ...] = (4.0, -4.0, 8.0, -8.0)
+    shallow_hold_s: tuple[float, ...] = (4.0, 6.0)
 
 
 @dataclass(frozen=True)
@@ -87,7 +98,7 @@ def rollout_candidates(
     x0: np.ndarray,  # (3,)
     v0: float,
     goal: np.ndarray,  # (2,)
-    specs: np.ndarray,  # (K, 4): kind, heading offset (rad), speed (m/s), hold (steps)
+    specs: np.ndarray,  # (K, 4): kind, heading (rad; LANE: lane offset, m), speed (m/s), hold
     steps: int,
     dt: float,
     lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
@@ -100,6 +111,7 @@ def rollout_candidates(
     v_min, v_max, w_max, acc = lim[0], lim[1], lim[2], lim[3]
     dv = acc * dt
     line = math.atan2(goal[1] - x0[1], goal[0] - x0[0])
+    cl, sl = math.cos(line), math.sin(line)
     for c in range(k_n):
         kind = int(specs[c, 0])
         off, speed, hold = specs[c, 1], specs[c, 2], int(specs[c, 3])
@@ -119,6 +131,9 @@ def rollout_candidates(
                 target, v_t = to_goal, 0.0
             elif kind == BACKOFF and k < hold:
                 target, v_t = th, v_min
+            elif kind == LANE and k < hold:
+                lateral = -(x - x0[0]) * sl + (y - x0[1]) * cl  # left of the line through x0
+                target, v_t = line + math.atan2(off - lateral, LANE_LOOK), speed
             else:
                 target, v_t = to_goal, v_max
             err = _wrap(target - th)
@@ -226,6 +241,7 @@ class Foresight:
         self.dt = dt
         self._lim = np.array([robot.v_min, robot.v_max, robot.omega_max, robot.accel_max])
         self._specs = self._candidate_specs()
+        self._specs_walls = np.vstack([self._specs, self._lane_specs()])
         self.reset()
 
     def reset(self) -> None:
@@ -243,6 +259,22 @@ class Foresight:
         specs += [(WAIT, 0.0, 0.0, max(1, round(s / self.dt))) for s in c.waits_s]
         specs += [(BACKOFF, 0.0, rc.v_min, max(1, round(s / self.dt))) for s in c.backoffs_s]
         return np.array(specs, dtype=float)
+
+    def _lane_specs(self) -> np.ndarray:
+        c, rc = self.cfg, self.robot
+        lanes = [
+            (LANE, o, f * rc.v_max, max(1, round(s / self.dt)))
+            for o in c.lanes_m
+            for f in c.lane_speeds
+            for s in c.lane_hold_s
+        ]
+        shallow = [
+            (DETOUR, math.radians(a), f * rc.v_max, max(1, round(s / self.dt)))
+            for a in c.shallow_deg
+            for f in c.lane_speeds
+            for s in c.shallow_hold_s
+        ]
+        return np.array(lanes + shallow, dtype=float).reshape(-1, 4)
 
     def previous_plan(self, steps: int) -> np.ndarray | None:
         """The last chosen plan's positions from the next step on (what the robot intends). The
@@ -270,10 +302,13 @@ class Foresight:
     ) -> ForesightPlan:
         c = self.cfg
         steps = steps or c.steps
+        among_walls = walls is not None and walls.shape[0] > 0
+        # The open plane's candidates are exactly what they were (its runs stay bit for bit).
+        specs = self._specs_walls if among_walls else self._specs
         xs, us = rollout_candidates(
-            x0, v0, goal, self._specs, steps, self.dt, self._lim, self.robot.goal_tolerance
+            x0, v0, goal, specs, steps, self.dt, self._lim, self.robot.goal_tolerance
         )
-        kinds = self._specs[:, 0].astype(np.int64)
+        kinds = specs[:, 0].astype(np.int64)
         if shifted_inputs is not None and shifted_inputs.shape[0] >= 1:
             pad = max(steps - len(shifted_inputs), 0)
             u = np.vstack([shifted_inputs, np.tile(shifted_inputs[-1], (pad, 1))])[:steps]
@@ -290,7 +325,7 @@ class Foresight:
             xs, np.ascontiguousarray(p.pos), need, goal, self.robot.goal_tolerance, prev_arr,
             c.w_conflict, c.decay, c.w_goal, c.w_switch, round(2.0 / self.dt),
         )  # fmt: skip
-        if walls is not None and walls.shape[0]:  # the open plane skips this: costs unchanged
+        if walls is not None and among_walls:  # the open plane skips this: costs unchanged
             segs = np.ascontiguousarray(walls, dtype=float)
             touch = wall_touch_steps(xs, segs, self.robot.radius + c.wall_margin)
             t1 = xs.shape[1]
