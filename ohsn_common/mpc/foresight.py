@@ -29,8 +29,13 @@ from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import rollout
 
 # Candidate kinds
-DETOUR, WAIT, BACKOFF, PREVIOUS, LANE = 0, 1, 2, 3, 4
+DETOUR, WAIT, BACKOFF, PREVIOUS, LANE, SHALLOW = 0, 1, 2, 3, 4, 5
 LANE_LOOK = 1.0  # m: a lane candidate steers for the lane point this far ahead of it
+# A shallow detour heads for the goal once this near it: held for seconds past a goal that is a
+# route point a few metres ahead (round a corner), it would run on to the corner's far side
+# (measured, blind_corner seed 4000: 5 of 20 episodes ended on a person; 2 without shallow
+# detours; 1 with this rule, which keeps robot_overtaking seed 4100 at 5 of 10 successes).
+SHALLOW_NEAR = 2.0  # m
 
 
 @dataclass(frozen=True)
@@ -125,7 +130,7 @@ def rollout_candidates(
             arrived = arrived or dist < tol
             if arrived:  # goes on straight through: what follows arrival is never scored
                 target, v_t = th, v
-            elif kind == DETOUR and k < hold:
+            elif k < hold and (kind == DETOUR or (kind == SHALLOW and dist > SHALLOW_NEAR)):
                 target, v_t = line + off, speed
             elif kind == WAIT and k < hold:
                 target, v_t = to_goal, 0.0
@@ -269,7 +274,7 @@ class Foresight:
             for s in c.lane_hold_s
         ]
         shallow = [
-            (DETOUR, math.radians(a), f * rc.v_max, max(1, round(s / self.dt)))
+            (SHALLOW, math.radians(a), f * rc.v_max, max(1, round(s / self.dt)))
             for a in c.shallow_deg
             for f in c.lane_speeds
             for s in c.shallow_hold_s
