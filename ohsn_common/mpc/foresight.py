@@ -6,13 +6,17 @@ converging too late. Foresight looks `steps` ahead (6 s by default) and
 searches: it rolls out a fixed family of candidate manoeuvres with the
 robot's own limits (head off the goal line left or right at several
 angles and speeds for a while, then for the goal; stop and wait, then go;
-back off, then go; and the previous plan, kept for continuity), scores each
+back off, then go; and the previous plan, kept for continuity; among walls
+also lanes beside the goal line and shallow detours held long, for passing
+someone in a corridor), scores each
 against the predicted positions of the people (penetration of their margins,
 earlier conflicts dearer, the prediction's error growth widening the
 margins), adds the distance still to go (averaged over the look-ahead, so sooner is
 better), and hands the best to the MPC as
 its reference: the SQP linearises around it and tracks it, and the
-short-horizon DTCBF keeps the final say on safety.
+short-horizon DTCBF keeps the final say on safety. Among walls a candidate
+whose disc comes within r_r + wall_margin of a wall is out (`wall_touch_steps`),
+so waiting before a doorway is what is left when someone comes through it.
 """
 
 from __future__ import annotations
