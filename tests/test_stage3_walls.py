@@ -115,3 +115,30 @@ def test_foresight_waits_before_a_doorway_while_someone_comes_through():
     assert seen.states[-1, 0] > 3.0  # ... and then goes through the door, after the person
     gap = np.hypot(*(seen.states[:, :2] - pos).T)
     assert gap.min() >= margin[0]  # never within the person's margin while waiting
+
+
+def test_constant_velocity_slides_along_walls_and_is_unchanged_in_the_open():
+    from ohsn_common.predict.base import constant_velocity_walls
+    from ohsn_common.predict.cv import ConstantVelocity
+    from ohsn_common.state import Observation
+
+    # One person walks diagonally into the corridor's upper wall, one along the corridor.
+    pos, vel = np.array([[0.0, 0.5], [0.0, -0.5]]), np.array([[1.0, 1.0], [1.0, 0.0]])
+    steps, dt, r = 16, 0.25, 0.3
+    slid = constant_velocity_walls(pos, vel, steps, dt, CORRIDOR, r)
+    d = [point_wall_distance(x, y, CORRIDOR) for x, y in slid[0]]
+    assert min(d) >= r - 1e-6  # never through (nor into) the wall
+    assert slid[0, -1, 0] > 3.5  # ... it goes on along it (x keeps its 1 m/s)
+    # ... beside the wall: stopped within one step (0.25 m at 1 m/s across) of touching it
+    assert 1.5 - r - 1.0 * dt <= slid[0, -1, 1] <= 1.5 - r
+    straight = pos[1] + dt * np.arange(steps + 1)[:, None] * vel[1]
+    np.testing.assert_allclose(slid[1], straight)  # parallel to the walls: plain CV
+    cv = ConstantVelocity(dt, r)
+    open_obs = Observation(0.0, np.arange(2), pos, vel)
+    walled = Observation(0.0, np.arange(2), pos, vel, walls=CORRIDOR)
+    blind = cv.predict(RobotState(0, 0, 0, 0, 0), open_obs, np.zeros(2), None, steps)
+    np.testing.assert_array_equal(
+        blind.pos, pos[:, None] + dt * np.arange(steps + 1)[None, :, None] * vel[:, None]
+    )
+    seen = cv.predict(RobotState(0, 0, 0, 0, 0), walled, np.zeros(2), None, steps)
+    np.testing.assert_array_equal(seen.pos, slid)

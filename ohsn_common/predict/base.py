@@ -11,11 +11,14 @@ the oracle `future`, which says so (`uses_truth`) and is a yardstick.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
+from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
 from ohsn_common.state import Observation, RobotState
 
 
@@ -67,6 +70,55 @@ def constant_velocity(pos: np.ndarray, vel: np.ndarray, steps: int, dt: float) -
     """(n, steps + 1, 2): each person keeps today's velocity (the paper's projection)."""
     t = dt * np.arange(steps + 1)
     return pos[:, None, :] + t[None, :, None] * vel[:, None, :]
+
+
+@njit(cache=True)
+def constant_velocity_walls(
+    pos: np.ndarray, vel: np.ndarray, steps: int, dt: float, segs: np.ndarray, r: float
+) -> np.ndarray:
+    """(n, steps + 1, 2): constant velocity that slides along walls instead of passing through
+    them. A step whose disc (radius r) would come closer than r to a wall loses the part of its
+    velocity that points into the nearest wall, for this step and the rest (a person walking
+    into a corridor wall goes on along it); a step that still would touch stays put. A person
+    already closer than r keeps their clearance as the bar, so a track hugging a wall (or a
+    tracker's error) is not stopped dead."""
+    n = pos.shape[0]
+    out = np.empty((n, steps + 1, 2))
+    for i in range(n):
+        px, py, vx, vy = pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1]
+        out[i, 0, 0], out[i, 0, 1] = px, py
+        bar = min(r, point_wall_distance(px, py, segs) - 1e-6)
+        p = np.empty(2)
+        q = np.empty(2)
+        for k in range(steps):
+            p[0], p[1] = px, py
+            q[0], q[1] = px + vx * dt, py + vy * dt
+            if bar > 0.0 and swept_disc_hits(p, q, bar, segs):
+                # The nearest wall's normal at q (towards the person), the inward part removed.
+                best, nx, ny = np.inf, 0.0, 0.0
+                for j in range(segs.shape[0]):
+                    x0, y0, x1, y1 = segs[j, 0], segs[j, 1], segs[j, 2], segs[j, 3]
+                    ex, ey = x1 - x0, y1 - y0
+                    ll = ex * ex + ey * ey
+                    t = (
+                        0.0
+                        if ll <= 0.0
+                        else min(1.0, max(0.0, ((px - x0) * ex + (py - y0) * ey) / ll))
+                    )
+                    cx, cy = x0 + t * ex, y0 + t * ey
+                    d = math.hypot(px - cx, py - cy)
+                    if d < best and d > 1e-9:
+                        best, nx, ny = d, (px - cx) / d, (py - cy) / d
+                into = vx * nx + vy * ny
+                if into < 0.0:
+                    vx, vy = vx - into * nx, vy - into * ny
+                q[0], q[1] = px + vx * dt, py + vy * dt
+                if swept_disc_hits(p, q, bar, segs):
+                    vx, vy = 0.0, 0.0
+                    q[0], q[1] = px, py
+            px, py = q[0], q[1]
+            out[i, k + 1, 0], out[i, k + 1, 1] = px, py
+    return out
 
 
 def growing_sigma(n: int, steps: int, dt: float, sigma0: float, rate: float) -> np.ndarray:

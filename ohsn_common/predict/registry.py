@@ -19,7 +19,7 @@ def make_predictor(kind: str, sc: Scenario):
     if kind == "cv":
         from ohsn_common.predict.cv import ConstantVelocity
 
-        return ConstantVelocity(sc.dt)
+        return ConstantVelocity(sc.dt, sc.humans.radius)
     if kind == "social":
         from ohsn_common.predict.social import SocialPredictor
 
