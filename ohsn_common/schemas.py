@@ -241,7 +241,6 @@ COUNTERS: dict[str, str] = {
     "coop_stale": "horizon_policy: decisions made without a fresh CoopProbs",
     "commands": "mpc: commands published in answer to a Tracks message",
     "stops": "mpc: zero commands sent because tracks or odometry went stale",
-    "maps": "mpc: Map messages taken (their walls near the robot are planned among)",
     "map_rejected": "mpc: Map messages dropped as meaningless (a bad map_id, a partial window "
     "of no radius); the last good window stays",
     "stale_map": "mpc: zero commands sent because the latest Map window does not cover the walls "
@@ -256,7 +255,8 @@ COUNTERS: dict[str, str] = {
     "zero_twists": "ros2_bridge: zero Twists sent because no fresh command came for 0.45 s",
     "goals": "ros2_bridge: goals taken from the ROS goal topic (geometry_msgs/PoseStamped)",
     "maps": "ros2_bridge: new maps taken from the ROS map topic (nav_msgs/OccupancyGrid) and "
-    "converted to walls (the same map again is not counted)",
+    "converted to walls (the same map again is not counted); mpc: Map messages taken (their "
+    "walls near the robot are planned among)",
     "unknown_key": "ros2_bridge: samples on a key that is none of its ROS topics (also rejected)",
     "wrong_type": "ros2_bridge (rmw_zenoh): samples whose key has another type or type hash than "
     "the topic's (also rejected)",

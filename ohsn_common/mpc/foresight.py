@@ -222,10 +222,14 @@ def score_candidates(
 
 
 @njit(cache=True)
-def wall_touch_steps(xs: np.ndarray, segs: np.ndarray, r: float) -> np.ndarray:
+def wall_touch_steps(
+    xs: np.ndarray, segs: np.ndarray, r: float, goal: np.ndarray, tol: float
+) -> np.ndarray:
     """(K,) first step at which each candidate's disc, swept from one state to the next, comes
-    closer than r to a wall (T + 1: never). A robot already closer than r may keep its distance
-    (its clearance now is the bar), so that moving away from a wall is never ruled out."""
+    closer than r to a wall (T + 1: never), until it arrives at the goal (within tol: after
+    that it only goes on straight, which is never scored, score_candidates). A robot already
+    closer than r may keep its distance (its clearance now is the bar), so that moving away
+    from a wall is never ruled out."""
     k_n, t1 = xs.shape[0], xs.shape[1]
     first = np.full(k_n, t1, dtype=np.int64)
     if segs.shape[0] == 0:
@@ -233,6 +237,8 @@ def wall_touch_steps(xs: np.ndarray, segs: np.ndarray, r: float) -> np.ndarray:
     r_now = min(r, point_wall_distance(xs[0, 0, 0], xs[0, 0, 1], segs) - 1e-6)
     for c in range(k_n):
         for k in range(1, t1):
+            if math.hypot(xs[c, k - 1, 0] - goal[0], xs[c, k - 1, 1] - goal[1]) < tol:
+                break  # arrived at step k - 1: what follows is not a plan
             if swept_disc_hits(xs[c, k - 1, :2], xs[c, k, :2], r_now, segs):
                 first[c] = k
                 break
@@ -336,7 +342,8 @@ class Foresight:
         )  # fmt: skip
         if walls is not None and among_walls:  # the open plane skips this: costs unchanged
             segs = np.ascontiguousarray(walls, dtype=float)
-            touch = wall_touch_steps(xs, segs, self.robot.radius + c.wall_margin)
+            touch = wall_touch_steps(xs, segs, self.robot.radius + c.wall_margin, goal,
+                                     self.robot.goal_tolerance)  # fmt: skip
             t1 = xs.shape[1]
             cost = cost + np.where(touch < t1, c.w_wall * (1.0 + (t1 - touch) / t1), 0.0)
         best = int(np.argmin(cost))
