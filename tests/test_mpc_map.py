@@ -112,3 +112,15 @@ def test_a_window_that_no_longer_covers_the_robot_stops_it():
     assert first["mode"] != "stopped" and first["v"] > 0.0
     assert second["mode"] == "stopped" and (second["v"], second["omega"]) == (0.0, 0.0)
     assert rt.counters["stale_map"] == 1
+
+
+def test_walls_through_the_robot_brake_it_and_crash_nothing():
+    # Valid as a message, absurd as a map: walls through the robot, and a zero-length segment.
+    absurd = Walls(np.array([[-1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0], [0.1, 0.1, 0.1, 0.1]]))
+    node = MpcNode(planner(), 6, FallbackConfig())
+    assert node.take_map(msg(m.MAP, map_body(absurd))) == ""
+    for k in range(3):
+        t = 0.25 * (k + 1)
+        tracks, od = msg(m.TRACKS, {"t": t} | EMPTY, k), msg(m.ODOMETRY, odom(t))
+        d = node.decide(tracks, od, msg(m.GOAL, GOAL), None, None, 10.0, lockstep=False)
+        assert (d.cmd["v"], d.cmd["omega"]) == (0.0, 0.0) and d.cmd["mode"] == "fallback"
