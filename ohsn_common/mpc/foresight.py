@@ -6,13 +6,17 @@ converging too late. Foresight looks `steps` ahead (6 s by default) and
 searches: it rolls out a fixed family of candidate manoeuvres with the
 robot's own limits (head off the goal line left or right at several
 angles and speeds for a while, then for the goal; stop and wait, then go;
-back off, then go; and the previous plan, kept for continuity), scores each
+back off, then go; and the previous plan, kept for continuity; among walls
+also lanes beside the goal line and shallow detours held long, for passing
+someone in a corridor), scores each
 against the predicted positions of the people (penetration of their margins,
 earlier conflicts dearer, the prediction's error growth widening the
 margins), adds the distance still to go (averaged over the look-ahead, so sooner is
 better), and hands the best to the MPC as
 its reference: the SQP linearises around it and tracks it, and the
-short-horizon DTCBF keeps the final say on safety.
+short-horizon DTCBF keeps the final say on safety. Among walls a candidate
+whose disc comes within r_r + wall_margin of a wall is out (`wall_touch_steps`),
+so waiting before a doorway is what is left when someone comes through it.
 """
 
 from __future__ import annotations
@@ -23,12 +27,19 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
 from ohsn_common.predict.base import Prediction
 from ohsn_common.sim.config import RobotConfig
 from ohsn_common.sim.kinematics import rollout
 
 # Candidate kinds
-DETOUR, WAIT, BACKOFF, PREVIOUS = 0, 1, 2, 3
+DETOUR, WAIT, BACKOFF, PREVIOUS, LANE, SHALLOW = 0, 1, 2, 3, 4, 5
+LANE_LOOK = 1.0  # m: a lane candidate steers for the lane point this far ahead of it
+# A shallow detour heads for the goal once this near it: held for seconds past a goal that is a
+# route point a few metres ahead (round a corner), it would run on to the corner's far side
+# (measured, blind_corner seed 4000: 5 of 20 episodes ended on a person; 2 without shallow
+# detours; 1 with this rule, which keeps robot_overtaking seed 4100 at 5 of 10 successes).
+SHALLOW_NEAR = 2.0  # m
 
 
 @dataclass(frozen=True)
@@ -51,6 +62,20 @@ class ForesightConfig:
     decay: float = 0.9  # the weight of step k's conflicts is decay**k
     w_goal: float = 1.0  # per m still to go, averaged over the look-ahead
     w_switch: float = 0.5  # per m of mean distance from the previous plan over its first 2 s
+    # Among walls: a candidate whose disc comes within r_r + wall_margin of a wall is out (this
+    # price, more the sooner it touches, so that when every candidate touches the latest wins).
+    wall_margin: float = 0.05  # m
+    w_wall: float = 1e6
+    # Among walls only, lanes: keep a line parallel to the goal line, this far left (+) or right
+    # of the robot, for a while, then head for the goal. A detour at a fixed heading crosses a
+    # 3 m corridor in a second or two and meets its wall; passing someone in a corridor (they
+    # walk its length, ahead or behind) means keeping beside them until past.
+    lanes_m: tuple[float, ...] = (0.3, -0.3, 0.6, -0.6, 1.0, -1.0)
+    lane_speeds: tuple[float, ...] = (1.0, 0.6)  # fractions of v_max
+    lane_hold_s: tuple[float, ...] = (3.0, 6.0)
+    # ... and shallow detours held long: nearly along the corridor, beside someone ahead.
+    shallow_deg: tuple[float, ...] = (4.0, -4.0, 8.0, -8.0)
+    shallow_hold_s: tuple[float, ...] = (4.0, 6.0)
 
 
 @dataclass(frozen=True)
@@ -86,7 +111,7 @@ def rollout_candidates(
     x0: np.ndarray,  # (3,)
     v0: float,
     goal: np.ndarray,  # (2,)
-    specs: np.ndarray,  # (K, 4): kind, heading offset (rad), speed (m/s), hold (steps)
+    specs: np.ndarray,  # (K, 4): kind, heading (rad; LANE: lane offset, m), speed (m/s), hold
     steps: int,
     dt: float,
     lim: np.ndarray,  # v_min, v_max, omega_max, accel_max
@@ -99,6 +124,7 @@ def rollout_candidates(
     v_min, v_max, w_max, acc = lim[0], lim[1], lim[2], lim[3]
     dv = acc * dt
     line = math.atan2(goal[1] - x0[1], goal[0] - x0[0])
+    cl, sl = math.cos(line), math.sin(line)
     for c in range(k_n):
         kind = int(specs[c, 0])
         off, speed, hold = specs[c, 1], specs[c, 2], int(specs[c, 3])
@@ -112,12 +138,15 @@ def rollout_candidates(
             arrived = arrived or dist < tol
             if arrived:  # goes on straight through: what follows arrival is never scored
                 target, v_t = th, v
-            elif kind == DETOUR and k < hold:
+            elif k < hold and (kind == DETOUR or (kind == SHALLOW and dist > SHALLOW_NEAR)):
                 target, v_t = line + off, speed
             elif kind == WAIT and k < hold:
                 target, v_t = to_goal, 0.0
             elif kind == BACKOFF and k < hold:
                 target, v_t = th, v_min
+            elif kind == LANE and k < hold:
+                lateral = -(x - x0[0]) * sl + (y - x0[1]) * cl  # left of the line through x0
+                target, v_t = line + math.atan2(off - lateral, LANE_LOOK), speed
             else:
                 target, v_t = to_goal, v_max
             err = _wrap(target - th)
@@ -196,6 +225,30 @@ def score_candidates(
     return cost, first
 
 
+@njit(cache=True)
+def wall_touch_steps(
+    xs: np.ndarray, segs: np.ndarray, r: float, goal: np.ndarray, tol: float
+) -> np.ndarray:
+    """(K,) first step at which each candidate's disc, swept from one state to the next, comes
+    closer than r to a wall (T + 1: never), until it arrives at the goal (within tol: after
+    that it only goes on straight, which is never scored, score_candidates). A robot already
+    closer than r may keep its distance (its clearance now is the bar), so that moving away
+    from a wall is never ruled out."""
+    k_n, t1 = xs.shape[0], xs.shape[1]
+    first = np.full(k_n, t1, dtype=np.int64)
+    if segs.shape[0] == 0:
+        return first
+    r_now = min(r, point_wall_distance(xs[0, 0, 0], xs[0, 0, 1], segs) - 1e-6)
+    for c in range(k_n):
+        for k in range(1, t1):
+            if math.hypot(xs[c, k - 1, 0] - goal[0], xs[c, k - 1, 1] - goal[1]) < tol:
+                break  # arrived at step k - 1: what follows is not a plan
+            if swept_disc_hits(xs[c, k - 1, :2], xs[c, k, :2], r_now, segs):
+                first[c] = k
+                break
+    return first
+
+
 class Foresight:
     """Chooses the reference plan each step; keeps the last choice for continuity."""
 
@@ -207,6 +260,7 @@ class Foresight:
         self.dt = dt
         self._lim = np.array([robot.v_min, robot.v_max, robot.omega_max, robot.accel_max])
         self._specs = self._candidate_specs()
+        self._specs_walls = np.vstack([self._specs, self._lane_specs()])
         self.reset()
 
     def reset(self) -> None:
@@ -224,6 +278,22 @@ class Foresight:
         specs += [(WAIT, 0.0, 0.0, max(1, round(s / self.dt))) for s in c.waits_s]
         specs += [(BACKOFF, 0.0, rc.v_min, max(1, round(s / self.dt))) for s in c.backoffs_s]
         return np.array(specs, dtype=float)
+
+    def _lane_specs(self) -> np.ndarray:
+        c, rc = self.cfg, self.robot
+        lanes = [
+            (LANE, o, f * rc.v_max, max(1, round(s / self.dt)))
+            for o in c.lanes_m
+            for f in c.lane_speeds
+            for s in c.lane_hold_s
+        ]
+        shallow = [
+            (SHALLOW, math.radians(a), f * rc.v_max, max(1, round(s / self.dt)))
+            for a in c.shallow_deg
+            for f in c.lane_speeds
+            for s in c.shallow_hold_s
+        ]
+        return np.array(lanes + shallow, dtype=float).reshape(-1, 4)
 
     def previous_plan(self, steps: int) -> np.ndarray | None:
         """The last chosen plan's positions from the next step on (what the robot intends). The
@@ -247,13 +317,17 @@ class Foresight:
         margin: np.ndarray,  # (n,) r_r + r_i + d_safety(c_i)
         shifted_inputs: np.ndarray | None = None,  # the MPC's last solution, shifted (keep going)
         steps: int | None = None,  # look-ahead of this step (default: cfg.steps)
+        walls: np.ndarray | None = None,  # (j, 4) wall segments near the robot (None: none)
     ) -> ForesightPlan:
         c = self.cfg
         steps = steps or c.steps
+        among_walls = walls is not None and walls.shape[0] > 0
+        # The open plane's candidates are exactly what they were (its runs stay bit for bit).
+        specs = self._specs_walls if among_walls else self._specs
         xs, us = rollout_candidates(
-            x0, v0, goal, self._specs, steps, self.dt, self._lim, self.robot.goal_tolerance
+            x0, v0, goal, specs, steps, self.dt, self._lim, self.robot.goal_tolerance
         )
-        kinds = self._specs[:, 0].astype(np.int64)
+        kinds = specs[:, 0].astype(np.int64)
         if shifted_inputs is not None and shifted_inputs.shape[0] >= 1:
             pad = max(steps - len(shifted_inputs), 0)
             u = np.vstack([shifted_inputs, np.tile(shifted_inputs[-1], (pad, 1))])[:steps]
@@ -270,6 +344,12 @@ class Foresight:
             xs, np.ascontiguousarray(p.pos), need, goal, self.robot.goal_tolerance, prev_arr,
             c.w_conflict, c.decay, c.w_goal, c.w_switch, round(2.0 / self.dt),
         )  # fmt: skip
+        if walls is not None and among_walls:  # the open plane skips this: costs unchanged
+            segs = np.ascontiguousarray(walls, dtype=float)
+            touch = wall_touch_steps(xs, segs, self.robot.radius + c.wall_margin, goal,
+                                     self.robot.goal_tolerance)  # fmt: skip
+            t1 = xs.shape[1]
+            cost = cost + np.where(touch < t1, c.w_wall * (1.0 + (t1 - touch) / t1), 0.0)
         best = int(np.argmin(cost))
         chosen = ForesightPlan(us[best], xs[best], int(kinds[best]), float(cost[best]),
                                int(first[best]))  # fmt: skip
