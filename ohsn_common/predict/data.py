@@ -34,10 +34,13 @@ class TrackLog:
     def future(self, k: int, ids: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """True positions (n, steps+1, 2) of `ids` from step k, and whether all are known."""
         col = {int(i): j for j, i in enumerate(self.ids)}
-        rows = np.array([col[int(i)] for i in ids], dtype=np.int64)
+        # A track the tracker made up (a false track, a person under a new id) has no truth.
+        known = np.array([int(i) in col for i in ids], dtype=bool)
+        rows = np.array([col.get(int(i), 0) for i in ids], dtype=np.int64)
         end = min(k + steps + 1, len(self.truth))
         pos = np.stack([self.truth[j][rows] for j in range(k, end)], axis=1)
         ok = np.asarray(np.stack([self.present[j][rows] for j in range(k, end)], 1).all(axis=1))
+        ok &= known
         if end - k < steps + 1:
             ok[:] = False
             pos = np.concatenate([pos, np.repeat(pos[:, -1:], steps + 1 - (end - k), 1)], 1)
@@ -50,18 +53,22 @@ class TrackLog:
 
 
 def simulated_log(sc: Scenario, seed: int, index: int, policy) -> TrackLog:
-    """An episode of `policy` in `sc` (to the end of both collision rules)."""
+    """An episode of `policy` in `sc` (to the end of both collision rules), the observations
+    as the robot's track filter gives them (as they are for the simulator's perfect sensing)."""
     world = World(make_episode(sc, seed, index))
     from ohsn_common.interfaces.episode import truth_of
+    from ohsn_common.tracking.config import for_sensor
+    from ohsn_common.tracking.filter import TrackFilter
 
     policy.reset(truth_of(world) if policy.uses_truth else None)
+    tracks = TrackFilter(for_sensor(sc.sensor))
     log = TrackLog(f"{sc.name}#{index}", sc.dt, ids=world.crowd.ids.copy())
     while True:
-        obs = world.observe()
+        obs = tracks.step(world.observe(), world.robot)
         log.robot.append(world.robot)
         log.obs.append(obs)
         flags = dict(zip(world.crowd.ids.tolist(), world.crowd.cooperative.tolist()))
-        log.coop.append(np.array([flags[int(i)] for i in obs.ids], dtype=bool))
+        log.coop.append(np.array([flags.get(int(i), False) for i in obs.ids], dtype=bool))
         log.truth.append(world.crowd.pos.copy())
         log.present.append(world.crowd.present.copy())
         if world.finished:
