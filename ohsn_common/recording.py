@@ -68,8 +68,10 @@ ROBOT_RGB = [31, 119, 180]  # the robot and its sensing range share one colour
 WALL_RGB = [200, 200, 200]
 WALL_RADIUS_M = 0.05  # drawn half-width of a wall line
 log = logging.getLogger("recording")
-# Topics drawn once per message (the others only keep state or log a rare change)
-DRAWN = (tp.TRACKS, tp.TRUTH, tp.ODOM, tp.GOAL, tp.PLAN, tp.HORIZON, tp.MAP)
+# Topics drawn once per message (the others only keep state or log a rare change), and so
+# thinned when the recorder is behind. Not the map: a window is drawn once (its re-sends are
+# not redrawn), and thinning skipped an episode's first window (walls a second late).
+DRAWN = (tp.TRACKS, tp.TRUTH, tp.ODOM, tp.GOAL, tp.PLAN, tp.HORIZON)
 
 
 def next_segment(path: Path) -> Path:
@@ -143,6 +145,7 @@ class Recorder:
         self._coop: dict[int, float] = {}
         self._mode = ""
         self._map: tuple | None = None  # the Map window drawn last (a re-send is not redrawn)
+        self._walls_this_episode = False  # drawn at the episode's start (`_walls`)
         self._health: dict[str, str] = {}
         self._t0 = self._t_end = 0.0  # sim_time: the current episode's start, the latest time
         self._entities: set[str] = set()
@@ -218,6 +221,7 @@ class Recorder:
         plots and mix in the world view). Without episode events (a robot) it is t itself."""
         if topic is tp.EPISODE and msg["event"] == "start":
             self._t0 = self._t_end
+            self._walls_this_episode = False
         elif topic is tp.EPISODE and msg["event"] == "done":
             return self._t_end  # sent after the last episode, with t = 0
         # t <= T_MAX_S, but a peer may send any number of episode starts: stay within what
@@ -300,6 +304,12 @@ class Recorder:
         if window == self._map:
             return
         self._map = window
+        if not self._walls_this_episode:
+            # Walls stand from the episode's start: its first window is drawn there, even when
+            # it came late (the recorder joins after the simulator's first window, which goes
+            # out before the first step; the re-send a second later is what it sees).
+            self.rec.set_time("sim_time", duration=self._t0)
+            self._walls_this_episode = True
         strips = segs.reshape(-1, 2, 2)  # an empty map clears the walls drawn before
         self._views.log(
             "world/map/walls", _rr().LineStrips2D(strips, radii=WALL_RADIUS_M, colors=WALL_RGB)

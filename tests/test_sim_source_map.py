@@ -140,3 +140,26 @@ def test_the_recorder_draws_a_window_once_and_replay_republishes_it(tmp_path):
     assert [k for k, _ in bus.put] == [tp.key("r2", tp.MAP)] * 3
     got = m.decode(bus.put[-1][1], m.MAP)
     np.testing.assert_array_equal(got["segments"], bodies[-1]["segments"])
+
+
+def test_an_episodes_first_window_is_drawn_from_its_start_even_when_it_comes_late(tmp_path):
+    pytest.importorskip("rerun")
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    from ohsn_common.recording import Recorder
+
+    rec = Recorder(tmp_path / "run.rrd", "r1")
+    start = {"t": 0.0, "event": "start", "scenario": "x", "index": 0, "outcome": "",
+             "metrics": {}, "seed": 0}  # fmt: skip
+    rec.log(tp.key("r1", tp.EPISODE), m.encode(m.EPISODE, start, 0, 0, "sim_source"), 0)
+    late = _map_body(0.0) | {"t": 1.5}  # the re-send a second and a half in
+    rec.log(tp.key("r1", tp.MAP), m.encode(m.MAP, late, 1, 0, "sim_source"), 1)
+    moved = _map_body(3.0) | {"t": 4.0}  # a new window later in the episode: at its own time
+    rec.log(tp.key("r1", tp.MAP), m.encode(m.MAP, moved, 2, 0, "sim_source"), 2)
+    rec.close()
+    times = []
+    for chunk in RrdReader(str(tmp_path / "run.rrd")).stream():
+        if chunk.entity_path == "/world/map/walls":
+            times += chunk.to_record_batch().column("sim_time").cast(pa.int64()).to_pylist()
+    assert sorted(times) == [0, 4_000_000_000]
