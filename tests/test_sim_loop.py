@@ -54,7 +54,7 @@ def test_lockstep_steps_as_soon_as_the_command_comes():
 
 
 def test_lockstep_steps_with_zero_when_a_live_mpc_stays_silent():
-    rt, loop = sim(lockstep=True, until=3.0)
+    rt, loop = sim(lockstep=True, until=3 * LOCKSTEP_CMD_TIMEOUT_S + 0.2)
     rt.alive_at(0.0, "mpc")
     loop.run(on_episode=lambda: None)
     times = tracks_times(rt)

@@ -28,7 +28,9 @@ from ohsn_common.state import Command
 from services.pairing import Peers
 from services.sim_source.core import Out, SimSource
 
-LOCKSTEP_CMD_TIMEOUT_S = 0.75
+# Long enough for a slow step on a loaded host (0.75 s was exceeded under CI load among walls,
+# and the episode then left the in-process one), short enough to recover a lost message.
+LOCKSTEP_CMD_TIMEOUT_S = 2.0
 PLAN_WAIT_S = 0.05  # lockstep: how long the step waits for the plan that follows its command
 SENT_WINDOW = 64  # the Tracks messages whose answers are still accepted
 LATENCY_SAMPLES = 100_000  # the latency statistics cover the most recent steps
