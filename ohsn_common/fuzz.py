@@ -151,7 +151,8 @@ DROP_REASONS = ("inbox_dropped_full", "inbox_dropped_budget", "inbox_dropped_con
 SETTLING = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", *DROP_REASONS)
 DELTA_COUNTERS = ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks", "step_errors",
                   "nonfinite_outputs", "publish_errors", "recorded", "commands", "stops",
-                  "tracks_skipped", "published", "received", *DROP_REASONS)  # fmt: skip
+                  "tracks_skipped", "published", "received", "map_rejected", "maps",
+                  *DROP_REASONS)  # fmt: skip
 
 
 def run(opts: dict[str, Any]) -> dict[str, Any]:
@@ -307,8 +308,10 @@ def _report(opts, rid, sent, mon, first, start, window, own) -> dict[str, Any]:
         invalid = sum(v for n in keys for c, v in sent[n].items() if c not in VALID)
         a, b = start.get(svc, {}), mon.beats.get(svc, {})
         delta = {c: b.get(c, 0) - a.get(c, 0) for c in DELTA_COUNTERS if c in a or c in b}
-        refused = sum(delta.get(c, 0) for c in
-                      ("rejected", "out_of_window", "inbox_dropped", "unpaired_tracks"))  # fmt: skip
+        # Every message must be accounted for: refused, or (a Map) judged: a well-formed one is
+        # taken as the map (`maps`; without an ACL any peer may send one), the rest refused.
+        refused = sum(delta.get(c, 0) for c in ("rejected", "out_of_window", "inbox_dropped",
+                                                "unpaired_tracks", "map_rejected", "maps"))  # fmt: skip
         dropped = {c: delta[c] for c in DROP_REASONS if delta.get(c)}
         if svc == "recorder":  # it keeps what is well-formed; it must count what is not:
             # as rejected (undecodable) or as dropped unread (by reason: full, budget)

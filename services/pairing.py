@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from ohsn_common import bodies
@@ -188,7 +188,8 @@ class TracksWithOdom:
 
     `extra` topics are kept too: stage outputs in an AnswerTable each, the goal
     while it is valid (`goal_at`), anything else as its latest message. Heartbeats of
-    `peers` update them.
+    `peers` update them. `on_arrival` (topic -> callable) sees each accepted message of those
+    topics as it comes, so that none is replaced unjudged (the MPC judges every Map).
     """
 
     def __init__(
@@ -199,8 +200,10 @@ class TracksWithOdom:
         extra: tuple[tp.Topic, ...] = (),
         on_reset=None,
         peers: Peers | None = None,
+        on_arrival: dict[str, Callable[[Message], None]] | None = None,
     ) -> None:
         self.rt = rt
+        self.on_arrival = on_arrival or {}
         self.lockstep = lockstep
         self.keys = {tp.key(robot_id, t): t for t in (tp.TRACKS, tp.ODOM, *extra)}
         self.peers = peers
@@ -273,6 +276,9 @@ class TracksWithOdom:
                 self._pair(i)
         self.latest[topic.topic] = msg
         self.latest_recv[topic.topic] = r.t_recv
+        hook = self.on_arrival.get(topic.topic)
+        if hook is not None:
+            hook(msg)
 
     def _pair(self, i: int) -> None:
         """Pair the i-th waiting Tracks with the odometry of its stamp; the Tracks that came

@@ -30,12 +30,12 @@ class MpcLoop:
         self.node = node
         self.lockstep = lockstep
         pairs = TracksWithOdom(rt, robot_id, lockstep, (tp.GOAL, tp.COOP, tp.HORIZON, tp.MAP),
-                               on_reset=node.reset, peers=node.peers)  # fmt: skip
+                               on_reset=node.reset, peers=node.peers,
+                               on_arrival={tp.MAP.topic: self.take_map})  # fmt: skip
         self.pairs = pairs
         self.steps = Steps(rt, pairs, ANSWERS, node.peers)
         self.last_stop = -math.inf
         self.last_mode = ""
-        self.last_map: object = None  # the Map message last judged (pairs keeps the latest)
         self.twin = node.twin() if rehearse and not lockstep else None
         self.rehearsal = Rehearsal(self.rehearse) if self.twin else None
 
@@ -76,7 +76,6 @@ class MpcLoop:
         seq = tracks.header.seq
         coop, horizon = step.answers
         goal = self.pairs.goal_at(now)
-        self.take_map()
         inputs: tuple | None = (tracks, odom, goal, coop, horizon, now)
         try:
             d = self.node.decide(tracks, odom, goal, coop, horizon, now, self.lockstep)
@@ -90,12 +89,9 @@ class MpcLoop:
         if self.rehearsal:
             self.rehearsal.saw(step.arrived, inputs)
 
-    def take_map(self) -> None:
-        """The newest Map message, if new, judged once: taken, or dropped and counted."""
-        msg = self.pairs.latest.get(tp.MAP.topic)
-        if msg is None or msg is self.last_map:
-            return
-        self.last_map = msg
+    def take_map(self, msg) -> None:
+        """Each Map message, judged as it comes: taken, or dropped (the last good one stays);
+        counted either way, so that a flood of maps is accounted for message by message."""
         why = self.node.take_map(msg)
         if why:
             self.rt.count("map_rejected")

@@ -207,7 +207,9 @@ def fuzz_attached(stack):
                     "services": ["router", *STAGES, "sim_source"]})  # fmt: skip
     for name, p in stack.procs.items():
         assert p.poll() is None, f"{name} died under hostile input:\n{stack.log(name)[-2000:]}"
-    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], rep["services"]
+    counts = {k: (s["counted"], s["must_count"], s["counters"]) for k, s in rep["services"].items()
+              if s["counted"] < s["must_count"]}  # fmt: skip
+    assert rep["crashes"] == 0 and rep["checks"]["every_rejection_counted"], counts
     for svc in (*STAGES, "sim_source"):
         s = rep["services"][svc]
         assert s["counters"]["rejected"] >= 0.85 * s["hostile_in"], (svc, s)  # decoded, refused
