@@ -247,3 +247,19 @@ def test_bench_map_loads_a_small_building_in_a_fresh_process(capsys):
         "walls_s",
     }
     assert "240" not in r["text"] and "0.1 M cells" in r["text"]
+
+
+def test_a_start_inside_a_wall_is_one_line_and_exit_code_2(tmp_path, capsys):
+    from ohsn_common.cli import main
+
+    # The robot's start box lies wholly inside a solid block: no free place to start.
+    scenario = tmp_path / "walled.toml"
+    scenario.write_text(
+        "[map]\npolygons = [[[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]]]\n"
+        "[layout]\nrobot_start = [-1.0, -1.0, 1.0, 1.0]\nrobot_goal = [5.0, -1.0, 6.0, 1.0]\n"
+    )
+    assert main(["bench", "--methods", "stay", "--scenarios", str(scenario), "--episodes", "1",
+                 "--seed", "4000", "--out", str(tmp_path / "out")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err)
+    assert "walled: layout.robot_start" in err[-1] and "no free place" in err[-1], err
