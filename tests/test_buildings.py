@@ -176,3 +176,15 @@ def test_social_force_is_pushed_off_a_wall_and_orca_robot_stays_off_it():
     while not world.done:
         world.step(robot.act(world.robot, world.goal, world.observe()))
     assert world.outcome != "wall_collision"
+
+
+def test_the_success_figure_takes_a_perfect_cell(tmp_path):
+    # Wilson's upper end at 100 % comes out as 0.9999999999999999: a negative error bar once.
+    from ohsn_common.bench.figures import plot_success_rates
+
+    rows = [{"method": "ours", "scenario": "intersection", "sr": 1.0,
+             "sr_ci95": [0.963, 0.9999999999999999]},
+            {"method": "stay", "scenario": "intersection", "sr": 0.0,
+             "sr_ci95": [1e-17, 0.037]}]  # fmt: skip
+    plot_success_rates(rows, tmp_path / "sr.png")
+    assert (tmp_path / "sr.png").stat().st_size > 0

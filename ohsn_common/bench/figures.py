@@ -34,8 +34,10 @@ def plot_success_rates(rows: list[dict[str, Any]], path: Path) -> None:
                 continue
             xs.append(j + (k - (len(methods) - 1) / 2) * width)
             ys.append(100 * r["sr"])
-            lo.append(100 * (r["sr"] - r["sr_ci95"][0]))
-            hi.append(100 * (r["sr_ci95"][1] - r["sr"]))
+            # Clamped: at 0 % or 100 % the interval's end and the rate may differ in the last
+            # bit, and matplotlib refuses a negative error bar (a 100 % cell crashed ohsn bench).
+            lo.append(max(0.0, 100 * (r["sr"] - r["sr_ci95"][0])))
+            hi.append(max(0.0, 100 * (r["sr_ci95"][1] - r["sr"])))
         ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=m)
     ax.set_xticks(range(len(scenarios)), scenarios)
     ax.set_ylabel("success rate % (95 % CI)")
