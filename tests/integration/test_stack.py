@@ -113,10 +113,16 @@ def test_ohsn_up_on_a_non_default_scenario_equals_the_in_process_run(tmp_path):
     assert "robot, humans.radius, orca and dt from the scenario slow" in up.log()
     d = json.loads((up.run_dir() / "results.json").read_text())["episodes"][0]
 
-    torch.set_num_threads(1)
     sc = load_scenario(str(scenario))
+    assert_equals_in_process(d, odom, sc, make_episode(sc, 0, 0))
+
+
+def assert_equals_in_process(d, odom, sc, episode) -> None:
+    """The distributed episode `d` (results.json) and the odometry a probe saw are the
+    in-process mpc-h6 run of `episode`: its metrics, and pose by pose as far as the probe saw."""
+    torch.set_num_threads(1)
     trace = Trace()
-    rec = run_episode(methods.build("mpc-h6", sc), make_episode(sc, 0, 0), trace=trace)
+    rec = run_episode(methods.build("mpc-h6", sc), episode, trace=trace)
     assert (d["outcome"], d["steps"]) == (rec.outcome, rec.steps)
     for key in ("path_length_m", "time_s", "min_separation_m", "crowdnav_time_s"):
         assert abs(d[key] - getattr(rec, key)) < 1e-6, key

@@ -7,16 +7,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import torch
 
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
-from ohsn_common.bench import methods
-from ohsn_common.interfaces.episode import Trace, run_episode
 from ohsn_common.maps.window import map_id
 from ohsn_common.sim.scenarios import SUITE_DIR, load_scenario, make_episode
 from tests.integration.stack import Launched
-from tests.integration.test_stack import _split
+from tests.integration.test_stack import assert_equals_in_process
 
 
 def test_ohsn_up_in_the_doorway_equals_the_in_process_run_and_records_its_walls(tmp_path):
@@ -38,19 +35,9 @@ def test_ohsn_up_in_the_doorway_equals_the_in_process_run_and_records_its_walls(
     maps = [m.decode(r.payload, m.MAP) for r in received if r.key == map_key]
     d = json.loads((up.run_dir() / "results.json").read_text())["episodes"][0]
 
-    torch.set_num_threads(1)
     sc = load_scenario(str(SUITE_DIR / "doorway.toml"))
     episode = make_episode(sc, 0, 0)
-    trace = Trace()
-    rec = run_episode(methods.build("mpc-h6", sc), episode, trace=trace)
-    assert (d["outcome"], d["steps"]) == (rec.outcome, rec.steps)
-    for key in ("path_length_m", "time_s", "min_separation_m", "crowdnav_time_s"):
-        assert abs(d[key] - getattr(rec, key)) < 1e-6, key
-    # Pose by pose, as far as the probe saw them (it may join after the first steps).
-    expected = np.array(_split([p[:2] for p in trace.robot], [d], sc.dt)[0][:-1])
-    got = np.array([[o["x"], o["y"]] for o in odom])
-    assert len(expected) // 2 <= len(got) <= len(expected)
-    np.testing.assert_allclose(got, expected[len(expected) - len(got) :], atol=1e-6, rtol=0)
+    assert_equals_in_process(d, odom, sc, episode)
 
     # The walls on the bus: the episode's own, whole (re-sent once a second: the episode takes
     # about a second of wall time here, so one or two; tests/test_sim_source_map.py times them).
