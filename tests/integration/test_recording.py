@@ -193,3 +193,37 @@ def test_recorder_killed_mid_run_loses_at_most_a_second(tmp_path):
     assert lost_s <= 1.0, f"{len(missing)} messages of the last {lost_s:.2f} s are missing"
     after = read_raw(files[1])
     assert after and after[0][0] > t_kill
+
+
+def test_a_realtime_run_on_a_busy_host_records_every_control_message(tmp_path):
+    """`ohsn up local --clock realtime` with both cores kept busy (`ohsn fuzz --load 2`'s load):
+    every message of the control path that a bystander heard on the bus is in the recording,
+    byte for byte. The recorder may drop other traffic under overload, never these."""
+    from ohsn_common.busy import BusyLoad
+    from ohsn_common.recording_load import CONTROL_PATH
+    from tests.integration.stack import Launched
+
+    with BusyLoad(2):
+        up = Launched(tmp_path, "realtime", "recload", "--episodes", "2")
+        try:
+            probe, inbox = up.bus()
+            probe.subscribe([tp.key(up.robot_id, t) for t in CONTROL_PATH], inbox)
+            heard: list[tuple[int, str, bytes]] = []
+            deadline = time.monotonic() + 240
+            while up.proc.poll() is None and time.monotonic() < deadline:
+                inbox.wait(0.2)
+                heard.extend((r.wall_ns, r.key, r.payload) for r in inbox.pop_all())
+            assert up.proc.poll() == 0, up.log()[-3000:]
+        finally:
+            up.close()
+    rec = next((tmp_path / "recordings").glob("*.rrd"))
+    rows = read_raw(rec)
+    recorded = {(k, p) for _, k, p in rows}
+    t_first = rows[0][0] + 100_000_000  # from when the recorder listened (+0.1 s of slack)
+    wanted = [(w, k, p) for w, k, p in heard if w > t_first]
+    by_topic = {t.topic: sum(1 for _, k, _ in wanted if k == tp.key(up.robot_id, t)) for t in CONTROL_PATH}
+    assert by_topic["control/cmd_vel"] > 20 and by_topic["perception/tracks"] > 20, by_topic
+    print(f"control path heard and recorded on a busy host: {by_topic}")
+    missing = [(k, w) for w, k, p in wanted if (k, p) not in recorded]
+    assert not missing, f"{len(missing)} of {len(wanted)} control-path messages not recorded: {missing[:5]}"
+
