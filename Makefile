@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 # a looser one pulls a multi-GB CUDA build.
 TORCH  := torch==2.13.0
 
-.PHONY: demo test lint bench-sim screenshot
+.PHONY: demo test lint bench-sim screenshot screenshot-live
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || python3 -m venv $(VENV)
@@ -31,6 +31,10 @@ screenshot: $(STAMP)
 		--window-size 1600x900 --screenshot-to $(PNG)
 	$(PY) -c 'import sys; from PIL import Image; im = Image.open(sys.argv[1]).convert("RGB"); \
 		im.resize((im.width // 2, im.height // 2), Image.LANCZOS).save(sys.argv[1], optimize=True)' $(PNG)
+
+# The README picture of the live view (`ohsn view` of a running `ohsn up local`), headless too.
+screenshot-live: $(STAMP)
+	tools/live_screenshot.sh docs/live_view.png
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

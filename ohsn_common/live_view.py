@@ -54,7 +54,9 @@ def _bus(opts: dict[str, Any]):
 
 
 def run(opts: dict[str, Any], stop=None) -> dict[str, int]:
-    """View until Ctrl-C, `stop` (an Event) or `opts["seconds"]`; the counts of what it saw."""
+    """View until Ctrl-C, SIGTERM, `stop` (an Event), `opts["seconds"]` or the viewer going
+    away (its window closed, its host gone); the counts of what it saw. `--rrd` is a valid
+    file in every one of these cases."""
     from ohsn_common.bus import Inbox
     from ohsn_common.recording import Recorder
     from ohsn_common.recording_load import INBOX_BYTES, Pump, priority
@@ -73,27 +75,49 @@ def run(opts: dict[str, Any], stop=None) -> dict[str, int]:
         return {}
     finally:
         if rec is not None:
-            rec.close()
+            _close(rec, rrd)
         bus.close()
 
 
 def _loop(opts: dict[str, Any], pump, stop) -> dict[str, int]:
+    import signal
+    import threading
+
     from ohsn_common.recording import FLUSH_S
     from ohsn_common.recording_load import SWITCH_INTERVAL_S
 
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())  # as every service: a clean stop
     seconds = opts.get("seconds")
     until = time.monotonic() + seconds if seconds else float("inf")
     next_note = time.monotonic() + STATUS_EVERY_S
+    counts = lambda: dict(pump.counts) | {"dropped": pump.inbox.dropped}  # noqa: E731
     try:
         sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the recorder: callbacks queue promptly
-        while time.monotonic() < until and not (stop is not None and stop.is_set()):
-            time.sleep(pump.pause_s(pump.step(), FLUSH_S))
+        while time.monotonic() < until and not stop.is_set():
+            try:
+                step = pump.step()
+            except RuntimeError as exc:  # rerun's sink: only a lost viewer raises here
+                _note(pump)
+                print(f"[ohsn view] the viewer went away ({str(exc).splitlines()[0][:120]}): "
+                      "stopping", file=sys.stderr, flush=True)  # fmt: skip
+                return counts() | {"viewer_gone": 1}
+            time.sleep(pump.pause_s(step, FLUSH_S))
             if time.monotonic() >= next_note:
                 next_note = time.monotonic() + STATUS_EVERY_S
                 _note(pump)
     except KeyboardInterrupt:
         pass
-    return dict(pump.counts) | {"dropped": pump.inbox.dropped}
+    return counts()
+
+
+def _close(rec, rrd: Path | None) -> None:
+    """Close the stream; a viewer that is gone must not keep `--rrd` from being finished."""
+    try:
+        rec.close()
+    except RuntimeError:  # the viewer's sink failed again: the file's sink is closed all the same
+        rec.rec.disconnect()
 
 
 def _note(pump) -> None:

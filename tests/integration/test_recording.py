@@ -221,9 +221,12 @@ def test_a_realtime_run_on_a_busy_host_records_every_control_message(tmp_path):
     recorded = {(k, p) for _, k, p in rows}
     t_first = rows[0][0] + 100_000_000  # from when the recorder listened (+0.1 s of slack)
     wanted = [(w, k, p) for w, k, p in heard if w > t_first]
-    by_topic = {t.topic: sum(1 for _, k, _ in wanted if k == tp.key(up.robot_id, t)) for t in CONTROL_PATH}
+    by_topic = {
+        t.topic: sum(1 for _, k, _ in wanted if k == tp.key(up.robot_id, t)) for t in CONTROL_PATH
+    }
     assert by_topic["control/cmd_vel"] > 20 and by_topic["perception/tracks"] > 20, by_topic
     print(f"control path heard and recorded on a busy host: {by_topic}")
     missing = [(k, w) for w, k, p in wanted if (k, p) not in recorded]
-    assert not missing, f"{len(missing)} of {len(wanted)} control-path messages not recorded: {missing[:5]}"
-
+    assert not missing, (
+        f"{len(missing)} of {len(wanted)} control-path messages not recorded: {missing[:5]}"
+    )
