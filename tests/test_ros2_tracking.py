@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ohsn_common.ros2 import track_eval
-from ohsn_common.ros2.tracking import COAST_S, NearestNeighbourTracker, VelocityEstimator
+from ohsn_common.tracking.association import COAST_S, NearestNeighbourTracker, VelocityEstimator
 
 
 def test_estimator_recovers_a_constant_velocity_and_restarts_after_a_gap():

@@ -161,6 +161,24 @@ def test_ids_swap_when_two_people_pass_close():
     assert swapped[-1].pos[0, 0] > 0  # ... and it is person 0 (who walked to +x)
 
 
+def test_detections_only_report_made_up_ids_and_estimated_velocities():
+    """A detector without a tracker: exact positions, but ids and velocities are the
+    nearest-neighbour tracker's (made-up ids, never a real one), and the velocities it
+    estimates from successive positions approach the truth once a track has a few."""
+    crowd = FakeCrowd(np.array([[-3.0, -1.0], [3.0, 1.0], [0.0, 3.0]]),
+                      np.array([[1.0, 0.0], [-1.2, 0.0], [0.0, -0.5]]))  # fmt: skip
+    obs = run(PRESETS["detections"], crowd, 12)
+    assert not PRESETS["detections"].is_perfect_tracker
+    first_ids = obs[0].ids
+    assert np.all(first_ids >= MADE_UP_ID_BASE) and len(set(first_ids.tolist())) == 3
+    assert np.all(obs[0].vel == 0.0)  # a new track's velocity is unknown until its second sighting
+    for o in obs:
+        assert o.ids.tolist() == first_ids.tolist()  # three people far apart: no switch
+    last = obs[-1]
+    np.testing.assert_allclose(last.pos, crowd.at(11 * DT), atol=1e-12)
+    np.testing.assert_allclose(last.vel, crowd.vel, atol=1e-9)  # straight lines: exact slopes
+
+
 @pytest.mark.parametrize(
     ("name", "seen"), [("lidar-tracker", [1, 1, 0]), ("camera-tracker", [1, 0, 0])]
 )

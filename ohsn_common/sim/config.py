@@ -111,6 +111,10 @@ class SensorConfig:
     # s, age of the content delivered: Tracks at t describe the world at t - latency_s
     # (interpolated between steps) but are stamped t (see sim/tracker.py).
     latency_s: float = 0.0
+    # A people detector, no tracker (DR-SPAAM's PoseArray): positions only, no ids, no
+    # velocities. The robot's side makes them up with the ROS bridge's nearest-neighbour
+    # tracker (tracking/association.py), so the benchmark pays what a robot would.
+    detections: bool = False
 
     def __post_init__(self) -> None:
         if self.range <= 0 or self.n_rays < 1 or not 0 < self.fov_deg <= 360:
@@ -137,6 +141,7 @@ class SensorConfig:
             and self.id_switch_prob == self.latency_s == 0
             and self.birth_delay_steps == 0
             and self.reacquire_s == math.inf
+            and not self.detections
         )
 
 

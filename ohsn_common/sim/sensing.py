@@ -37,6 +37,10 @@ PRESETS: dict[str, SensorConfig] = {
         reacquire_s=1.0,
         latency_s=0.1,
     ),
+    # A people detector without a tracker (DR-SPAAM publishing a PoseArray): exact positions
+    # of everyone in view, but no ids and no velocities; the nearest-neighbour tracker of the
+    # ROS bridge gives both (the cost of id-less input, apart from any noise).
+    "detections": SensorConfig(detections=True),
     # A forward RGB-D camera (~87° wide, e.g. a RealSense D435) with an image detector and
     # tracker: narrower, noisier with distance, later, more misses, fewer false tracks.
     "camera-tracker": SensorConfig(

@@ -22,7 +22,10 @@ subtracts `latency_s` itself (the track filter may).
 
 Ids: people keep their own ids while tracked; ids the tracker makes up (false
 tracks, and people whose track was lost and who are tracked anew) start at
-`MADE_UP_ID_BASE`, above every real id, so they never collide with one.
+`MADE_UP_ID_BASE`, above every real id, so they never collide with one. A detector without
+a tracker (`detections`) reports no ids at all: every id is then the nearest-neighbour
+tracker's (the ROS bridge's, for a PoseArray), from `MADE_UP_ID_BASE`, and so is every
+velocity.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import numpy as np
 from ohsn_common.errors import ConfigError
 from ohsn_common.sim.config import SensorConfig
 from ohsn_common.state import Observation, RobotState
+from ohsn_common.tracking.association import NearestNeighbourTracker
 
 if TYPE_CHECKING:
     from ohsn_common.sim.scenarios import Episode
@@ -127,6 +131,7 @@ class Tracker:
         self._frames: deque[_Frame] = deque(maxlen=math.ceil(sensor.latency_s / dt) + 2)
         self._step = -1
         self._cache: Observation | None = None
+        self._associate = NearestNeighbourTracker() if sensor.detections else None
 
     # -- the one entry point ------------------------------------------------------------
     def observe(
@@ -313,6 +318,10 @@ class Tracker:
         ids = np.concatenate([m.ids, m.ghost_ids]).astype(np.int64)
         p = np.concatenate([pos, m.ghost_pos + (tau - m.t) * m.ghost_vel])
         v = np.concatenate([vel, m.ghost_vel])
+        if self._associate is not None:  # detections only: ids and velocities made up here
+            made_up, v = self._associate.step(t, p)
+            ids = MADE_UP_ID_BASE + made_up  # no real id is reported, so none can collide
+            p = p[: len(ids)]  # (it caps a message's detections)
         speed2 = np.einsum("ij,ij->i", v, v)
         if np.any(speed2 > SPEED_CAP**2):
             v *= np.minimum(1.0, SPEED_CAP / np.sqrt(np.maximum(speed2, 1e-24)))[:, None]
