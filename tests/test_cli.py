@@ -113,6 +113,11 @@ def test_user_mistakes_get_one_line_errors(tmp_path):
         (["bench", "--scenarios", "medium", "--episodes", "1"], "unknown scenario 'medium'"),
         (["bench", "--scenarios", str(bad), "--episodes", "1"], "humans"),
         (["bench", "--episodes", "0"], "positive integer"),
+        # found when the names are read, not after every shorter horizon has run
+        (
+            ["sweep-horizon", "--scenarios", "low", "--h-max", "11", "--episodes", "50"],
+            "mpc-h11: horizon 11 outside 1..10",
+        ),
     ]:
         p = run_cli(*args)
         assert p.returncode == 2, p.stderr

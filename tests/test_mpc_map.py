@@ -124,3 +124,22 @@ def test_walls_through_the_robot_brake_it_and_crash_nothing():
         tracks, od = msg(m.TRACKS, {"t": t} | EMPTY, k), msg(m.ODOMETRY, odom(t))
         d = node.decide(tracks, od, msg(m.GOAL, GOAL), None, None, 10.0, lockstep=False)
         assert (d.cmd["v"], d.cmd["omega"]) == (0.0, 0.0) and d.cmd["mode"] == "fallback"
+
+
+def test_bench_mpc_among_walls_hands_the_mpc_the_walls_and_ipopt_the_same_problem():
+    """`ohsn bench-mpc --scenario pillars_room`: states from that room, the walls near the robot
+    in every solve as hard rows, IPOPT given the same walls exactly; no solver failure, and the
+    QP's planned positions stay clear of the walls (the wall margin may be eaten by at most the
+    linearisation's few centimetres, never the robot's radius)."""
+    from ohsn_common.mpc.benchmark import bench_mpc
+    from ohsn_common.sim.scenarios import load_scenario
+
+    res = bench_mpc([6], 12, 2, 0, False, None, load_scenario("pillars_room"))
+    row = res["rows"][0]
+    assert res["scenario"] == "pillars_room" and row["solver_failures"] == 0
+    assert row["mean_walls_near"] > 0
+    assert row["ipopt_compared"] >= 1, row
+    for key in ("qp_wall_clearance_min_m", "fs_qp_wall_clearance_min_m"):
+        if key in row:
+            assert row[key] > -MpcConfig().wall_margin, row
+    assert res["full_step"][0]["total"]["median_ms"] > 0

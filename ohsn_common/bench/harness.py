@@ -72,6 +72,10 @@ def run_task(task: Task) -> list[EpisodeRecord]:
 def make_tasks(
     method_names: list[str], scenarios: list[Scenario], episodes: int, seed: int, first: int = 0
 ) -> list[Task]:
+    from ohsn_common.bench.methods import factory
+
+    for m in method_names:
+        factory(m)  # an unknown or out-of-range name stops the run here, not at its first episode
     tasks = []
     for m in method_names:
         for sc in scenarios:

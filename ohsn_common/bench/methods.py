@@ -95,17 +95,18 @@ def _mpc(m: re.Match[str]) -> Factory:
     """mpc-h<k>: fixed horizon k; P(cooperative) from Stage I, none (-nocoop) or the truth
     (-oracle); the default predictor with foresight, or -cv / -social / -learned / -future
     (-future: the simulator's true future, a yardstick), -nofs: without foresight."""
+    from ohsn_common.mpc.config import MpcConfig
+
     h = int(m.group(1))
+    h_max = MpcConfig().h_max
+    if not 1 <= h <= h_max:  # here, when the name is read: before any episode runs
+        raise OhsnError(f"{m.group(0)}: horizon {h} outside 1..{h_max}")
     coop = {"": "stage1", "-nocoop": "none", "-oracle": "oracle"}[m.group(2) or ""]
     predictor, foresight = _variant(m, 3)
 
     def build(sc: Scenario) -> RobotPolicy:
-        from ohsn_common.mpc.config import MpcConfig
         from ohsn_common.mpc.policy import FixedHorizon
 
-        cfg = MpcConfig(dt=sc.dt)
-        if not 1 <= h <= cfg.h_max:
-            raise OhsnError(f"horizon {h} outside 1..{cfg.h_max}")
         return mpc_policy(sc, FixedHorizon(h), coop, predictor, foresight)
 
     return Described(

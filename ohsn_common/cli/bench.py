@@ -94,10 +94,12 @@ def cmd_bench_map(args: argparse.Namespace) -> int:
 
 def cmd_bench_mpc(args: argparse.Namespace) -> int:
     from ohsn_common.mpc.benchmark import bench_mpc, format_rows
+    from ohsn_common.sim.scenarios import load_scenario
 
     horizons = [int(h) for h in args.horizons.split(",")]
+    scenario = load_scenario(args.scenario) if args.scenario else None
     res = bench_mpc(
-        horizons, args.states, args.ipopt_states, args.seed, args.no_filter, args.figure
+        horizons, args.states, args.ipopt_states, args.seed, args.no_filter, args.figure, scenario
     )
     if args.json:
         print_json(res)
@@ -217,6 +219,8 @@ def add_bench_mpc(sub: Subparsers) -> None:
     m.add_argument(
         "--no-filter", action="store_true", help="every human gets CBF rows (stress test)"
     )
+    m.add_argument("--scenario", help="states from this scenario's episodes, e.g. pillars_room "
+                   "(walls: the MPC gets them as in operation); default: low, mid, high")  # fmt: skip
     m.add_argument("--figure", type=Path, default=paths.out("bench_mpc.png"))
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_bench_mpc)

@@ -1,11 +1,14 @@
 """`ohsn bench-mpc`: MPC solve time per horizon on states from real episodes, and the same
 MPC as a nonlinear program in CasADi + IPOPT on the same states (speed ratio, cost gap).
 
-States: episodes of the three scenarios driven by the MPC (h = 6, no
-cooperation); at each step the controller is handed *all 20 humans* (true
-positions and velocities, no occlusion), the worst case of the target
-"20 pedestrians". The reach filter of `MpcController.select` stays on as in
-operation; `--no-filter` puts every human into the QP as a stress test.
+States: episodes of the three open-plane crowds (or of `--scenario`, e.g. the room with
+pillars) driven by the MPC (h = 6, no cooperation); at each step the controller is handed
+*all 20 humans* (true positions and velocities, no occlusion), the worst case of the target
+"20 pedestrians". The reach filter of `MpcController.select` stays on as in operation;
+`--no-filter` puts every human into the QP as a stress test. Among walls every solve gets
+what the planner gives it in operation (`Planner.local_goal`, `near_walls`): the point
+along the route as its goal and the walls it could reach as hard rows; IPOPT gets the same
+walls as exact distance DTCBFs (every segment, every stage, no slack).
 """
 
 from __future__ import annotations
@@ -21,12 +24,14 @@ import numpy as np
 
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController, rollout
+from ohsn_common.mpc.planner import Planner
 from ohsn_common.mpc.policy import FixedHorizon, MpcPolicy, NoCoop
 from ohsn_common.predict.base import Prediction, constant_velocity
 from ohsn_common.progress import tracked
+from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.scenarios import BUILTIN, make_episode
 from ohsn_common.sim.world import World
-from ohsn_common.state import RobotState
+from ohsn_common.state import Observation, RobotState
 
 
 @dataclass(frozen=True)
@@ -36,43 +41,69 @@ class State:
     pos: np.ndarray  # (20, 2) every human
     vel: np.ndarray
     episode: int
+    walls: np.ndarray  # (j, 4) the walls the robot's map shows at this step (none: open plane)
 
 
-def sample_states(n_states: int, seed: int) -> list[State]:
+def sample_states(n_states: int, seed: int, scenarios: list[Scenario] | None = None) -> list[State]:
+    scenarios = scenarios or [BUILTIN[name] for name in ("low", "mid", "high")]
     states: list[State] = []
-    per = math.ceil(n_states / 3)
-    for name in ("low", "mid", "high"):
-        sc = BUILTIN[name]
+    per = math.ceil(n_states / len(scenarios))
+    for i, sc in enumerate(scenarios):
         policy = MpcPolicy(sc, FixedHorizon(6), NoCoop())
-        ep = 0
+        ep = 1000 * i  # episodes of different scenarios never share an index
         got = 0
         while got < per:
             world = World(make_episode(sc, seed, ep))
             policy.reset()
             while not world.done and got < per:
                 c = world.crowd
-                states.append(State(world.robot, world.goal.copy(), c.pos.copy(), c.vel.copy(), ep))
+                obs = world.observe()
+                states.append(State(world.robot, world.goal.copy(), c.pos.copy(), c.vel.copy(),
+                                    ep, obs.walls.copy()))  # fmt: skip
                 got += 1
-                world.step(policy.act(world.robot, world.goal, world.observe()))
+                world.step(policy.act(world.robot, world.goal, obs))
             ep += 1
     return states[:n_states]
+
+
+class WallsAsPlanned:
+    """What the planner hands the MPC among walls: the goal along the route, the walls near.
+    One per run of states; a new episode forgets the walls seen (as the planner's reset)."""
+
+    def __init__(self, sc: Scenario, cfg: MpcConfig) -> None:
+        self.planner = Planner(sc.robot, sc.humans.radius, cfg)
+        self.episode = -1
+
+    def __call__(self, st: State, steps: int) -> tuple[np.ndarray, np.ndarray | None]:
+        if st.episode != self.episode:
+            self.planner.reset()
+            self.episode = st.episode
+        obs = Observation(0.0, np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)),
+                          walls=st.walls)  # fmt: skip
+        goal = self.planner.local_goal(st.robot, st.goal, obs)
+        return goal, self.planner.near_walls(st.robot, steps)
 
 
 class IpoptMpc:
     """The same problem without the QP approximations: nonlinear dynamics, exact CBF, exact cost."""
 
-    def __init__(self, h: int, n_peds: int, cfg: MpcConfig, accel_max: float):
+    def __init__(
+        self, h: int, n_peds: int, cfg: MpcConfig, accel_max: float, n_walls: int = 0,
+        r_wall: float = 0.0,
+    ):  # fmt: skip
         import casadi as ca
 
-        self.h, self.n, self.cfg = h, n_peds, cfg
+        self.h, self.n, self.cfg, self.n_walls = h, n_peds, cfg, n_walls
         u = ca.SX.sym("u", 2, h)
         x = ca.SX.sym("x", 3, h)
         s = ca.SX.sym("s", h)
-        par = ca.SX.sym("p", 3 + 2 + 3 * h + 6 * n_peds)
+        n_par = 3 + 2 + 3 * h + 6 * n_peds
+        par = ca.SX.sym("p", n_par + 4 * n_walls)
+        segs = ca.reshape(par[n_par:], n_walls, 4) if n_walls else None
         x0, u_prev = par[0:3], par[3:5]
         target = ca.reshape(par[5 : 5 + 2 * h], 2, h)  # where x_{k+1} should be (goal or plan)
         w_target = par[5 + 2 * h : 5 + 3 * h]
-        peds = ca.reshape(par[5 + 3 * h :], n_peds, 6)  # px py vx vy R pc (R = 0: unused slot)
+        peds = ca.reshape(par[5 + 3 * h : n_par], n_peds, 6)  # px py vx vy R pc (R = 0: unused)
         dt = cfg.dt
         cost = ca.SX(0)
         g = []
@@ -102,25 +133,16 @@ class IpoptMpc:
                 ubg.append(cfg.dt * accel_max)
             p = x[0:2, k]
             cost += w_target[k] * ca.sumsqr(p - target[:, k])
-            for i in range(n_peds):
-                q1 = peds[i, 0:2].T + (k + 1) * dt * peds[i, 2:4].T
-                q0 = peds[i, 0:2].T + k * dt * peds[i, 2:4].T
-                used = ca.if_else(peds[i, 4] > 0, 1, 0)
-                d2 = ca.sumsqr(p - q1)
-                pc = peds[i, 5]
-                cost += (
-                    used
-                    * cfg.social_weight
-                    * (
-                        pc * ca.exp(-d2 / cfg.sigma_coop**2)
-                        + (1 - pc) * ca.exp(-d2 / cfg.sigma_noncoop**2)
-                    )
-                )
-                h1 = ca.sqrt(d2 + 1e-9) - peds[i, 4]
-                h0 = ca.sqrt(ca.sumsqr(xs[k][0:2] - q0) + 1e-9) - peds[i, 4]
-                g.append(used * (h1 - (1 - cfg.gamma) * h0) + s[k])
-                lbg.append(0)
-                ubg.append(ca.inf)
+            social, rows = _people_terms(ca, xs[k][0:2], p, peds, k, cfg)
+            cost += social
+            g += [row + s[k] for row in rows]
+            lbg += [0] * len(rows)
+            ubg += [ca.inf] * len(rows)
+            if segs is not None:
+                rows = _wall_dtcbf(ca, xs[k][0:2], p, segs, r_wall, cfg.wall_gamma)
+                g += rows
+                lbg += [0] * len(rows)
+                ubg += [ca.inf] * len(rows)
             cost += cfg.slack_penalty * cfg.slack_decay**k * s[k] + cfg.slack_quad * s[k] ** 2
         z = ca.vertcat(ca.reshape(u, -1, 1), ca.reshape(x, -1, 1), s)
         self.nz = z.shape[0]
@@ -137,14 +159,18 @@ class IpoptMpc:
         self.lbg, self.ubg = lbg, ubg
 
     def params(self, robot: RobotState, target: np.ndarray, w_target: np.ndarray, pos, vel,
-               radius, coop) -> np.ndarray:  # fmt: skip
-        """target (h, 2) and w_target (h,) exactly as the QP got them (MpcController.targets)."""
+               radius, coop, walls: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        """target (h, 2) and w_target (h,) exactly as the QP got them (MpcController.targets);
+        walls (j <= n_walls, 4), the unused slots a far-away segment that binds nothing."""
         peds = np.zeros((self.n, 6))
         m = pos.shape[0]
         peds[:m, 0:2], peds[:m, 2:4], peds[:m, 4], peds[:m, 5] = pos, vel, radius, coop
+        segs = np.tile([FAR_M, FAR_M, FAR_M + 1.0, FAR_M], (self.n_walls, 1))
+        if walls is not None and len(walls):
+            segs[: len(walls)] = walls[: self.n_walls]
         head = [robot.x, robot.y, robot.theta, robot.v, robot.omega]
         return np.concatenate([head, target.T.reshape(-1, order="F"), w_target,
-                               peds.reshape(-1, order="F")])  # fmt: skip
+                               peds.reshape(-1, order="F"), segs.reshape(-1, order="F")])  # fmt: skip
 
     def bounds(self, robot: RobotState, rc) -> tuple[np.ndarray, np.ndarray]:
         h = self.h
@@ -165,7 +191,8 @@ class IpoptMpc:
         return np.concatenate([u.reshape(-1), xs[1:].reshape(-1), np.maximum(0.0, -g.min(axis=1))])
 
     def g_rows(self, xs: np.ndarray, p: np.ndarray) -> np.ndarray:
-        peds = p[5 + 3 * self.h :].reshape(6, self.n).T
+        """The people's CBF rows (the slacked ones) at states xs."""
+        peds = p[5 + 3 * self.h : 5 + 3 * self.h + 6 * self.n].reshape(6, self.n).T
         rows = np.zeros((self.h, max(self.n, 1)))
         for k in range(self.h):
             for i in range(self.n):
@@ -179,6 +206,49 @@ class IpoptMpc:
         return rows
 
 
+FAR_M = 1e4  # where IPOPT's unused wall slots lie
+
+
+def _people_terms(ca, p0, p1, peds, k: int, cfg: MpcConfig) -> tuple:
+    """Stage k's social cost and its people's CBF rows (>= -slack) at positions p0 -> p1."""
+    dt = cfg.dt
+    cost = ca.SX(0)
+    rows = []
+    for i in range(peds.shape[0]):
+        q1 = peds[i, 0:2].T + (k + 1) * dt * peds[i, 2:4].T
+        q0 = peds[i, 0:2].T + k * dt * peds[i, 2:4].T
+        used = ca.if_else(peds[i, 4] > 0, 1, 0)
+        d2 = ca.sumsqr(p1 - q1)
+        pc = peds[i, 5]
+        cost += (
+            used
+            * cfg.social_weight
+            * (pc * ca.exp(-d2 / cfg.sigma_coop**2) + (1 - pc) * ca.exp(-d2 / cfg.sigma_noncoop**2))
+        )
+        h1 = ca.sqrt(d2 + 1e-9) - peds[i, 4]
+        h0 = ca.sqrt(ca.sumsqr(p0 - q0) + 1e-9) - peds[i, 4]
+        rows.append(used * (h1 - (1 - cfg.gamma) * h0))
+    return cost, rows
+
+
+def _wall_dtcbf(ca, p0, p1, segs, r_wall: float, gamma: float) -> list:
+    """Hard DTCBF rows (>= 0), one per segment: the exact distance, no slack."""
+    rows = []
+    for j in range(segs.shape[0]):
+        h1 = _segment_distance(ca, p1, segs[j, :]) - r_wall
+        h0 = _segment_distance(ca, p0, segs[j, :]) - r_wall
+        rows.append(h1 - (1 - gamma) * h0)
+    return rows
+
+
+def _segment_distance(ca, p, seg):
+    """|p - the segment's closest point| in CasADi (smooth enough for IPOPT off the ends)."""
+    a, b = seg[0:2].T, seg[2:4].T
+    ab = b - a
+    t = ca.fmin(1, ca.fmax(0, ca.dot(p - a, ab) / (ca.dot(ab, ab) + 1e-12)))
+    return ca.sqrt(ca.sumsqr(p - (a + t * ab)) + 1e-9)
+
+
 def bench_mpc(
     horizons: list[int],
     n_states: int,
@@ -186,12 +256,13 @@ def bench_mpc(
     seed: int,
     no_filter: bool,
     out: Path | None,
+    scenario: Scenario | None = None,
 ) -> dict[str, Any]:
     cfg = MpcConfig()
     if no_filter:
         cfg = dataclasses.replace(cfg, cbf_range=math.inf, reach_buffer=math.inf)
-    sc = BUILTIN["mid"]
-    states = sample_states(n_states, seed)
+    sc = scenario or BUILTIN["mid"]
+    states = sample_states(n_states, seed, [scenario] if scenario else None)
     try:
         import casadi  # noqa: F401
 
@@ -202,14 +273,18 @@ def bench_mpc(
     all_times: dict[int, np.ndarray] = {}
     for h in tracked(horizons, "bench-mpc"):
         mpc = MpcController(sc.robot, sc.humans.radius, cfg)
-        times, n_in_qp, fails = [], [], 0
+        as_planned = WallsAsPlanned(sc, cfg)
+        times, n_in_qp, n_walls, fails = [], [], [], 0
         last_ep = -1
         sols = []
         for st in states:
             if st.episode != last_ep:
                 mpc.reset()
                 last_ep = st.episode
-            r = mpc.solve(st.robot, st.goal, st.pos, st.vel, np.zeros(st.pos.shape[0]), h)
+            goal, walls = as_planned(st, h)
+            zeros = np.zeros(st.pos.shape[0])
+            r = mpc.solve(st.robot, goal, st.pos, st.vel, zeros, h, walls=walls)
+            n_walls.append(0 if walls is None else len(walls))
             times.append(r.solve_ms)
             n_in_qp.append(r.n_peds)
             fails += int(not r.ok)
@@ -223,31 +298,32 @@ def bench_mpc(
             "p99_ms": float(np.percentile(arr, 99)),
             "max_ms": float(arr.max()),
             "mean_peds_in_qp": float(np.mean(n_in_qp)),
+            "mean_walls_near": float(np.mean(n_walls)),
             "solver_failures": fails,
         }
         if have_casadi:
             row.update(_compare_ipopt(h, states, sols, cfg, sc, ipopt_states))
         rows.append(row)
-    res: dict[str, Any] = {"filter": not no_filter, "humans": 20, "rows": rows,
-                           "full_step": [bench_full_step(states, h, cfg) for h in horizons]}  # fmt: skip
+    res: dict[str, Any] = {"scenario": sc.name if scenario else "low, mid, high",
+                           "filter": not no_filter, "humans": 20, "rows": rows,
+                           "full_step": [bench_full_step(states, h, cfg, sc) for h in horizons]}  # fmt: skip
     if out is not None:
         _plot(all_times, out)
         res["figure"] = str(out)
     return res
 
 
-def bench_full_step(states: list[State], h: int, cfg: MpcConfig) -> dict[str, Any]:
+def bench_full_step(states: list[State], h: int, cfg: MpcConfig, sc: Scenario) -> dict[str, Any]:
     """The whole controller step as it runs: the track filter (on tracks with the issue's
     0.1 m / 0.2 m/s noise), `social` prediction over the foresight look-ahead, the foresight
     search, and the QP built and solved around its plan (every human visible)."""
     from ohsn_common.mpc.foresight import Foresight
     from ohsn_common.predict.social import SocialPredictor
-    from ohsn_common.state import Observation
     from ohsn_common.tracking.filter import TrackFilter
 
-    sc = BUILTIN["mid"]
     mpc = MpcController(sc.robot, sc.humans.radius, cfg)
     fs = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt)
+    as_planned = WallsAsPlanned(sc, cfg)
     pred = SocialPredictor(cfg.dt, sc.humans.radius, sc.robot.radius, sc.orca)
     parts: dict[str, list[float]] = {
         "filter": [], "predict": [], "foresight": [], "qp": [], "total": []
@@ -264,12 +340,14 @@ def bench_full_step(states: list[State], h: int, cfg: MpcConfig) -> dict[str, An
         n = st.pos.shape[0]
         p = np.full(n, 0.5)
         raw = Observation(k * cfg.dt, np.arange(n), st.pos + noise.normal(0, 0.1, (n, 2)),
-                          st.vel + noise.normal(0, 0.2, (n, 2)))  # fmt: skip
+                          st.vel + noise.normal(0, 0.2, (n, 2)), walls=st.walls)  # fmt: skip
         k += 1
         x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
         tf = time.perf_counter()
         obs = tracks.step(raw)
         t0 = time.perf_counter()
+        goal, walls_look = as_planned(st, fs.cfg.steps)  # the route: timed with the prediction
+        walls = as_planned.planner.near_walls(st.robot, h)
         plan_pos = fs.previous_plan(fs.cfg.steps)
         robot_plan = (
             st.robot.position[None] if plan_pos is None else np.vstack([x0[None, :2], plan_pos])
@@ -278,9 +356,9 @@ def bench_full_step(states: list[State], h: int, cfg: MpcConfig) -> dict[str, An
         prediction = prediction.with_track_uncertainty(obs.cov)
         t1 = time.perf_counter()
         margin = sc.robot.radius + sc.humans.radius + cfg.d_safety(p)
-        plan = fs.plan(x0, st.robot.v, st.goal, prediction, margin, None)
+        plan = fs.plan(x0, st.robot.v, goal, prediction, margin, None, None, walls_look)
         t2 = time.perf_counter()
-        mpc.solve(st.robot, st.goal, obs.pos, obs.vel, p, h, prediction, plan)
+        mpc.solve(st.robot, goal, obs.pos, obs.vel, p, h, prediction, plan, walls)
         t3 = time.perf_counter()
         for part, v in (
             ("filter", t0 - tf),
@@ -298,50 +376,46 @@ def bench_full_step(states: list[State], h: int, cfg: MpcConfig) -> dict[str, An
 
 def _compare_ipopt(h, states, sols, cfg: MpcConfig, sc, n_cmp: int) -> dict[str, Any]:
     """The QP's solution against IPOPT's on the same nonlinear problem, in both modes: toward
-    the goal from the last solution (the paper's MPC) and tracking a foresight plan (ours)."""
-    from ohsn_common.mpc.foresight import Foresight
-
-    nlp = None
+    the goal from the last solution (the paper's MPC) and tracking a foresight plan (ours).
+    Among walls both get the walls the planner would hand the MPC (IPOPT: exact distances)."""
+    nlps: dict[int, IpoptMpc] = {}  # by the number of wall slots
+    r_wall = sc.robot.radius + cfg.wall_margin
     out: dict[str, Any] = {}
     step = max(1, len(states) // n_cmp)
     for mode in ("goal", "foresight"):
-        ratios, gaps, ip_ms = [], [], []
+        ratios, gaps, ip_ms, wall_gaps = [], [], [], []
+        as_planned = WallsAsPlanned(sc, cfg)
         for st, r in list(zip(states, sols))[::step][:n_cmp]:
             mpc = MpcController(sc.robot, sc.humans.radius, cfg)
             x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
             n = st.pos.shape[0]
             full = Prediction(constant_velocity(st.pos, st.vel, 24, cfg.dt), np.zeros((n, 25)),
                               cfg.dt)  # fmt: skip
+            goal, walls = as_planned(st, h)
             plan = None
             if mode == "foresight":
-                margin = sc.robot.radius + sc.humans.radius + cfg.d_safety(np.zeros(n))
-                plan = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt).plan(
-                    x0, st.robot.v, st.goal, full, margin
-                )
-                r = mpc.solve(st.robot, st.goal, st.pos, st.vel, np.zeros(n), h, full, plan)
+                plan = _foresight_plan(st, goal, full, as_planned(st, 24)[1], sc, cfg)
+                r = mpc.solve(st.robot, goal, st.pos, st.vel, np.zeros(n), h, full, plan, walls)
             if not r.ok:
                 continue
             sel, coop = mpc.select(x0, full.head(h), np.zeros(n), h)
             pos = sel.pos[:, 0]
             vel = (sel.pos[:, 1] - sel.pos[:, 0]) / cfg.dt if len(sel) else np.zeros((0, 2))
             radius = sc.robot.radius + sc.humans.radius + cfg.d_safety(coop)
-            _, target, w_target = mpc.targets(x0, st.robot, st.goal, h, plan)
-            if nlp is None:
-                nlp = IpoptMpc(h, 20, cfg, sc.robot.accel_max)
-            p = nlp.params(st.robot, target, w_target, pos, vel, radius, coop)
-            lo, hi = nlp.bounds(st.robot, sc.robot)
-            init = np.tile([st.robot.v, st.robot.omega], (h, 1))
-            z0 = nlp.pack(init, x0, p)
-            t0 = time.perf_counter()
-            sol = nlp.solver(x0=z0, p=p, lbx=lo, ubx=hi, lbg=nlp.lbg, ubg=nlp.ubg)
-            t_ip = (time.perf_counter() - t0) * 1e3
-            if not nlp.solver.stats()["success"]:
+            _, target, w_target = mpc.targets(x0, st.robot, goal, h, plan)
+            slots = 0 if walls is None else WALL_SLOTS
+            if slots not in nlps:
+                nlps[slots] = IpoptMpc(h, 20, cfg, sc.robot.accel_max, slots, r_wall)
+            p = nlps[slots].params(st.robot, target, w_target, pos, vel, radius, coop, walls)
+            solved = _ipopt_and_qp_costs(nlps[slots], st.robot, sc.robot, x0, p, r.inputs)
+            if solved is None:
                 continue
-            j_ip = float(nlp.f(sol["x"], p))
-            j_qp = float(nlp.f(nlp.pack(r.inputs, x0, p), p))
+            t_ip, j_ip, j_qp = solved
             ip_ms.append(t_ip)
             ratios.append(t_ip / max(r.solve_ms, 1e-6))
             gaps.append((j_qp - j_ip) / max(abs(j_ip), 1e-9))
+            if walls is not None and len(walls):
+                wall_gaps.append(_wall_clearance(r.inputs, x0, cfg.dt, walls) - r_wall)
         key = "" if mode == "goal" else "fs_"
         if not ratios:
             out[f"{key}ipopt_compared"] = 0
@@ -353,7 +427,42 @@ def _compare_ipopt(h, states, sols, cfg: MpcConfig, sc, n_cmp: int) -> dict[str,
             f"{key}cost_gap_median": float(np.median(gaps)),
             f"{key}cost_gap_p90": float(np.percentile(gaps, 90)),
         }
+        if wall_gaps:  # the QP's linearised rows against the exact walls: < 0 would be a breach
+            out[f"{key}qp_wall_clearance_min_m"] = float(np.min(wall_gaps))
     return out
+
+
+def _foresight_plan(st: State, goal, full: Prediction, walls_look, sc: Scenario, cfg: MpcConfig):
+    from ohsn_common.mpc.foresight import Foresight
+
+    x0 = np.array([st.robot.x, st.robot.y, st.robot.theta])
+    margin = sc.robot.radius + sc.humans.radius + cfg.d_safety(np.zeros(st.pos.shape[0]))
+    fs = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt)
+    return fs.plan(x0, st.robot.v, goal, full, margin, None, None, walls_look)
+
+
+def _ipopt_and_qp_costs(nlp: IpoptMpc, robot: RobotState, rc, x0, p, qp_inputs):
+    """IPOPT's solve (ms), its cost and the QP solution's cost on the NLP; None if it failed."""
+    lo, hi = nlp.bounds(robot, rc)
+    z0 = nlp.pack(np.tile([robot.v, robot.omega], (nlp.h, 1)), x0, p)
+    t0 = time.perf_counter()
+    sol = nlp.solver(x0=z0, p=p, lbx=lo, ubx=hi, lbg=nlp.lbg, ubg=nlp.ubg)
+    t_ip = (time.perf_counter() - t0) * 1e3
+    if not nlp.solver.stats()["success"]:
+        return None
+    return t_ip, float(nlp.f(sol["x"], p)), float(nlp.f(nlp.pack(qp_inputs, x0, p), p))
+
+
+WALL_SLOTS = 16  # IPOPT's wall segments (the most near the robot in the suite's maps is ~12)
+
+
+def _wall_clearance(inputs: np.ndarray, x0: np.ndarray, dt: float, walls: np.ndarray) -> float:
+    """The least distance of the QP's planned positions (its nonlinear roll-out) to the walls."""
+    from ohsn_common.maps.geometry import point_wall_distance
+
+    segs = np.ascontiguousarray(walls, dtype=float)
+    return min(point_wall_distance(float(p[0]), float(p[1]), segs)
+               for p in rollout(x0, inputs, dt)[1:, :2])  # fmt: skip
 
 
 def _plot(times: dict[int, np.ndarray], path: Path) -> None:
@@ -399,7 +508,19 @@ def format_rows(res: dict[str, Any]) -> str:
             f"| {r['horizon']} | {r['median_ms']:.3f} | {r['p99_ms']:.3f} | {r['max_ms']:.3f} "
             f"| {r['mean_peds_in_qp']:.1f} | {r['solver_failures']} | {ip} |"
         )
-    out = head + "\n".join(lines) + "\n"
+    out = (
+        f"States from {res.get('scenario', 'low, mid, high')}.\n\n" + head + "\n".join(lines) + "\n"
+    )
+    for r in res["rows"]:
+        if r.get("mean_walls_near"):
+            gaps = [
+                r[k] for k in ("qp_wall_clearance_min_m", "fs_qp_wall_clearance_min_m") if k in r
+            ]
+            out += (f"h = {r['horizon']}: {r['mean_walls_near']:.1f} wall segments near the robot "
+                    "per state (hard rows: the 4 nearest each stage)"
+                    + (f"; the QP's planned positions keep >= {min(gaps):+.3f} m beyond the robot's "
+                       "wall margin from the exact walls (IPOPT's states)" if gaps else "")
+                    + "\n")  # fmt: skip
     if res.get("full_step"):
         out += ("\nWhole step (track filter + social prediction over 6 s + foresight + QP), 20 "
                 "humans:\n\n| h | total median / p99 ms | track filter | predict | foresight | QP |"

@@ -95,13 +95,16 @@ def ethucy_dir() -> Path:
 
 
 def load_scenario(spec: str, frame_period_s: float | None = None) -> Scenario:
-    """A built-in name, a TOML scenario file, or an ETH/UCY .txt file (recorded humans).
+    """A built-in name, a scenario of a shipped suite by its name (`doorway`), a TOML
+    scenario file, or an ETH/UCY .txt file (recorded humans).
 
     A recorded file is read and checked here, so a bad file stops the command
     before any episode runs (one line naming file, line and problem).
     """
     if spec in BUILTIN:
         return BUILTIN[spec]
+    if any(spec in names for names in SUITES.values()):
+        spec = str(SUITE_DIR / f"{spec}.toml")
     path = Path(spec)
     if path.suffix == ".txt":
         sc = _recorded_scenario(path.stem, path, frame_period_s)
@@ -110,7 +113,8 @@ def load_scenario(spec: str, frame_period_s: float | None = None) -> Scenario:
     else:
         sets = f", a set ({', '.join([*SETS, *SUITES])})"
         raise ConfigError(
-            f"unknown scenario {spec!r}: use one of {', '.join(BUILTIN)}{sets}, a .toml scenario "
+            f"unknown scenario {spec!r}: use one of {', '.join(BUILTIN)}{sets}, a suite's scenario "
+            "(e.g. doorway), a .toml scenario "
             "file or an ETH/UCY .txt trajectory file"
         )
     if sc.humans_source == "recorded":
