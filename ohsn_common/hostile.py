@@ -48,6 +48,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
                  "cooperative": np.array([True, False]), "present": np.array([True, True])},
     "Map": {"t": 1.0, "map_id": "0123456789abcdef", "cx": 0.0, "cy": 0.0, "radius": 20.0,
             "complete": True, "segments": np.array([[0.0, 1.0, 5.0, 1.0], [0.0, -1.0, 5.0, -1.0]])},
+    "Route": {"points": np.array([[0.0, 0.0], [2.0, 1.0], [4.0, 0.0]]), "ttl_s": 2.0},
 }  # fmt: skip
 
 _HOLE = "\x00hole\x00"  # stands for a value spliced in as raw msgpack bytes

@@ -20,6 +20,7 @@ MAX_PLAN = 64  # h + 1: planned states per plan
 MAX_STR = 128
 MAX_MAP = 64
 MAX_SEGMENTS = 4096  # m: wall segments per Map message (128 KiB of coordinates)
+MAX_ROUTE = 1024  # k: points per Route message (a 100 m route at 0.1 m)
 MAP_ID_CHARS = 16  # hex digits of a map's content hash
 
 # Physically plausible ranges (a value outside is a bug or an attack, never data).
@@ -200,6 +201,16 @@ MAP = _register(Schema("Map", 1, "Static walls near the robot (world frame): eve
     _a("segments", "f8", ("m", 4), "m", "x0, y0, x1, y1 of each wall edge", -POS_MAX_M, POS_MAX_M),
 ), {"m": MAX_SEGMENTS}))  # fmt: skip
 
+ROUTE = _register(Schema("Route", 1, "A global route to the goal (world frame), e.g. Nav2's "
+    "planner's Path: the MPC heads for a point a look-ahead along it instead of along its own "
+    "route on the map. Valid like a goal (see Goals) and only while its last point is within "
+    "0.5 m of the current goal; otherwise the MPC plans its own route. See Routes.", (
+    _a("points", "f8", ("k", 2), "m", "x, y of each point, from near the robot to the goal (k >= 2)",
+       -POS_MAX_M, POS_MAX_M),
+    _f("ttl_s", "s", "the route expires ttl_s after header.stamp_ns (as a goal)", 0.05,
+       GOAL_TTL_MAX_S),
+), {"k": MAX_ROUTE}))  # fmt: skip
+
 # Heartbeat counters: one name, one meaning, for every service (a service sends those it uses).
 COUNTERS: dict[str, str] = {
     "received": "messages decoded and accepted",
@@ -254,6 +265,8 @@ COUNTERS: dict[str, str] = {
     "clamped": "commands clamped to the robot's limits before they went out",
     "zero_twists": "ros2_bridge: zero Twists sent because no fresh command came for 0.45 s",
     "goals": "ros2_bridge: goals taken from the ROS goal topic (geometry_msgs/PoseStamped)",
+    "routes": "ros2_bridge: routes taken from the ROS path topic (nav_msgs/Path, Nav2's planner), "
+    "re-sent as Route messages",
     "maps": "ros2_bridge: new maps taken from the ROS map topic (nav_msgs/OccupancyGrid) and "
     "converted to walls (the same map again is not counted); mpc: Map messages taken (their "
     "walls near the robot are planned among)",

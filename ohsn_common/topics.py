@@ -48,11 +48,13 @@ MAP = Topic(
     "re-sent when the robot moves half the window's radius, and once a second",
     ("mpc", "recorder"),
 )
+ROUTE = Topic("route", m.ROUTE, "ros2_bridge (Nav2's Path) / operator",
+              "a global route to the goal (docs/protocol.md, Routes)", ("mpc", "recorder"))  # fmt: skip
 HEALTH = Topic("health/*", m.HEARTBEAT, "every service", "heartbeat of service `*`, 2 Hz",
                ("mpc (of coop_inference, horizon_policy)", "horizon_policy (of coop_inference)",
                 "recorder"))  # fmt: skip
 
-TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, MAP, HEALTH)
+TOPICS = (TRACKS, ODOM, GOAL, COOP, HORIZON, CMD_VEL, PLAN, TRUTH, EPISODE, MAP, ROUTE, HEALTH)
 BY_TOPIC = {t.topic: t for t in TOPICS}
 # What moves a robot: `ohsn replay` leaves these out unless asked (and never beside a live MPC).
 CONTROL = (CMD_VEL, GOAL, PLAN)

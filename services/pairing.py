@@ -224,12 +224,18 @@ class TracksWithOdom:
         }
         self.goal: Stamped | None = None
         self.goal_deadline = -math.inf
+        self.route: Stamped | None = None  # a global route from outside (Nav2), valid as a goal
+        self.route_deadline = -math.inf
         self.on_reset = on_reset or (lambda: None)
         self.last_t = -1.0
 
     def goal_at(self, now: float) -> Message | None:
         """The goal, while it has not expired (docs/protocol.md, "Goals")."""
         return self.goal.msg if self.goal is not None and now < self.goal_deadline else None
+
+    def route_at(self, now: float) -> Message | None:
+        """The route, while it has not expired (docs/protocol.md, "Routes": as a goal)."""
+        return self.route.msg if self.route is not None and now < self.route_deadline else None
 
     def _ingest(self) -> None:
         for r in self.rt.inbox.pop_all():
@@ -260,6 +266,12 @@ class TracksWithOdom:
                 self.rt.count("out_of_window")  # expired, or stamped in the future
                 return
             self.goal, self.goal_deadline = s, deadline
+        elif topic is tp.ROUTE:
+            deadline = bodies.goal_deadline(msg, r.t_recv, r.wall_ns)
+            if deadline <= r.t_recv or msg["points"].shape[0] < 2:
+                self.rt.count("out_of_window" if deadline <= r.t_recv else "rejected")
+                return
+            self.route, self.route_deadline = s, deadline
         elif topic is tp.TRACKS:
             self.tracks.append(s)
             if len(self.tracks) > MAX_PENDING:

@@ -208,6 +208,7 @@ def _timing() -> list[str]:
 
 
 def _goals() -> list[str]:
+    from ohsn_common.maps.known import GIVEN_END_TOL_M
     from ohsn_common.mpc.config import MpcConfig
     from services.ros2_bridge.core import CMD_VEL_TIMEOUT_S, ZERO_PERIOD_S
 
@@ -226,6 +227,18 @@ def _goals() -> list[str]:
         "(default 2 s); an operator's tool sets `ttl_s` to how long its goal should hold (at most "
         f"{m.GOAL_TTL_MAX_S:g} s). A goal from a previous run, or replayed from a recording, has "
         "expired and never moves the robot.",
+        "",
+        "## Routes",
+        "",
+        "A `Route` (the ROS 2 bridge's translation of Nav2's `nav_msgs/msg/Path`, re-sent with "
+        "every Tracks as the goal is) is valid exactly as a goal is: from `header.stamp_ns` for "
+        "`ttl_s`, refused when stamped more than "
+        f"{m.GOAL_MAX_SKEW_S:g} s in the future (`out_of_window`); one of fewer than 2 points "
+        "counts as `rejected`. The newest valid route is used, and only while its last point lies "
+        f"within {GIVEN_END_TOL_M:g} m of the current goal: the MPC then heads for the point "
+        f"{mc.route_lookahead:g} m along it (never cutting a corner of the walls it knows) instead "
+        "of along its own shortest route on the map. A route for another goal, an expired one, or "
+        "none: the MPC routes itself. A route never moves the robot without a valid goal.",
         "",
         "## Commands at the last hop",
         "",

@@ -327,6 +327,7 @@ EXAMPLE_BODIES = {
     "Heartbeat": {"service": "mpc", "state": "running", "counters": {"rejected": 0}},
     "Map": {"t": 0.0, "map_id": "0123456789abcdef", "cx": 1.0, "cy": 2.0, "radius": 20.0,
             "complete": False, "segments": np.zeros((3, 4))},
+    "Route": {"points": np.array([[0.0, 0.0], [1.0, 1.0]]), "ttl_s": 5.0},
 }  # fmt: skip
 
 

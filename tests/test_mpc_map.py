@@ -143,3 +143,27 @@ def test_bench_mpc_among_walls_hands_the_mpc_the_walls_and_ipopt_the_same_proble
         if key in row:
             assert row[key] > -MpcConfig().wall_margin, row
     assert res["full_step"][0]["total"]["median_ms"] > 0
+
+
+ROUTE = {"points": np.array([[0.0, 0.0], [1.0, 2.5], [5.0, 2.5], [6.0, 0.0]]), "ttl_s": 60.0}
+
+
+def test_a_route_from_outside_is_followed_while_it_ends_at_the_goal():
+    """Nav2's Path (as a Route message): in the open plane the robot heads along it, not
+    straight for the goal; a route that ends elsewhere, expired or of one point is not used."""
+    routes = {"nav2": ROUTE, "elsewhere": ROUTE | {"points": ROUTE["points"] + [0.0, 3.0]},
+              "one_point": ROUTE | {"points": ROUTE["points"][:1]}}  # fmt: skip
+    omegas = {}
+    for name, body in [("none", None), *routes.items()]:
+        rt, loop = stack(until=0.5)
+        if body is not None:
+            rt.at(0.15, tp.ROUTE, m.ROUTE, body, source="ros2_bridge")
+        perceive(rt, 0.25, 0)
+        loop.run()
+        (c,) = cmds(rt, (0.25,))
+        omegas[name] = c["omega"]
+        if name == "one_point":
+            assert rt.counters["rejected"] >= 1
+    assert omegas["nav2"] > 0.1, omegas  # left, towards (1, 2.5)
+    for name in ("none", "elsewhere", "one_point"):
+        assert abs(omegas[name]) < 1e-3, omegas

@@ -206,3 +206,45 @@ def test_intake_converts_each_map_once_and_at_most_once_a_second():
     assert intake.due(1.0) == b"D" and intake.due(9.0) is None
     intake.offer(b"B")  # an older map again is a new map (the robot went back to it)
     assert intake.due(2.0) == b"B"
+
+
+def path_cdr(points, frame="odom") -> bytes:
+    """A nav_msgs/msg/Path through `points`, as Nav2's planner_server publishes it."""
+    ts = types.typestore()
+    T = ts.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=3, nanosec=0)
+    head = T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    poses = [T["geometry_msgs/msg/PoseStamped"](header=head, pose=T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0), orientation=q))
+        for x, y in points]  # fmt: skip
+    return bytes(ts.serialize_cdr(T[types.PATH](header=head, poses=poses), types.PATH))
+
+
+def test_a_nav2_path_becomes_route_points_in_the_odometry_frame():
+    """Nav2's 5 cm path: thinned to >= 10 cm, ends kept, placed through a fixed world frame;
+    a path in an unknown frame, of one pose or with a non-finite pose is refused."""
+    from ohsn_common.ros2.path import SPACING_M
+
+    dense = np.c_[np.linspace(0.0, 4.0, 81), np.zeros(81)]  # 5 cm apart
+    pts = Ros2Adapter(Ros2Config()).path(path_cdr(dense))
+    assert pts[0].tolist() == [0.0, 0.0] and pts[-1].tolist() == [4.0, 0.0]
+    assert np.all(np.hypot(*np.diff(pts, axis=0).T) >= SPACING_M - 1e-9) and len(pts) == 41
+    shifted = Ros2Config(fixed_frames=(FixedFrame("map", "odom", 1.0, 2.0, math.pi / 2),))
+    np.testing.assert_allclose(Ros2Adapter(shifted).path(path_cdr(dense, "map"))[-1], [1.0, 6.0],
+                               atol=1e-12)  # fmt: skip
+    ad = Ros2Adapter(Ros2Config())
+    with pytest.raises(FrameRejected):
+        ad.path(path_cdr(dense, "map"))
+    for bad in ([[0.0, 0.0]], [[0.0, 0.0], [math.nan, 1.0]], [[0.0, 0.0], [1e9, 0.0]]):
+        with pytest.raises(ValueError):
+            ad.path(path_cdr(bad))
+
+
+def test_a_longer_path_than_a_route_carries_is_subsampled_to_fit():
+    from ohsn_common import messages as m
+    from ohsn_common.ros2.path import thinned
+
+    long = np.c_[np.linspace(0.0, 500.0, 10_001), np.zeros(10_001)]
+    pts = thinned(long)
+    assert len(pts) <= m.MAX_ROUTE and pts[-1].tolist() == [500.0, 0.0] and pts[0].tolist() == [0, 0]

@@ -99,7 +99,7 @@ def test_topic_names_resolve_like_ros():
 
 def test_bridge_link_is_the_ros_name_without_attachment():
     link = Link(Ros2Config(namespace="robotA"))
-    assert link.subscriptions() == ["robotA/odom", "robotA/people", "robotA/goal_pose"]
+    assert link.subscriptions() == ["robotA/odom", "robotA/people", "robotA/goal_pose", "robotA/plan"]
     assert link.classify("robotA/people", None).role == "people"
     assert link.out() == ("robotA/cmd_vel", None)
     assert link.tokens("zid") == []
@@ -140,12 +140,12 @@ def test_graph_tokens_name_our_node_and_endpoints():
     link = Link(Ros2Config(transport="rmw_zenoh", namespace="/robot1", domain_id=2))
     node, *ends = link.tokens("aabbcc")
     assert node == "@ros2_lv/2/aabbcc/0/0/NN/%/%robot1/ohsn_bridge"
-    assert len(ends) == 5  # odom, people, goal, map in; cmd_vel out
+    assert len(ends) == 6  # odom, people, goal, map, path in; cmd_vel out
     sub = ends[0].split("/")
     assert sub[5] == "MS" and sub[9:12] == ["%robot1%odom", "nav_msgs::msg::dds_::Odometry_",
                                             PUBLISHED[types.ODOM]]  # fmt: skip
     assert ends[-1].split("/")[5] == "MP" and "%robot1%cmd_vel" in ends[-1]
-    assert len({e.split("/")[4] for e in ends}) == 5  # one entity id each
+    assert len({e.split("/")[4] for e in ends}) == 6  # one entity id each
 
 
 def test_a_profile_carries_the_table_to_the_bridge_only(tmp_path):

@@ -18,6 +18,7 @@ from ohsn_common.maps.geometry import Walls, swept_disc_hits
 from ohsn_common.maps.route import RouteGraph, route_graph
 
 MARGIN = 0.1  # m the route keeps from walls beyond the robot's radius
+GIVEN_END_TOL_M = 0.5  # a given route (Nav2's) serves only the goal it ends at, this near
 SAMPLE = 0.25  # m between the route points `lookahead` tries, walking back towards the robot
 
 
@@ -26,6 +27,7 @@ class KnownMap:
         self.radius = radius
         self._seen: set[tuple[float, ...]] = set()
         self._graph: RouteGraph | None = None
+        self._given: np.ndarray | None = None  # a route from outside (Nav2's Path), if any
         self.segments = np.empty((0, 4))
         self.walls = Walls(self.segments)
 
@@ -34,7 +36,13 @@ class KnownMap:
 
     @property
     def empty(self) -> bool:
-        return self._graph is None
+        return self._graph is None and self._given is None
+
+    def follow(self, points: np.ndarray | None) -> None:
+        """Take a global route from outside ((k, 2), e.g. Nav2's planner), or None: our own.
+        It is used while it ends at the goal (GIVEN_END_TOL_M); the look-ahead along it still
+        never cuts a corner of the walls seen."""
+        self._given = None if points is None else np.asarray(points, dtype=float).reshape(-1, 2)
 
     def update(self, walls: np.ndarray) -> None:
         new = {tuple(map(float, s)) for s in walls} - self._seen
@@ -47,6 +55,10 @@ class KnownMap:
 
     def route(self, p: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Waypoints after p, ending at the goal; None when nothing is known or no route."""
+        given = self._given
+        if given is not None and given.shape[0] >= 2:
+            if math.hypot(*(given[-1] - np.asarray(goal, float))) <= GIVEN_END_TOL_M:
+                return _rest_of(given, np.asarray(p, float), np.asarray(goal, float))
         if self._graph is None:
             return None
         return self._graph.route(p, goal, start_radius=0.5 * self.radius)
@@ -74,6 +86,17 @@ class KnownMap:
                 return q
             s -= SAMPLE
         return wps[0] if distance >= first else _along(pts, cum, distance)
+
+
+def _rest_of(route: np.ndarray, p: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """The route's points after the point of it nearest p, ending at the goal itself."""
+    a, b = route[:-1], route[1:]
+    ab = b - a
+    ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", p[None] - a, ab) / ll, 0.0, 1.0)
+    d = np.hypot(*(a + t[:, None] * ab - p[None]).T)
+    i = int(np.argmin(d))  # the segment the robot is on (nearest); what follows is ahead
+    return np.vstack([route[i + 1 : -1], goal[None]])
 
 
 def _along(pts: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:

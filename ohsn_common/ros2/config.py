@@ -69,7 +69,9 @@ class Ros2Config:
     # nav_msgs/msg/OccupancyGrid (map_server, slam_toolbox), in odom_frame or a fixed frame
     # whose parent is "odom"; re-published as our Map windows; "" = none
     map_topic: str = "map"
-    path_topic: str = "plan"  # reserved: nav_msgs/msg/Path is not read yet
+    # nav_msgs/msg/Path (Nav2's planner_server), in the map's frames: the MPC follows it as its
+    # global route while it ends at the goal (docs/ros2.md); "" = none (the MPC routes itself)
+    path_topic: str = "plan"
     odom_frame: str = "odom"  # the frame odometry, people, goals and the map must be in
     fixed_frames: tuple[FixedFrame, ...] = ()  # other people frames, with their transform
 

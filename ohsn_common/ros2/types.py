@@ -20,6 +20,7 @@ STORES = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY, "kilted": St
 ODOM = "nav_msgs/msg/Odometry"
 GOAL = "geometry_msgs/msg/PoseStamped"
 MAP = "nav_msgs/msg/OccupancyGrid"
+PATH = "nav_msgs/msg/Path"
 CMD = {"Twist": "geometry_msgs/msg/Twist", "TwistStamped": "geometry_msgs/msg/TwistStamped"}
 
 

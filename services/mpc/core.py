@@ -87,6 +87,7 @@ class MpcNode:
         self._v = (rc.v_min, rc.v_max)
         self._w = rc.omega_max
         self.map: KnownWindow | None = None  # None: no Map message yet (the open plane's way)
+        self.route: Message | None = None  # a valid Route message (Nav2's path), else None
 
     def twin(self) -> MpcNode:
         """A node that decides as this one does, on Planner.twin (shared solvers, state of its
@@ -94,6 +95,7 @@ class MpcNode:
         t = MpcNode(self.planner.twin(), self.h_default, self.cfg, self.tracking)
         t.peers = self.peers
         t.map = self.map
+        t.route = self.route
         return t
 
     def take_map(self, msg: Message) -> str:
@@ -167,6 +169,8 @@ class MpcNode:
         h = int(horizon.msg["h"]) if horizon_ok and horizon else self.h_default
         h = min(max(h, 1), self.mpc.cfg.h_max)
         mode = self._mode(coop_ok, horizon_ok)
+        # A route from outside replaces ours while it ends at this goal (maps/known.py).
+        self.planner.known.follow(None if self.route is None else self.route["points"])
         try:
             r = self.planner.step(bodies.robot_of(odom), bodies.goal_of(goal), obs, p, h).result
         except InvalidInputError:

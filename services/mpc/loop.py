@@ -29,7 +29,8 @@ class MpcLoop:
         self.rt = rt
         self.node = node
         self.lockstep = lockstep
-        pairs = TracksWithOdom(rt, robot_id, lockstep, (tp.GOAL, tp.COOP, tp.HORIZON, tp.MAP),
+        pairs = TracksWithOdom(rt, robot_id, lockstep,
+                               (tp.GOAL, tp.COOP, tp.HORIZON, tp.MAP, tp.ROUTE),
                                on_reset=node.reset, peers=node.peers,
                                on_arrival={tp.MAP.topic: self.take_map})  # fmt: skip
         self.pairs = pairs
@@ -76,6 +77,10 @@ class MpcLoop:
         seq = tracks.header.seq
         coop, horizon = step.answers
         goal = self.pairs.goal_at(now)
+        route = self.pairs.route_at(now)
+        self.node.route = route
+        if self.twin is not None:  # the rehearsal follows the same route
+            self.twin.route = route
         inputs: tuple | None = (tracks, odom, goal, coop, horizon, now)
         try:
             d = self.node.decide(tracks, odom, goal, coop, horizon, now, self.lockstep)

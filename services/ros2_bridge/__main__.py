@@ -54,6 +54,7 @@ class Bridge:
         self.feed: MapFeed | None = None
         self.map_t = 0.0  # the map's own stamp (the Map's data time before any odometry)
         self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, monotonic deadline
+        self.route: tuple[np.ndarray, float] | None = None  # ROS path: points, monotonic deadline
 
     def twist(self, v: float, w: float) -> None:
         key, attachment = self.link.out()
@@ -92,6 +93,9 @@ class Bridge:
             x, y = self.ad.goal(r.payload)
             self.goal = (x, y, r.t_recv + self.cfg.goal_ttl_s)
             rt.count("goals")
+        elif role == "path":
+            self.route = (self.ad.path(r.payload), r.t_recv + self.cfg.goal_ttl_s)
+            rt.count("routes")
         else:
             return self.ad.people(r.payload, self.odom[0] if self.odom else None)
         return None
@@ -159,6 +163,8 @@ class Bridge:
             rt.publish(
                 tp.GOAL, m.GOAL, bodies.goal_body(np.asarray(self.goal[:2]), self.goal[2] - now)
             )
+        if self.route is not None and now < self.route[1] - 0.05:  # re-sent as the goal is
+            rt.publish(tp.ROUTE, m.ROUTE, {"points": self.route[0], "ttl_s": self.route[1] - now})
         rt.publish(tp.ODOM, m.ODOMETRY, bodies.odom_body(self.odom[0], t))
         seq = rt.publish(tp.TRACKS, m.TRACKS, body)
         if seq is not None:

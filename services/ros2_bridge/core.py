@@ -14,11 +14,14 @@ from __future__ import annotations
 import hashlib
 import math
 
+import numpy as np
+
 from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common.ros2 import types
 from ohsn_common.ros2.config import Ros2Config
 from ohsn_common.ros2.occupancy import MAX_GRID_BYTES, RosMap, decode_grid
+from ohsn_common.ros2.path import decode_path
 from ohsn_common.ros2.people import FrameRejected, PeopleIn
 from ohsn_common.ros2.trackers import ADAPTERS
 from ohsn_common.ros2.trackers.base import stamp_s
@@ -90,6 +93,10 @@ class Ros2Adapter:
         if len(raw) > MAX_GRID_BYTES:  # before decoding: rosbags would copy it all first
             raise ValueError(f"map of {len(raw)} bytes, over {MAX_GRID_BYTES}")
         return decode_grid(self.ts.deserialize_cdr(raw, types.MAP), self.cfg)
+
+    def path(self, raw: bytes) -> np.ndarray:
+        """A Path (Nav2's /plan) -> route points in the odometry frame (ros2/path.py)."""
+        return decode_path(self.ts.deserialize_cdr(raw, types.PATH), self.cfg)
 
     def command(self, v: float, omega: float, t_ns: int) -> bytes:
         """Twist, or TwistStamped (stamp = `t_ns`, frame = cmd_frame) as the profile says."""

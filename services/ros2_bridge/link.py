@@ -25,7 +25,7 @@ class Rejected(ValueError):
 
 @dataclass(frozen=True)
 class Topic:
-    role: str  # "odom", "people", "goal", "map", "cmd"
+    role: str  # "odom", "people", "goal", "map", "path", "cmd"
     fq: str  # the fully qualified name without its leading slash
     ros_type: str
     type_hash: str
@@ -43,6 +43,8 @@ class Link:
             roles.append(("goal", c.goal_topic, types.GOAL))
         if c.map_topic:
             roles.append(("map", c.map_topic, types.MAP))
+        if c.path_topic:
+            roles.append(("path", c.path_topic, types.PATH))
         self.inputs = [self._topic(*r) for r in roles]
         self.map = next((t for t in self.inputs if t.role == "map"), None)
         self.cmd = self._topic("cmd", c.cmd_vel_topic, types.CMD[c.cmd_type])

@@ -200,3 +200,59 @@ def test_map_from_the_robot(tmp_path, transport, when):
         if sess is not None:
             sess.close()
         stack.close()
+
+
+def odom_cdr(ts, t: float) -> bytes:
+    T = ts.types
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    pose = T["geometry_msgs/msg/PoseWithCovariance"](
+        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                                         orientation=q), covariance=np.zeros(36))  # fmt: skip
+    vec = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    twist = T["geometry_msgs/msg/TwistWithCovariance"](
+        twist=T["geometry_msgs/msg/Twist"](linear=vec, angular=vec), covariance=np.zeros(36))
+    stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int((t % 1) * 1e9))
+    odom = T[types.ODOM](header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="odom"),
+                         child_frame_id="base_link", pose=pose, twist=twist)  # fmt: skip
+    return bytes(ts.serialize_cdr(odom, types.ODOM))
+
+
+def test_a_nav2_path_reaches_the_mpc_as_a_route(tmp_path):
+    """Nav2's /plan (rosbags CDR on the bridge transport's plain key) comes out as a Route
+    re-sent with every Tracks; a path in a frame we cannot place is refused and counted."""
+    from ohsn_common.ros2.path import thinned
+    from services.ros2_bridge.core import Ros2Adapter
+    from tests.test_ros2 import people_cdr
+    from tests.test_ros2_map import path_cdr
+
+    stack = Stack(tmp_path)
+    try:
+        stack.start("router")
+        probe, inbox = stack.bus()
+        probe.subscribe([stack.key(tp.ROUTE), tp.health_key(stack.robot_id, "ros2_bridge")], inbox)
+        stack.start("ros2_bridge", "--params", str(ros2_params(tmp_path)))
+        assert wait_alive(probe, ["ros2_bridge"], 60) == {"ros2_bridge"}
+        ros, _ = stack.bus("ros2dds")
+        ad = Ros2Adapter()
+        dense = np.c_[np.linspace(0.0, 3.0, 61), np.linspace(0.0, 1.5, 61)]
+        routes = []
+        deadline = time.monotonic() + 20
+        k = 0
+        while time.monotonic() < deadline and len(routes) < 3:
+            if k % 8 == 0:
+                ros.put_raw(f"{NS}/plan", path_cdr(dense))
+            t = 100.0 + 0.25 * k
+            ros.put_raw(f"{NS}/odom", odom_cdr(ad.ts, t))
+            ros.put_raw(f"{NS}/people", people_cdr(ad, t, [("a", (2.0, 2.0), (0.0, 0.0))]))
+            k += 1
+            inbox.wait(0.25)
+            routes += [m.decode(r.payload, m.ROUTE) for r in inbox.pop_all() if r.key == stack.key(tp.ROUTE)]
+        assert len(routes) >= 3, stack.log("ros2_bridge")[-2000:]
+        np.testing.assert_allclose(routes[-1]["points"], thinned(dense))
+        assert 0 < routes[-1]["ttl_s"] <= 600.0
+        ros.put_raw(f"{NS}/plan", path_cdr(dense, frame="laser"))
+        c = counters_until(inbox, stack, {"wrong_frame": 1})
+        assert c.get("wrong_frame", 0) >= 1 and c.get("routes", 0) >= 1, c
+        assert stack.procs["ros2_bridge"].poll() is None
+    finally:
+        stack.close()
