@@ -247,4 +247,6 @@ def test_a_longer_path_than_a_route_carries_is_subsampled_to_fit():
 
     long = np.c_[np.linspace(0.0, 500.0, 10_001), np.zeros(10_001)]
     pts = thinned(long)
-    assert len(pts) <= m.MAX_ROUTE and pts[-1].tolist() == [500.0, 0.0] and pts[0].tolist() == [0, 0]
+    assert (
+        len(pts) <= m.MAX_ROUTE and pts[-1].tolist() == [500.0, 0.0] and pts[0].tolist() == [0, 0]
+    )

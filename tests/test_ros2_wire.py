@@ -99,7 +99,12 @@ def test_topic_names_resolve_like_ros():
 
 def test_bridge_link_is_the_ros_name_without_attachment():
     link = Link(Ros2Config(namespace="robotA"))
-    assert link.subscriptions() == ["robotA/odom", "robotA/people", "robotA/goal_pose", "robotA/plan"]
+    assert link.subscriptions() == [
+        "robotA/odom",
+        "robotA/people",
+        "robotA/goal_pose",
+        "robotA/plan",
+    ]
     assert link.classify("robotA/people", None).role == "people"
     assert link.out() == ("robotA/cmd_vel", None)
     assert link.tokens("zid") == []

@@ -56,9 +56,14 @@ class KnownMap:
     def route(self, p: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Waypoints after p, ending at the goal; None when nothing is known or no route."""
         given = self._given
-        if given is not None and given.shape[0] >= 2:
-            if math.hypot(*(given[-1] - np.asarray(goal, float))) <= GIVEN_END_TOL_M:
-                return _rest_of(given, np.asarray(p, float), np.asarray(goal, float))
+        ends_at_goal = (
+            given is not None
+            and given.shape[0] >= 2
+            and (math.hypot(*(given[-1] - np.asarray(goal, float))) <= GIVEN_END_TOL_M)
+        )
+        if ends_at_goal:
+            assert given is not None
+            return _rest_of(given, np.asarray(p, float), np.asarray(goal, float))
         if self._graph is None:
             return None
         return self._graph.route(p, goal, start_radius=0.5 * self.radius)

@@ -210,7 +210,8 @@ def odom_cdr(ts, t: float) -> bytes:
                                          orientation=q), covariance=np.zeros(36))  # fmt: skip
     vec = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
     twist = T["geometry_msgs/msg/TwistWithCovariance"](
-        twist=T["geometry_msgs/msg/Twist"](linear=vec, angular=vec), covariance=np.zeros(36))
+        twist=T["geometry_msgs/msg/Twist"](linear=vec, angular=vec), covariance=np.zeros(36)
+    )
     stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int((t % 1) * 1e9))
     odom = T[types.ODOM](header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="odom"),
                          child_frame_id="base_link", pose=pose, twist=twist)  # fmt: skip
@@ -246,7 +247,11 @@ def test_a_nav2_path_reaches_the_mpc_as_a_route(tmp_path):
             ros.put_raw(f"{NS}/people", people_cdr(ad, t, [("a", (2.0, 2.0), (0.0, 0.0))]))
             k += 1
             inbox.wait(0.25)
-            routes += [m.decode(r.payload, m.ROUTE) for r in inbox.pop_all() if r.key == stack.key(tp.ROUTE)]
+            routes += [
+                m.decode(r.payload, m.ROUTE)
+                for r in inbox.pop_all()
+                if r.key == stack.key(tp.ROUTE)
+            ]
         assert len(routes) >= 3, stack.log("ros2_bridge")[-2000:]
         np.testing.assert_allclose(routes[-1]["points"], thinned(dense))
         assert 0 < routes[-1]["ttl_s"] <= 600.0
