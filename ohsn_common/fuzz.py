@@ -113,15 +113,15 @@ def _say(text: str) -> None:
 
 
 class OwnStack:
-    """`ohsn up local --clock realtime --forever` in a run folder of its own."""
+    """`ohsn up local --clock realtime --forever` (or another profile) in a run folder of its own."""
 
-    def __init__(self, robot_id: str, run_dir: Path) -> None:
+    def __init__(self, robot_id: str, run_dir: Path, profile: str = "local") -> None:
         self.port = _free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.run_dir = run_dir
         run_dir.mkdir(parents=True, exist_ok=True)
         self.log = run_dir / "launcher.log"
-        cmd = [sys.executable, "-m", "ohsn_common.cli", "up", "local", "--clock", "realtime",
+        cmd = [sys.executable, "-m", "ohsn_common.cli", "up", profile, "--clock", "realtime",
                "--forever", "--robot-id", robot_id, "--port", str(self.port)]  # fmt: skip
         # The stack's own runs/ and recordings/ go inside this run's folder, whatever OHSN_HOME.
         env = dict(os.environ, OMP_NUM_THREADS="1", **{paths.HOME_ENV: str(run_dir.resolve())})

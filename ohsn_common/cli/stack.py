@@ -172,6 +172,16 @@ def cmd_fuzz(args: argparse.Namespace) -> int:
 
     if args.connect and not args.robot_id:
         raise OhsnError("--connect needs --robot-id (the stack to attach to)")
+    if args.ros2:
+        from ohsn_common.ros2 import fuzz as ros_fuzz
+
+        if args.connect:
+            raise OhsnError("--ros2 starts its own stack (the bridge on rmw_zenoh): drop --connect")
+        with busy.BusyLoad(busy.default_count() if args.load < 0 else args.load):
+            res = ros_fuzz.run({"count": args.count, "rate": args.rate, "seed": args.seed,
+                                "settle_s": args.settle, "drain_s": args.drain})  # fmt: skip
+        print(json.dumps(res, indent=2) if args.json else ros_fuzz.format_report(res), flush=True)
+        return 0 if res["ok"] else 1
     opts = {"count": args.count, "rate": args.rate, "seed": args.seed, "settle_s": args.settle,
             "connect": args.connect, "robot_id": args.robot_id,
             "services": args.services.split(",") if args.services else None,
@@ -309,6 +319,10 @@ def add_fuzz(sub: Subparsers) -> None:
     fz.add_argument("--drain", type=positive_float, default=60.0, metavar="S",
                     help="s the services get to empty their inboxes after the flood before the "
                     "counts are checked (past it, the backlog is reported)")  # fmt: skip
+    fz.add_argument("--ros2", action="store_true", help="flood the ROS 2 side instead: a stack "
+                    "with the bridge on rmw_zenoh driving a stand-in ROS robot; --count hostile "
+                    "samples in all (no attachment, bad attachment, wrong type hash, garbage, "
+                    "truncated CDR, wrong frame)")  # fmt: skip
     fz.add_argument("--json", action="store_true", help="the report as JSON on stdout")
     fz.set_defaults(func=cmd_fuzz)
 
