@@ -107,3 +107,24 @@ def test_oracle_method_says_it_uses_truth_and_runs_only_with_it():
     assert policy.uses_truth
     rec = run_episode(policy, make_episode(sc, 3, 0))
     assert rec.outcome in ("success", "collision", "timeout")
+
+
+def test_the_social_predictor_sees_the_walls_and_predicts_nobody_through_one():
+    """Among walls the people's ORCA has them as hard obstacles: someone walking at a wall is
+    predicted to stop short of it (a disc's clearance), not to pass; with the walls gone the
+    same person walks on, and no walls at all is the open plane's prediction."""
+    from ohsn_common.predict.social import SocialPredictor
+    from ohsn_common.state import Observation, RobotState
+
+    robot = RobotState(-5.0, -5.0, 0.0, 0.0, 0.0)
+    wall = np.array([[1.0, -5.0, 1.0, 5.0]])
+    people = (np.arange(2), np.array([[0.0, 0.0], [0.0, 2.0]]), np.array([[1.0, 0.0], [0.8, 0.3]]))
+    pred = SocialPredictor()
+    among = pred.predict(robot, Observation(0.0, *people, walls=wall), np.zeros(2), None, 16).pos
+    free = pred.predict(robot, Observation(0.0, *people), np.zeros(2), None, 16).pos
+    assert among[:, :, 0].max() < 1.0 - 0.3  # the disc stays on its side of x = 1
+    assert free[:, -1, 0].min() > 2.0  # ... which only the wall stopped
+    again = pred.predict(
+        robot, Observation(0.0, *people, walls=np.zeros((0, 4))), np.zeros(2), None, 16
+    )
+    np.testing.assert_array_equal(again.pos, free)

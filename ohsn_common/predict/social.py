@@ -10,6 +10,10 @@ the robot is p/2 (p = 1: the reciprocal half, as a cooperative person does;
 p = 0: the robot does not exist for them). Only observations are used:
 positions and velocities of the tracks, the robot's plan, Stage I's output.
 
+Among walls the people's ORCA sees the walls near the robot (the observation's segments, as
+RVO2's two-vertex obstacles, hard as in the simulator's crowd), so nobody is predicted through
+a wall; with no walls the kernel is bit for bit the open plane's.
+
 The crowd model is the simulator's (ORCA with its radii and settings). Real
 people walk closer than ORCA lets them (groups): on the ETH/UCY scenes this
 model predicts worse than constant velocity (docs/results.md), and no
@@ -26,7 +30,14 @@ from numba import njit
 from ohsn_common.predict.base import Prediction, growing_sigma
 from ohsn_common.sim.config import OrcaConfig
 from ohsn_common.sim.crowd import limit_velocities
-from ohsn_common.sim.orca import agent_velocity
+from ohsn_common.sim.orca_obstacles import (
+    NO_OBSTACLES,
+    ObstacleVertices,
+    agent_velocity_obst,
+    keep_obstacle_lines,
+    obstacle_args,
+    obstacle_vertices,
+)
 from ohsn_common.state import Observation, RobotState
 
 # Error growth of this predictor, measured by `ohsn eval predict` on fresh simulator episodes.
@@ -50,8 +61,14 @@ def orca_rollout(
     max_neighbors: int,
     time_horizon: float,
     max_turn: float,
-) -> np.ndarray:
+    time_horizon_obst: float,
+    o_points: np.ndarray, o_dirs: np.ndarray, o_next: np.ndarray, o_prev: np.ndarray,
+    o_convex: np.ndarray, o_tree_vertex: np.ndarray, o_tree_left: np.ndarray,
+    o_tree_right: np.ndarray,
+) -> np.ndarray:  # fmt: skip
     n = pos0.shape[0]
+    agents = np.arange(n)
+    orca_v = np.empty((n, 2))
     out = np.empty((n, steps + 1, 2))
     p = np.empty((n + 1, 2))
     v = np.empty((n + 1, 2))
@@ -66,15 +83,25 @@ def orca_rollout(
         v[n, 0] = (robot[k + 1, 0] - robot[k, 0]) / dt
         v[n, 1] = (robot[k + 1, 1] - robot[k, 1]) / dt
         for i in range(n):
-            agent_velocity(
+            agent_velocity_obst(
                 i, p, v, radius, pref[i, 0], pref[i, 1], vmax[i], share[i],
-                neighbor_dist, max_neighbors, time_horizon, dt, tmp,
+                neighbor_dist, max_neighbors, time_horizon, time_horizon_obst, dt,
+                o_points, o_dirs, o_next, o_prev, o_convex, o_tree_vertex, o_tree_left,
+                o_tree_right, tmp,
             )  # fmt: skip
             new[i, 0] = tmp[0]
             new[i, 1] = tmp[1]
+            orca_v[i, 0] = tmp[0]
+            orca_v[i, 1] = tmp[1]
             old[i, 0] = v[i, 0]
             old[i, 1] = v[i, 1]
         limit_velocities(new, old, vmax, max_turn)
+        if o_points.shape[0]:  # the heading limit must not turn anyone into a wall
+            keep_obstacle_lines(
+                new, orca_v, p, v, radius, vmax, agents, time_horizon_obst,
+                o_points, o_dirs, o_next, o_prev, o_convex, o_tree_vertex, o_tree_left,
+                o_tree_right,
+            )  # fmt: skip
         for i in range(n):
             v[i, 0] = new[i, 0]
             v[i, 1] = new[i, 1]
@@ -102,9 +129,19 @@ class SocialPredictor:
         self.orca = orca or OrcaConfig()
         self.human_radius = human_radius
         self.robot_radius = robot_radius
+        self._walls: tuple[bytes, ObstacleVertices] = (b"", NO_OBSTACLES)
 
     def reset(self, truth=None) -> None:
         pass
+
+    def obstacles(self, walls: np.ndarray) -> ObstacleVertices:
+        """The walls near the robot as RVO2 obstacles (each segment a two-vertex one), built
+        again only when the segments change."""
+        key = np.ascontiguousarray(walls, dtype=float).tobytes()
+        if key != self._walls[0]:
+            polys = [np.asarray(s, float).reshape(2, 2) for s in walls]
+            self._walls = (key, obstacle_vertices(polys) if polys else NO_OBSTACLES)
+        return self._walls[1]
 
     def predict(
         self,
@@ -131,6 +168,7 @@ class SocialPredictor:
         pos = orca_rollout(
             np.ascontiguousarray(obs.pos, dtype=float), vel, vel, vmax, radius, share,
             robot_traj, steps, self.dt, oc.neighbor_dist, oc.max_neighbors, oc.time_horizon,
-            math.radians(MAX_TURN_DEG),
+            math.radians(MAX_TURN_DEG), oc.time_horizon_obst,
+            *obstacle_args(self.obstacles(obs.walls)),
         )  # fmt: skip
         return Prediction(pos, sig, self.dt)
