@@ -315,18 +315,20 @@ def bench_mpc(
 
 def bench_full_step(states: list[State], h: int, cfg: MpcConfig, sc: Scenario) -> dict[str, Any]:
     """The whole controller step as it runs: the track filter (on tracks with the issue's
-    0.1 m / 0.2 m/s noise), `social` prediction over the foresight look-ahead, the foresight
+    0.1 m / 0.2 m/s noise), the shipped default predictor (`DEFAULT_PREDICTOR`, what `ours`
+    runs; `social` is timed beside it) over the foresight look-ahead, the foresight
     search, and the QP built and solved around its plan (every human visible)."""
     from ohsn_common.mpc.foresight import Foresight
-    from ohsn_common.predict.social import SocialPredictor
+    from ohsn_common.predict.registry import DEFAULT_PREDICTOR, make_predictor
     from ohsn_common.tracking.filter import TrackFilter
 
     mpc = MpcController(sc.robot, sc.humans.radius, cfg)
     fs = Foresight(sc.robot, sc.humans.radius, dt=cfg.dt)
     as_planned = WallsAsPlanned(sc, cfg)
-    pred = SocialPredictor(cfg.dt, sc.humans.radius, sc.robot.radius, sc.orca)
+    pred = make_predictor(DEFAULT_PREDICTOR, sc)
+    social = make_predictor("social", sc)  # timed too: the heavier one, among walls even more
     parts: dict[str, list[float]] = {
-        "filter": [], "predict": [], "foresight": [], "qp": [], "total": []
+        "filter": [], "predict": [], "foresight": [], "qp": [], "total": [], "social_predict": []
     }  # fmt: skip
     tracks = TrackFilter()  # its defaults: a tracker with 0.1 m and 0.2 m/s noise
     noise = np.random.default_rng(0)
@@ -360,6 +362,8 @@ def bench_full_step(states: list[State], h: int, cfg: MpcConfig, sc: Scenario) -
         t2 = time.perf_counter()
         mpc.solve(st.robot, goal, obs.pos, obs.vel, p, h, prediction, plan, walls)
         t3 = time.perf_counter()
+        social.predict(st.robot, obs, p, robot_plan, max(h, fs.cfg.steps))
+        parts["social_predict"].append(1e3 * (time.perf_counter() - t3))
         for part, v in (
             ("filter", t0 - tf),
             ("predict", t1 - t0),
@@ -368,7 +372,7 @@ def bench_full_step(states: list[State], h: int, cfg: MpcConfig, sc: Scenario) -
             ("total", t3 - tf),
         ):
             parts[part].append(1e3 * v)
-    return {"horizon": h, "states": len(states)} | {
+    return {"horizon": h, "states": len(states), "predictor": DEFAULT_PREDICTOR} | {
         k: {"median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99))}
         for k, v in parts.items()
     }
@@ -522,11 +526,14 @@ def format_rows(res: dict[str, Any]) -> str:
                        "wall margin from the exact walls (IPOPT's states)" if gaps else "")
                     + "\n")  # fmt: skip
     if res.get("full_step"):
-        out += ("\nWhole step (track filter + social prediction over 6 s + foresight + QP), 20 "
-                "humans:\n\n| h | total median / p99 ms | track filter | predict | foresight | QP |"
-                "\n|---|---|---|---|---|---|\n")  # fmt: skip
+        pred = res["full_step"][0]["predictor"]
+        out += (f"\nWhole step (track filter + {pred} prediction over 6 s + foresight + QP), 20 "
+                "humans; median / p99 ms (`social` prediction timed beside it, not in the total):"
+                "\n\n| h | total | track filter | predict | foresight | QP | social predict |"
+                "\n|---|---|---|---|---|---|---|\n")  # fmt: skip
         for r in res["full_step"]:
             out += (f"| {r['horizon']} | {r['total']['median_ms']:.2f} / {r['total']['p99_ms']:.2f} | "
                     + " | ".join(f"{r[k]['median_ms']:.2f} / {r[k]['p99_ms']:.2f}"
-                                 for k in ("filter", "predict", "foresight", "qp")) + " |\n")  # fmt: skip
+                                 for k in ("filter", "predict", "foresight", "qp", "social_predict"))
+                    + " |\n")  # fmt: skip
     return out
