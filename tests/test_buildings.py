@@ -51,6 +51,34 @@ def test_unreachable_goal_has_no_route_and_solids_are_not_free():
     assert math.isfinite(g.length(np.array([-3.0, 0.0]), np.array([3.0, 0.0])))
 
 
+def test_the_robot_route_by_one_search_from_the_goal_is_as_short_as_all_pairs():
+    """`route_to` (one Dijkstra from the goal, what a robot's growing map uses) against
+    `route` (all pairs, the simulated people's): the same length in the suite's room with
+    pillars, round its blind corner and through its door, each leg clear, and None exactly where `route` has none."""
+    from ohsn_common.maps.load import walls_of
+    from ohsn_common.sim.scenarios import SUITE_DIR, load_scenario
+
+    rng = np.random.default_rng(3)
+    for name in ("pillars_room", "blind_corner", "doorway"):
+        walls = walls_of(load_scenario(str(SUITE_DIR / f"{name}.toml")).map)
+        g = route_graph(walls, 0.4)
+        lo, hi = (
+            walls.segments.reshape(-1, 2).min(axis=0),
+            walls.segments.reshape(-1, 2).max(axis=0),
+        )
+        pts = [p for p in rng.uniform(lo, hi, (200, 2)) if is_free(p, walls, 0.4)][:30]
+        for a, b in zip(pts[:15], pts[15:]):
+            ref, got = g.route(a, b), g.route_to(a, b)
+            assert (ref is None) == (got is None), name
+            if ref is None:
+                continue
+            length = lambda w, a=a: float(np.sum(np.hypot(*np.diff(np.vstack([a, w]), axis=0).T)))  # noqa: E731
+            assert length(got) == pytest.approx(length(ref), abs=1e-9), name
+            for p, q in zip(np.vstack([a, got[:-1]]), got):
+                assert g.clear(p, q)
+            assert np.array_equal(g.route_to(a, b), got)  # the cached tree: the same answer
+
+
 def test_a_wall_hides_the_person_behind_it():
     pos = np.array([[3.0, 0.0]])
     args = (np.zeros(2), 0.0, pos, np.array([0.3]), np.ones(1, bool), 5.0, 2 * math.pi, 720)

@@ -198,7 +198,7 @@ def test_gate_sends_zero_within_half_a_second_of_the_last_fresh_command():
 
 
 def test_adapter_drops_implausible_people_and_keeps_ids_bounded(ad):
-    from ohsn_common.tracking import association as tracking
+    from ohsn_common import association as tracking
 
     obs = ad.people(people_cdr(ad, 2.0, [("a", (1, 1), (0, 0)), ("b", (math.nan, 0), (0, 0)),
                                           ("c", (1e20, 0), (0, 0)), ("d", (0, 0), (50, 0))]))  # fmt: skip

@@ -4,8 +4,8 @@ measured on recorded ETH/UCY people turned into noisy detections (skipped withou
 import numpy as np
 import pytest
 
+from ohsn_common.association import COAST_S, NearestNeighbourTracker, VelocityEstimator
 from ohsn_common.ros2 import track_eval
-from ohsn_common.tracking.association import COAST_S, NearestNeighbourTracker, VelocityEstimator
 
 
 def test_estimator_recovers_a_constant_velocity_and_restarts_after_a_gap():

@@ -66,7 +66,7 @@ class KnownMap:
             return _rest_of(given, np.asarray(p, float), np.asarray(goal, float))
         if self._graph is None:
             return None
-        return self._graph.route(p, goal, start_radius=0.5 * self.radius)
+        return self._graph.route_to(p, goal, start_radius=0.5 * self.radius)
 
     def aim(self, p: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """The next waypoint towards the goal (the goal itself when nothing is in the way)."""

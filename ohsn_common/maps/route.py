@@ -4,9 +4,13 @@ A visibility graph (docs/buildings.md, "Routes"): around every wall end point an
 polygon vertex sit 8 nodes on an octagon that circumscribes the circle of radius
 r + EPS, and two nodes are joined when a disc of radius r can move straight from
 one to the other without touching a wall (`swept_disc_hits`, exact). All-pairs
-shortest paths over the nodes are computed once per world (scipy's Dijkstra); a
-query a -> b is then the best of "straight" and "a -> visible node i -> ... ->
-visible node j -> b": two visibility sweeps and one (|Va|, |Vb|) minimum.
+shortest paths over the nodes are computed once per world (scipy's Dijkstra), on the
+first `route`; a query a -> b is then the best of "straight" and "a -> visible node
+i -> ... -> visible node j -> b": two visibility sweeps and one (|Va|, |Vb|) minimum.
+That suits the simulator's people (one world, many goals). A robot's map grows while it
+drives (`maps/known.py` rebuilds the graph as walls come into view) and it has one goal:
+`route_to` searches once per goal instead (one Dijkstra from the goal, cached), so a
+rebuild costs no all-pairs search on the control path (6 ms for 130 nodes, measured).
 
 Chosen over a grid + shortest path by measurement (shared 2-core machine): the
 suite's 20 m room with pillars and tables gives 160 nodes, built once in ~0.3 s,
@@ -109,15 +113,38 @@ def _candidates(walls: Walls, r: float) -> np.ndarray:
     return (verts[:, None, :] + ring[None, :, :]).reshape(-1, 2)
 
 
-@dataclass(frozen=True, eq=False)
+GOAL_TREES = 8  # goals whose search trees a graph keeps (route_to)
+
+
+@dataclass(eq=False)
 class RouteGraph:
     """The visibility graph of one world for one disc radius (build with `route_graph`)."""
 
     walls: Walls
     radius: float
     nodes: np.ndarray  # (k, 2)
-    dist: np.ndarray  # (k, k) shortest node-to-node path lengths (inf: not connected)
-    pred: np.ndarray  # (k, k) Dijkstra predecessors
+    weights: csr_matrix  # (k, k) edge lengths of the visibility graph
+    _all_pairs: tuple[np.ndarray, np.ndarray] | None = None  # dist, pred: on first `route`
+    _trees: dict[tuple[float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+    @property
+    def dist(self) -> np.ndarray:
+        """(k, k) shortest node-to-node path lengths (inf: not connected)."""
+        return self._pairs()[0]
+
+    @property
+    def pred(self) -> np.ndarray:
+        """(k, k) Dijkstra predecessors."""
+        return self._pairs()[1]
+
+    def _pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._all_pairs is None:
+            if self.nodes.shape[0]:
+                d, p = dijkstra(self.weights, directed=False, return_predecessors=True)
+            else:
+                d, p = np.empty((0, 0)), np.empty((0, 0), dtype=np.int64)
+            self._all_pairs = (d, p)
+        return self._all_pairs
 
     def _visible(self, p: np.ndarray, r: float) -> np.ndarray:
         out = np.zeros(self.nodes.shape[0], dtype=np.bool_)
@@ -162,6 +189,56 @@ class RouteGraph:
             chain.append(int(self.pred[i, chain[-1]]))
         return np.vstack([self.nodes[chain[::-1]], b[None, :]])
 
+    def route_to(
+        self, a: np.ndarray, b: np.ndarray, start_radius: float | None = None
+    ) -> np.ndarray | None:
+        """`route`, by one search from the goal b (kept for the next query to b) instead of
+        all pairs: the same shortest length, where two paths tie maybe the other one."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        ra = self.radius if start_radius is None else start_radius
+        if self.clear(a, b, ra):
+            return b[None, :].copy()
+        tree = self._tree(b)
+        if tree is None:
+            return None
+        dist, pred, _ = tree
+        va = np.flatnonzero(self._visible(a, ra))
+        if va.size == 0:
+            return None
+        total = np.hypot(*(self.nodes[va] - a).T) + dist[va]
+        best = int(np.argmin(total))
+        if not math.isfinite(float(total[best])):
+            return None
+        k = self.nodes.shape[0]
+        chain = [int(va[best])]
+        while chain[-1] != k:
+            chain.append(int(pred[chain[-1]]))
+        return np.vstack([self.nodes[chain[:-1]], b[None, :]])
+
+    def _tree(self, b: np.ndarray):
+        """Distances to b and the next node towards it (k: b itself), from one Dijkstra over
+        the graph plus b joined to the nodes it sees; None when b sees no node."""
+        key = (float(b[0]), float(b[1]))
+        trees = self._trees if self._trees is not None else {}
+        self._trees = trees
+        if key in trees:
+            return trees[key]
+        vb = np.flatnonzero(self._visible(b, self.radius))
+        if vb.size == 0:
+            return None
+        k = self.nodes.shape[0]
+        db = np.maximum(np.hypot(*(self.nodes[vb] - b).T), 1e-12)  # 0 would be no edge
+        w = self.weights.tocoo()
+        rows = np.concatenate([w.row, np.full(vb.size, k), vb])
+        cols = np.concatenate([w.col, vb, np.full(vb.size, k)])
+        vals = np.concatenate([w.data, db, db])
+        g = csr_matrix((vals, (rows, cols)), shape=(k + 1, k + 1))
+        dist, pred = dijkstra(g, directed=False, indices=k, return_predecessors=True)
+        if len(trees) >= GOAL_TREES:
+            trees.pop(next(iter(trees)))
+        trees[key] = (dist, pred, vb)
+        return trees[key]
+
     def length(self, a: np.ndarray, b: np.ndarray) -> float:
         """Shortest path length from a to b (inf when unreachable)."""
         wps = self.route(a, b)
@@ -174,14 +251,11 @@ class RouteGraph:
 def route_graph(walls: Walls, r: float) -> RouteGraph:
     """Build the visibility graph of `walls` for a disc of radius r."""
     if walls.empty:
-        z = np.empty((0, 2))
-        return RouteGraph(walls, r, z, np.empty((0, 0)), np.empty((0, 0), dtype=np.int64))
+        return RouteGraph(walls, r, np.empty((0, 2)), csr_matrix((0, 0)))
     cand = _candidates(walls, r)
     keep = [i for i, p in enumerate(cand) if is_free(p, walls, r + 0.5 * EPS)]
     nodes = np.ascontiguousarray(cand[keep])
-    w = _edges(nodes, r, walls.segments)
-    dist, pred = dijkstra(csr_matrix(w), directed=False, return_predecessors=True)
-    return RouteGraph(walls, r, nodes, dist, pred)
+    return RouteGraph(walls, r, nodes, csr_matrix(_edges(nodes, r, walls.segments)))
 
 
 def path_length(points: np.ndarray) -> float:

@@ -10,10 +10,10 @@ import math
 import numpy as np
 
 from ohsn_common import messages as m
+from ohsn_common.association import IdMap, NearestNeighbourTracker, VelocityEstimator
 from ohsn_common.ros2.config import FixedFrame, Ros2Config
 from ohsn_common.ros2.trackers import Detections
 from ohsn_common.state import Observation, RobotState
-from ohsn_common.tracking.association import IdMap, NearestNeighbourTracker, VelocityEstimator
 
 POS_MAX = next(f for f in m.TRACKS.fields if f.name == "pos").hi
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ohsn_common.association import NearestNeighbourTracker, VelocityEstimator
 from ohsn_common.sim.scenarios import ethucy_dir
-from ohsn_common.tracking.association import NearestNeighbourTracker, VelocityEstimator
 
 FRAME_PERIOD_S = 0.04  # ETH/UCY: seconds per frame id (ids step by 10: 0.4 s between rows)
 

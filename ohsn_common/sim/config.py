@@ -113,7 +113,7 @@ class SensorConfig:
     latency_s: float = 0.0
     # A people detector, no tracker (DR-SPAAM's PoseArray): positions only, no ids, no
     # velocities. The robot's side makes them up with the ROS bridge's nearest-neighbour
-    # tracker (tracking/association.py), so the benchmark pays what a robot would.
+    # tracker (ohsn_common/association.py), so the benchmark pays what a robot would.
     detections: bool = False
 
     def __post_init__(self) -> None:

@@ -38,10 +38,10 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from ohsn_common.association import NearestNeighbourTracker
 from ohsn_common.errors import ConfigError
 from ohsn_common.sim.config import SensorConfig
 from ohsn_common.state import Observation, RobotState
-from ohsn_common.tracking.association import NearestNeighbourTracker
 
 if TYPE_CHECKING:
     from ohsn_common.sim.scenarios import Episode

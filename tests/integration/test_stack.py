@@ -208,7 +208,10 @@ def fuzz_attached(stack):
     """`ohsn fuzz`, attached: 2000 hostile messages of every category on every subscribed key."""
     from ohsn_common import fuzz
 
-    rep = fuzz.run({"count": 2000, "rate": 4000.0, "seed": 0, "settle_s": 2.0,
+    # Half `ohsn fuzz`'s default rate: this checks survival and the fallbacks on a loaded CI
+    # host (4000/s starved the MPC to 0.8 Hz there, twice in three runs); throughput under the
+    # full rate is the benchmark command's (`ohsn fuzz --count 100000`, docs/deployment.md).
+    rep = fuzz.run({"count": 2000, "rate": 2000.0, "seed": 0, "settle_s": 2.0,
                     "connect": stack.endpoint, "robot_id": stack.robot_id,
                     "services": ["router", *STAGES, "sim_source"]})  # fmt: skip
     for name, p in stack.procs.items():

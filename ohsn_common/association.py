@@ -8,6 +8,10 @@ by distance within a gate, lets an unmatched track coast a while (a missed detec
 a new person) and starts a track for each detection left over. Its costs: a crossing of two
 people closer than their step can swap ids, a person missed longer than the coast time comes
 back as a new id, and a new track's velocity is zero until its second sighting.
+
+The ROS 2 bridge runs them on a tracker's messages (ros2/people.py), and the simulator on its
+`detections` sensing (sim/tracker.py), so the benchmark pays exactly what a robot would; numpy
+only, below both.
 """
 
 from __future__ import annotations
