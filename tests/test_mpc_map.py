@@ -165,5 +165,5 @@ def test_a_route_from_outside_is_followed_while_it_ends_at_the_goal():
         if name == "one_point":
             assert rt.counters["rejected"] >= 1
     assert omegas["nav2"] > 0.1, omegas  # left, towards (1, 2.5)
-    for name in ("none", "elsewhere", "one_point"):
-        assert abs(omegas[name]) < 1e-3, omegas
+    for name in ("elsewhere", "one_point"):
+        assert omegas[name] == omegas["none"], omegas  # exactly as without a route

@@ -36,7 +36,12 @@ class KnownMap:
 
     @property
     def empty(self) -> bool:
-        return self._graph is None and self._given is None
+        """No wall seen (a given route may still be followed: `given`)."""
+        return self._graph is None
+
+    @property
+    def given(self) -> bool:
+        return self._given is not None
 
     def follow(self, points: np.ndarray | None) -> None:
         """Take a global route from outside ((k, 2), e.g. Nav2's planner), or None: our own.

@@ -114,7 +114,7 @@ class Planner:
         """The goal, or among walls the point `route_lookahead` along the shortest route on the
         walls seen so far (the same object as `goal` when no wall was ever seen)."""
         self.known.update(obs.walls)
-        if self.known.empty:
+        if self.known.empty and not self.known.given:
             return goal
         return self.known.lookahead(robot.position, goal, self.cfg.route_lookahead)
 
