@@ -108,7 +108,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _say(text: str) -> None:
+def say(text: str) -> None:
     print(f"[ohsn fuzz] {text}", file=sys.stderr, flush=True)
 
 
@@ -160,7 +160,7 @@ def run(opts: dict[str, Any]) -> dict[str, Any]:
     count, rate = opts["count"], opts["rate"]
     with BusyLoad(opts.get("load") or 0) as load:  # before the stack: no orphan if it fails
         if load.n:
-            _say(f"{load.n} busy processes beside the stack (--load)")
+            say(f"{load.n} busy processes beside the stack (--load)")
         return _with_stack(opts, count, rate)
 
 
@@ -175,16 +175,16 @@ def _with_stack(opts: dict[str, Any], count: int, rate: float) -> dict[str, Any]
         run_dir = paths.runs("fuzz", f"{time.strftime('%Y%m%d-%H%M%S')}-{rid}")
         own = OwnStack(rid, run_dir)
         endpoint = own.endpoint
-        _say(f"started `ohsn up local --clock realtime` as robot {rid} on {endpoint} ({run_dir})")
+        say(f"started `ohsn up local --clock realtime` as robot {rid} on {endpoint} ({run_dir})")
     try:
         return _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config)
     finally:
         if own is not None:
             own.stop()
-            _say("stack stopped")
+            say("stack stopped")
 
 
-def _open_bus(name, rid, endpoint, Bus, zenoh_config, deadline):
+def open_bus(name, rid, endpoint, Bus, zenoh_config, deadline):
     while True:
         try:
             return Bus(name, rid, zenoh_config("local", [endpoint]))
@@ -196,8 +196,8 @@ def _open_bus(name, rid, endpoint, Bus, zenoh_config, deadline):
 
 def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dict[str, Any]:
     deadline = time.monotonic() + opts.get("startup_s", 180.0)
-    probe = _open_bus("fuzz_monitor", rid, endpoint, Bus, zenoh_config, deadline)
-    sender = _open_bus("fuzz", rid, endpoint, Bus, zenoh_config, deadline)
+    probe = open_bus("fuzz_monitor", rid, endpoint, Bus, zenoh_config, deadline)
+    sender = open_bus("fuzz", rid, endpoint, Bus, zenoh_config, deadline)
     sender.block = True  # every hostile message must arrive: this tests the services, not Zenoh
     mon = Monitor(rid)
     inbox = Inbox(depth=100_000, max_bytes=256 << 20)
@@ -224,7 +224,7 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
         warmup = opts.get("warmup", min(WARMUP, count))
         _flood(sender, rid, makers, range(warmup), rate, mon, inbox)
         settle = opts.get("settle_s", 10.0)
-        _say(f"stack up; warm-up burst sent; settling {settle:.0f} s")
+        say(f"stack up; warm-up burst sent; settling {settle:.0f} s")
         t_settle = time.monotonic()
         while time.monotonic() < t_settle + settle:
             inbox.wait(0.2)
@@ -235,9 +235,9 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
         t0 = time.monotonic()
         sent = _flood(sender, rid, makers, range(warmup, warmup + count), rate, mon, inbox)
         t1 = time.monotonic()
-        drain = _drain(mon, inbox, opts.get("drain_s", DRAIN_S))
+        drain = drain_stack(mon, inbox, opts.get("drain_s", DRAIN_S))
         if not drain["drained"]:
-            _say(f"not drained after {drain['waited_s']:.0f} s: backlog {drain['backlog_kb']} KiB")
+            say(f"not drained after {drain['waited_s']:.0f} s: backlog {drain['backlog_kb']} KiB")
         window = (downs0, restarts0, t0, t1, before_hz)
         return _report(opts, rid, sent, mon, first_beats, start_beats, window, own) | {
             "drain": drain,
@@ -248,7 +248,7 @@ def _run(opts, rid, endpoint, own, count, rate, Bus, Inbox, zenoh_config) -> dic
         probe.close()
 
 
-def _drain(mon: Monitor, inbox, limit_s: float) -> dict[str, Any]:
+def drain_stack(mon: Monitor, inbox, limit_s: float) -> dict[str, Any]:
     """Until every service's inbox is empty (heartbeat `inbox_kb` 0) and its counts of refused
     and dropped messages stayed the same for 1.5 s (three heartbeats): the slowest (the
     recorder) may still be working through its queue when the flood ends. Past `limit_s`, the
@@ -292,7 +292,7 @@ def _flood(sender, rid, makers, indices: range, rate, mon, inbox) -> dict[str, C
             next_note = now + 5.0
             rss = " ".join(f"{k[:4]}:{v.get('rss_kb', 0) // 1024}/{v.get('inbox_kb', 0) // 1024}"
                            for k, v in mon.beats.items())  # fmt: skip
-            _say(f"{done}/{total} sent ({done / (now - t0):.0f} msg/s); genuine cmd_vel "
+            say(f"{done}/{total} sent ({done / (now - t0):.0f} msg/s); genuine cmd_vel "
                  f"{mon.rate(now - 5.0, now):.2f} Hz; down events {sum(mon.downs.values())}; "
                  f"RSS/inbox MB {rss}")  # fmt: skip
     return sent

@@ -212,7 +212,7 @@ class StandInRobot:
 def run(opts: dict[str, Any]) -> dict[str, Any]:
     """Start the stack, drive it with the stand-in robot, flood, report (see the docstring)."""
     from ohsn_common.bus import Bus, Inbox, zenoh_config
-    from ohsn_common.fuzz import Monitor, OwnStack, _open_bus, _say
+    from ohsn_common.fuzz import Monitor, OwnStack, open_bus, say
 
     rid = f"fuzzros{os.getpid()}"
     run_dir = paths.runs("fuzz", f"{time.strftime('%Y%m%d-%H%M%S')}-{rid}")
@@ -220,26 +220,26 @@ def run(opts: dict[str, Any]) -> dict[str, Any]:
     profile = run_dir / "ros2_profile.toml"
     profile.write_text(PROFILE.format(ns=NS))
     own = OwnStack(rid, run_dir, profile=str(profile.resolve()))
-    _say(f"started `ohsn up {profile}` (the ROS 2 bridge on rmw_zenoh) as robot {rid}")
+    say(f"started `ohsn up {profile}` (the ROS 2 bridge on rmw_zenoh) as robot {rid}")
     deadline = time.monotonic() + 180.0
     try:
-        probe = _open_bus("fuzz_monitor", rid, own.endpoint, Bus, zenoh_config, deadline)
-        ros = _open_bus("ros_robot", rid, own.endpoint, Bus, zenoh_config, deadline)
+        probe = open_bus("fuzz_monitor", rid, own.endpoint, Bus, zenoh_config, deadline)
+        ros = open_bus("ros_robot", rid, own.endpoint, Bus, zenoh_config, deadline)
         ros.block = True  # every hostile sample must arrive: this tests the bridge, not Zenoh
         try:
-            return _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, _say, deadline)
+            return _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline)
         finally:
             ros.close()
             probe.close()
     finally:
         own.stop()
-        _say("stack stopped")
+        say("stack stopped")
 
 
 def _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline) -> dict[str, Any]:
     from ohsn_common import topics as tp
     from ohsn_common.errors import OhsnError
-    from ohsn_common.fuzz import _drain
+    from ohsn_common.fuzz import drain_stack
 
     mon = Monitor(rid)
     inbox = Inbox(depth=100_000, max_bytes=64 << 20)
@@ -275,7 +275,7 @@ def _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline)
         sent = _flood(ros, HostileRos(robot.msgs, opts.get("seed", 0)), opts, mon, pump, robot, say)
         t1 = time.monotonic()
         pump()
-        drain = _drain(mon, inbox, opts.get("drain_s", 60.0))
+        drain = drain_stack(mon, inbox, opts.get("drain_s", 60.0))
     finally:
         robot.stop.set()
         robot.thread.join(5)
