@@ -67,8 +67,8 @@ class ServiceParams:
 
 TABLES = tuple(f.name for f in dataclasses.fields(ServiceParams))
 # What a simulated scenario decides (for_scenario): the profile's values of these are replaced.
-FROM_SCENARIO = ("robot", "humans", "orca", "mpc.dt", "mpc.wall_reach", "fallback.period_s",
-                 "tracking.pos_std", "tracking.vel_std")  # fmt: skip
+FROM_SCENARIO = ("robot", "humans", "orca", "mpc.dt", "mpc.wall_reach", "mpc.map_required",
+                 "fallback.period_s", "tracking.pos_std", "tracking.vel_std")  # fmt: skip
 
 
 def params_from(data: dict[str, Any], where: str) -> ServiceParams:
@@ -89,7 +89,12 @@ def for_scenario(params: ServiceParams, sc: Scenario) -> ServiceParams:
         robot=sc.robot,
         humans=PeopleModel(sc.humans.radius),
         orca=sc.orca,
-        mpc=dataclasses.replace(params.mpc, dt=sc.dt, wall_reach=sc.sensor.range + OBS_WALL_MARGIN),
+        mpc=dataclasses.replace(
+            params.mpc,
+            dt=sc.dt,
+            wall_reach=sc.sensor.range + OBS_WALL_MARGIN,
+            map_required=not sc.map.empty,
+        ),
         fallback=dataclasses.replace(params.fallback, period_s=sc.dt),
     )
 

@@ -255,7 +255,8 @@ COUNTERS: dict[str, str] = {
     "map_rejected": "mpc: Map messages dropped as meaningless (a bad map_id, a partial window "
     "of no radius); the last good window stays",
     "stale_map": "mpc: zero commands sent because the latest Map window does not cover the walls "
-    "within mpc.wall_reach of the robot",
+    "within mpc.wall_reach of the robot, or because no Map came where one is required "
+    "(mpc.map_required: a simulated world with walls, or a robot's profile)",
     "rehearsals": "mpc (realtime): steps run again on a twin planner just before the next "
     "Tracks was due, to have the caches warm for it; nothing was sent",
     "cmd_timeouts": "sim_source (lockstep): steps taken with a zero command because none came",

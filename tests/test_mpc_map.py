@@ -114,6 +114,33 @@ def test_a_window_that_no_longer_covers_the_robot_stops_it():
     assert rt.counters["stale_map"] == 1
 
 
+def test_a_withheld_map_stops_a_robot_that_is_among_walls_until_one_comes():
+    """`mpc.map_required` (set for a simulated world with walls, or by a robot's profile):
+    before any Map message every Tracks is answered with a stop (counted `stale_map`), from the
+    first Map on the robot plans; without the setting, no map is the open plane."""
+    from ohsn_common.params import ServiceParams, for_scenario
+    from ohsn_common.sim.scenarios import load_scenario
+
+    assert for_scenario(ServiceParams(), load_scenario("doorway")).mpc.map_required
+    assert not for_scenario(ServiceParams(), load_scenario("mid")).mpc.map_required
+    rt = FakeRuntime("mpc", until=1.0)
+    node = MpcNode(Planner(RobotConfig(), 0.3, replace(MpcConfig(), map_required=True)), 6,
+                   FallbackConfig())  # fmt: skip
+    loop = MpcLoop(rt, node, rt.robot_id, lockstep=False, rehearse=False)
+    rt.at(0.1, tp.GOAL, m.GOAL, GOAL, source="operator")
+    perceive(rt, 0.25, 0)
+    rt.at(0.4, tp.MAP, m.MAP, map_body(), source="sim_source")
+    perceive(rt, 0.5, 1)
+    loop.run()
+    before, after = cmds(rt, (0.25, 0.5))
+    assert before["mode"] == "stopped" and (before["v"], before["omega"]) == (0.0, 0.0)
+    assert after["mode"] != "stopped" and rt.counters["stale_map"] >= 1
+    rt, loop = stack(until=0.4)  # the default: no map is the open plane
+    perceive(rt, 0.25, 0)
+    loop.run()
+    assert cmds(rt, (0.25,))[0]["mode"] != "stopped"
+
+
 def test_walls_through_the_robot_brake_it_and_crash_nothing():
     # Valid as a message, absurd as a map: walls through the robot, and a zero-length segment.
     absurd = Walls(np.array([[-1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0], [0.1, 0.1, 0.1, 0.1]]))

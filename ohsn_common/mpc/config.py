@@ -32,6 +32,10 @@ class MpcConfig:
     # the simulated robot's observation holds (sensor range 5 m + OBS_WALL_MARGIN), so that the
     # services plan as the in-process run; params.for_scenario sets it from the scenario.
     wall_reach: float = 6.0  # m
+    # The robot is among walls: until a Map message covers it the MPC stops (a withheld map is
+    # a stale one). params.for_scenario sets it for a simulated world with walls; a robot that
+    # always runs with a map sets it in its profile ([mpc] map_required = true).
+    map_required: bool = False
     wall_gamma: float = 0.6
     # Cost (eq 14). Position terms are divided by the current distance to the
     # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.

@@ -114,9 +114,10 @@ class MpcNode:
 
     def walls_at(self, odom: Message) -> np.ndarray | None:
         """The walls within reach of the robot (empty: no map, or none there); None: the window
-        does not cover the reach around the robot (stale: stop)."""
+        does not cover the reach around the robot, or no map came where one is required
+        (`MpcConfig.map_required`): stale, stop."""
         if self.map is None:
-            return np.zeros((0, 4))
+            return None if self.mpc.cfg.map_required else np.zeros((0, 4))
         xy = np.array([odom["x"], odom["y"]], dtype=float)
         reach = self.mpc.cfg.wall_reach
         if not self.map.window.covers(xy, reach):

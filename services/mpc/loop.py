@@ -129,7 +129,10 @@ class MpcLoop:
         rt = self.rt
         if d.note:
             rt.count(d.note)
-        if d.note == "stale_map":
+        if d.note == "stale_map" and self.node.map is None:
+            rt.warn("stale_map", "stopping the robot: it is among walls (mpc.map_required) "
+                    "and no Map message came")  # fmt: skip
+        elif d.note == "stale_map":
             rt.warn("stale_map", "stopping the robot: the map does not cover the walls within "
                     "%.1f m of it (no Map window around it)", self.node.mpc.cfg.wall_reach)  # fmt: skip
         safe = self.node.halt(d.cmd["t"], seq, "fallback", "brake")  # if d fails its own validation
