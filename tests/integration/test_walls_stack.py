@@ -58,3 +58,10 @@ def test_ohsn_up_in_the_doorway_equals_the_in_process_run_and_records_its_walls(
             strips += chunk.to_record_batch().column("LineStrips2D:strips").to_pylist()
     assert strips, "the recording has no walls"
     np.testing.assert_allclose(np.array(strips[-1], float).reshape(-1, 4), walls)
+    # ... and as raw payloads, which `ohsn replay` republishes (map/walls is no control topic):
+    # a replayed walled run has its walls.
+    from ohsn_common.replay import read_raw
+
+    raw_maps = [m.decode(p, m.MAP) for _, k, p in read_raw(recording) if k == map_key]
+    assert raw_maps and all(msg["map_id"] == map_id(episode.walls) for msg in raw_maps)
+    np.testing.assert_array_equal(raw_maps[0]["segments"], walls)
