@@ -125,7 +125,7 @@ class RouteGraph:
     nodes: np.ndarray  # (k, 2)
     weights: csr_matrix  # (k, k) edge lengths of the visibility graph
     _all_pairs: tuple[np.ndarray, np.ndarray] | None = None  # dist, pred: on first `route`
-    _trees: dict[tuple[float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+    _trees: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] | None = None
 
     @property
     def dist(self) -> np.ndarray:
@@ -201,7 +201,7 @@ class RouteGraph:
         tree = self._tree(b)
         if tree is None:
             return None
-        dist, pred, _ = tree
+        dist, pred = tree
         va = np.flatnonzero(self._visible(a, ra))
         if va.size == 0:
             return None
@@ -236,7 +236,7 @@ class RouteGraph:
         dist, pred = dijkstra(g, directed=False, indices=k, return_predecessors=True)
         if len(trees) >= GOAL_TREES:
             trees.pop(next(iter(trees)))
-        trees[key] = (dist, pred, vb)
+        trees[key] = (dist, pred)
         return trees[key]
 
     def length(self, a: np.ndarray, b: np.ndarray) -> float:

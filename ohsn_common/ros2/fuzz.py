@@ -26,6 +26,10 @@ from typing import Any
 import numpy as np
 
 from ohsn_common import paths
+from ohsn_common import topics as tp
+from ohsn_common.bus import Bus, Inbox, zenoh_config
+from ohsn_common.errors import OhsnError
+from ohsn_common.fuzz import Monitor, OwnStack, drain_stack, open_bus, say
 from ohsn_common.ros2 import types, wire
 from ohsn_common.ros2.config import Ros2Config
 
@@ -211,9 +215,6 @@ class StandInRobot:
 
 def run(opts: dict[str, Any]) -> dict[str, Any]:
     """Start the stack, drive it with the stand-in robot, flood, report (see the docstring)."""
-    from ohsn_common.bus import Bus, Inbox, zenoh_config
-    from ohsn_common.fuzz import Monitor, OwnStack, open_bus, say
-
     rid = f"fuzzros{os.getpid()}"
     run_dir = paths.runs("fuzz", f"{time.strftime('%Y%m%d-%H%M%S')}-{rid}")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -227,7 +228,7 @@ def run(opts: dict[str, Any]) -> dict[str, Any]:
         ros = open_bus("ros_robot", rid, own.endpoint, Bus, zenoh_config, deadline)
         ros.block = True  # every hostile sample must arrive: this tests the bridge, not Zenoh
         try:
-            return _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline)
+            return _flood_and_report(opts, rid, own, probe, ros, deadline)
         finally:
             ros.close()
             probe.close()
@@ -236,11 +237,7 @@ def run(opts: dict[str, Any]) -> dict[str, Any]:
         say("stack stopped")
 
 
-def _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline) -> dict[str, Any]:
-    from ohsn_common import topics as tp
-    from ohsn_common.errors import OhsnError
-    from ohsn_common.fuzz import drain_stack
-
+def _flood_and_report(opts, rid, own, probe, ros, deadline) -> dict[str, Any]:
     mon = Monitor(rid)
     inbox = Inbox(depth=100_000, max_bytes=64 << 20)
     probe.subscribe([tp.key(rid, "health/*")], inbox)
@@ -272,7 +269,7 @@ def _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline)
         restarts0 = own.restarts()
         say(f"a ROS robot driven at {before_hz:.2f} Hz; flooding {opts['count']} hostile samples")
         t0 = time.monotonic()
-        sent = _flood(ros, HostileRos(robot.msgs, opts.get("seed", 0)), opts, mon, pump, robot, say)
+        sent = _flood(ros, HostileRos(robot.msgs, opts.get("seed", 0)), opts, mon, pump, robot)
         t1 = time.monotonic()
         pump()
         drain = drain_stack(mon, inbox, opts.get("drain_s", 60.0))
@@ -287,7 +284,7 @@ def _flood_and_report(opts, rid, own, probe, ros, Inbox, Monitor, say, deadline)
     ) | {"drain": drain}
 
 
-def _flood(ros, hostile: HostileRos, opts, mon, pump, robot, say) -> dict[str, Counter]:
+def _flood(ros, hostile: HostileRos, opts, mon, pump, robot) -> dict[str, Counter]:
     roles = list(ros_inputs())
     sent: dict[str, Counter] = {r: Counter() for r in roles}
     count, rate = opts["count"], opts["rate"]
