@@ -72,7 +72,21 @@ def ship_path(shipped: Path) -> Path:
     return shipped if source_root() is not None else home() / "weights" / shipped.name
 
 
+# Set on a cluster worker (ohsn_common/cluster/payload.py): the driver's weights, delivered
+# through Ray's object store, win over whatever this node has installed.
+_delivered: Path | None = None
+
+
+def deliver_weights(folder: Path | None) -> None:
+    """Read shipped files from `folder` first (None: stop)."""
+    global _delivered
+    _delivered = folder
+
+
 def shipped(path: Path) -> Path:
-    """The file to read for a shipped `path`: the one `ship_path` wrote, if any, else `path`."""
+    """The file to read for a shipped `path` (weights, the best fixed horizon): the driver's copy
+    on a cluster worker, else the one `ship_path` wrote, if any, else `path` itself."""
+    if _delivered is not None and (_delivered / path.name).exists():
+        return _delivered / path.name
     mine = ship_path(path)
     return mine if mine.exists() else path

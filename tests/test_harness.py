@@ -92,7 +92,8 @@ def _strip_timing(obj):
         return {
             k: _strip_timing(v)
             for k, v in obj.items()
-            if k not in ("solve_ms", "wall_s", "episodes_per_s", "date", "command", "workers")
+            if k
+            not in ("solve_ms", "wall_s", "episodes_per_s", "date", "command", "workers", "runner")
         }
     if isinstance(obj, list):
         return [_strip_timing(v) for v in obj]

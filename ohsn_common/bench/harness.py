@@ -1,8 +1,9 @@
 """`ohsn bench`: methods × scenarios × episodes, in parallel workers, into results.json.
 
-Episodes are split into small chunks so the progress bar moves and both
-workers stay busy; each worker builds a policy once per (method, scenario)
-and keeps it (model loading and solver set-up happen once).
+Episodes are split into small chunks so the progress bar moves and every
+worker stays busy; each worker (a pool process on this host or a Ray worker,
+ohsn_common/cluster) builds a policy once per (method, scenario) and keeps it
+(model loading and solver set-up happen once).
 """
 
 from __future__ import annotations
@@ -13,19 +14,14 @@ import os
 import platform
 import subprocess
 import sys
-import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
-
 from ohsn_common.bench import methods, paired
+from ohsn_common.cluster import Runner, RunStats, run_jobs
 from ohsn_common.interfaces.episode import run_episode
 from ohsn_common.interfaces.policy import RobotPolicy
-from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.buildings import is_building
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, markdown_table, summarize
@@ -44,18 +40,6 @@ class Task:
 
 
 _POLICIES: dict[tuple[str, str], RobotPolicy] = {}
-
-
-def _worker_init() -> None:
-    # One thread per worker: the workers are the parallelism, and torch's own
-    # pool would fight them for the same two cores.
-    os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # torch is a dependency; keep the harness usable without it anyway
-        pass
 
 
 def run_task(task: Task) -> list[EpisodeRecord]:
@@ -85,37 +69,15 @@ def make_tasks(
     return tasks
 
 
-def run_tasks(tasks: list[Task], workers: int, label: str = "episodes") -> list[EpisodeRecord]:
-    """Run tasks with a progress bar; `workers=1` runs in this process (for debugging)."""
-    total = sum(len(t.indices) for t in tasks)
-    records: list[EpisodeRecord] = []
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[last]}"),
-    )
-    with progress_bar(*columns, transient=False) as progress:
-        bar = progress.add_task(label, total=total, last="")
-        if workers <= 1:
-            _worker_init()
-            for t in tasks:
-                records.extend(run_task(t))
-                progress.update(bar, advance=len(t.indices), last=f"{t.method}/{t.scenario.name}")
-            return records
-        ctx = get_context("fork")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
-            pending: set[Future[list[EpisodeRecord]]] = {pool.submit(run_task, t) for t in tasks}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    recs = fut.result()
-                    records.extend(recs)
-                    progress.update(
-                        bar, advance=len(recs), last=f"{recs[0].method}/{recs[0].scenario}"
-                    )
-    return records
+def run_tasks(
+    tasks: list[Task], runner: Runner, label: str = "episodes"
+) -> tuple[list[EpisodeRecord], RunStats]:
+    """Every task's records, in task order, wherever `runner` runs them."""
+    chunks, stats = run_jobs(
+        run_task, tasks, runner, label,
+        size=lambda t: len(t.indices), describe=lambda t: f"{t.method}/{t.scenario.name}",
+    )  # fmt: skip
+    return [r for chunk in chunks for r in chunk], stats
 
 
 def group(records: list[EpisodeRecord]) -> dict[tuple[str, str], list[EpisodeRecord]]:
@@ -148,14 +110,13 @@ def bench(
     scenarios: list[Scenario],
     episodes: int,
     seed: int,
-    workers: int,
+    runner: Runner,
     out: Path,
     docs: Path | None = None,
 ) -> dict[str, Any]:
     tasks = make_tasks(method_names, scenarios, episodes, seed)
-    t0 = time.perf_counter()
-    records = run_tasks(tasks, workers)
-    wall = time.perf_counter() - t0
+    records, stats = run_tasks(tasks, runner)
+    wall = stats.wall_s
     cells = group(records)
     rows = []
     for m in method_names:
@@ -172,7 +133,10 @@ def bench(
         {
             "scenarios": {sc.name: scenario_info(sc) for sc in scenarios},
             "seed": seed,
-            "workers": workers,
+            "workers": None if runner.cluster else runner.workers,
+            "runner": runner.describe(),
+            "nodes": stats.nodes,
+            "retried": stats.retried,
             "wall_s": wall,
             "episodes_per_s": len(records) / wall if wall > 0 else None,
         }

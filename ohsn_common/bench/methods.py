@@ -203,6 +203,20 @@ _PARAMETRISED: list[tuple[re.Pattern[str], Callable[[re.Match[str]], Factory]]] 
 ]
 
 
+def _one_setting_changed(m: re.Match[str]) -> Factory:
+    """`mpc-h8[foresight.kappa_sigma=0.3]`: a variant of `ohsn sweep-mpc`, known by its name
+    alone, so that any process (a pool worker, a cluster's node) can build it."""
+    from ohsn_common.bench.tune import parse_settings, variant_factory
+
+    ((section, name, value),) = parse_settings([f"{m.group(2)}.{m.group(3)}={m.group(4)}"])
+    return variant_factory(m.group(1), section, name, value)
+
+
+_PARAMETRISED.append(
+    (re.compile(r"^(mpc-h[^\[\]]*)\[(\w+)\.(\w+)=([-+0-9.eE]+)\]$"), _one_setting_changed)
+)
+
+
 def known_methods() -> str:
     patterns = ", ".join(p.pattern.strip("^$") for p, _ in _PARAMETRISED)
     return ", ".join(NAMED) + (f"; patterns: {patterns}" if patterns else "")

@@ -219,7 +219,7 @@ def _results_header(meta: dict[str, Any], rows: list[dict[str, Any]]) -> list[st
         f"- date: {meta['date']}; machine: {meta['machine']}; Python {meta['python']}; commit {meta['git_commit']}",
         f"- base seed {meta['seed']}: episode *i* of a scenario is the same crowd for every method "
         f"(seeded by the scenario's content); {rows[0]['episodes']} episodes per cell; "
-        f"wall {meta['wall_s'] / 60:.1f} min with {meta['workers']} workers",
+        f"wall {meta['wall_s'] / 60:.1f} min on {meta.get('runner', str(meta['workers']) + ' workers')}",
         "- protocol: docs/design.md (CrowdNav-style circle crossing, 20 humans, ORCA; cooperative humans "
         "yield to the robot, non-cooperative ones ignore it; 5 m ray-cast sensing with occlusion; unicycle "
         "robot; fair starts).",

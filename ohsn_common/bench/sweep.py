@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from ohsn_common.bench.harness import group, machine_info, make_tasks, run_tasks
+from ohsn_common.cluster import Runner
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import summarize
 
@@ -21,12 +22,12 @@ def sweep_horizon(
     scenarios: list[Scenario],
     episodes: int,
     seed: int,
-    workers: int,
+    runner: Runner,
     out: Path,
     variant: str = "",
 ) -> dict[str, Any]:
     names = [f"mpc-h{h}{variant}" for h in horizons]
-    records = run_tasks(make_tasks(names, scenarios, episodes, seed), workers, label="sweep")
+    records, _ = run_tasks(make_tasks(names, scenarios, episodes, seed), runner, label="sweep")
     cells = group(records)
     rows = []
     for sc in scenarios:

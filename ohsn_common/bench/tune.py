@@ -19,6 +19,7 @@ from typing import Any
 
 from ohsn_common.bench import methods
 from ohsn_common.bench.harness import group, machine_info, make_tasks, run_tasks
+from ohsn_common.cluster import Runner
 from ohsn_common.errors import OhsnError
 from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.sim.config import Scenario
@@ -54,6 +55,12 @@ def parse_settings(specs: list[str]) -> list[tuple[str, str, float]]:
             raise OhsnError(f"--set {spec!r}: {name} takes {cast.__name__} values") from None
         out += [(section, name, v) for v in values]
     return out
+
+
+def exact(value: float) -> str:
+    """The shortest text that reads back as `value` (a variant's name must build that value)."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
 
 
 def variant_factory(base: str, section: str, name: str, value: float) -> methods.Factory:
@@ -94,17 +101,15 @@ def sweep_mpc(
     scenarios: list[Scenario],
     episodes: int,
     seed: int,
-    workers: int,
+    runner: Runner,
     out: Path,
 ) -> dict[str, Any]:
     if seed == 0:
         raise OhsnError("seed 0 is the benchmark seed: tune on development seeds")
     names = [base]
     for section, name, value in settings:
-        label = f"{base}[{section}.{name}={value:g}]"
-        methods.NAMED[label] = variant_factory(base, section, name, value)  # workers fork after
-        names.append(label)
-    records = run_tasks(make_tasks(names, scenarios, episodes, seed), workers, label="sweep-mpc")
+        names.append(f"{base}[{section}.{name}={exact(value)}]")  # methods.factory parses it
+    records, _ = run_tasks(make_tasks(names, scenarios, episodes, seed), runner, label="sweep-mpc")
     cells = group(records)
     rows = []
     for m in names:

@@ -8,11 +8,13 @@ from typing import TYPE_CHECKING
 
 from ohsn_common import paths
 from ohsn_common.cli.common import (
+    add_runner_args,
     add_scenarios_arg,
     note,
     positive_float,
     positive_int,
     print_json,
+    runner_of,
     scenarios_of,
 )
 from ohsn_common.errors import OhsnError
@@ -30,7 +32,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     scenarios = with_sensing(scenarios_of(args), args.sensing)
     # `--methods all` is Table I: it also regenerates docs/results.md and its figures.
     docs = args.docs or (Path("docs") if "all" in args.methods.split(",") else None)
-    result = harness.bench(names, scenarios, args.episodes, args.seed, args.workers, args.out, docs)
+    result = harness.bench(
+        names, scenarios, args.episodes, args.seed, runner_of(args), args.out, docs
+    )
     if args.json:
         print_json(result)
     else:
@@ -38,7 +42,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         meta = result["meta"]
         print(
             f"{sum(r['episodes'] for r in result['results'])} episodes in {meta['wall_s']:.1f} s "
-            f"({meta['episodes_per_s']:.2f} episodes/s, {args.workers} workers); "
+            f"({meta['episodes_per_s']:.2f} episodes/s, {meta['runner']}"
+            + (
+                f", {meta['nodes']} nodes, {meta['retried']} tasks run again"
+                if args.cluster
+                else ""
+            )
+            + "); "
             f"wrote {args.out}/results.json, table.md, success_rates.png"
             + (f"; {result['docs']}" if "docs" in result else "")
         )
@@ -115,7 +125,7 @@ def cmd_sweep_horizon(args: argparse.Namespace) -> int:
 
     horizons = list(range(1, args.h_max + 1))
     res = sweep_horizon(
-        horizons, scenarios_of(args), args.episodes, args.seed, args.workers, args.out,
+        horizons, scenarios_of(args), args.episodes, args.seed, runner_of(args), args.out,
         "-nocoop" if args.nocoop else "",
     )  # fmt: skip
     print_json(res) if args.json else print(format_sweep(res))
@@ -140,7 +150,7 @@ def cmd_sweep_mpc(args: argparse.Namespace) -> int:
     from ohsn_common.bench.tune import format_sweep_mpc, parse_settings, sweep_mpc
 
     settings = parse_settings(args.set or [])
-    res = sweep_mpc(args.base, settings, scenarios_of(args), args.episodes, args.seed, args.workers,
+    res = sweep_mpc(args.base, settings, scenarios_of(args), args.episodes, args.seed, runner_of(args),
                     args.out)  # fmt: skip
     print_json(res) if args.json else print(format_sweep_mpc(res))
     note(f"wrote {args.out}/sweep_mpc.json")
@@ -168,7 +178,7 @@ def add_bench(sub: Subparsers) -> None:
     )
     b.add_argument("--episodes", type=positive_int, default=250)
     b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--workers", type=positive_int, default=2)
+    add_runner_args(b)
     b.add_argument("--out", type=Path, default=paths.out("bench"))
     b.add_argument("--json", action="store_true", help="print results.json instead of the table")
     b.add_argument(
@@ -232,7 +242,7 @@ def add_sweep_horizon(sub: Subparsers) -> None:
     w.add_argument("--episodes", type=positive_int, default=250)
     w.add_argument("--h-max", type=positive_int, default=10)
     w.add_argument("--seed", type=int, default=0)
-    w.add_argument("--workers", type=positive_int, default=2)
+    add_runner_args(w)
     w.add_argument("--nocoop", action="store_true", help="sweep the -nocoop variant")
     w.add_argument("--docs", type=Path, help="also write DOCS/horizon_sweep.md + figure")
     w.add_argument("--out", type=Path, default=paths.out("sweep"))
@@ -251,7 +261,7 @@ def add_sweep_mpc(sub: Subparsers) -> None:
     add_scenarios_arg(sm)
     sm.add_argument("--episodes", type=positive_int, default=40)
     sm.add_argument("--seed", type=int, default=4000)
-    sm.add_argument("--workers", type=positive_int, default=2)
+    add_runner_args(sm)
     sm.add_argument("--out", type=Path, default=paths.out("sweep_mpc"))
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_sweep_mpc)

@@ -73,5 +73,20 @@ def add_scenarios_arg(p: argparse.ArgumentParser, default: str = "low,mid,high")
     )
 
 
+def add_runner_args(p: argparse.ArgumentParser) -> None:
+    """Where a batch command's episodes run (ohsn_common/cluster)."""
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="processes on this host (1: in this process); ignored with --cluster")  # fmt: skip
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="run the episodes on Ray: local (start one here), auto (join the one "
+                        "`ray start` runs), ray://HOST:10001; needs pip install 'ohsn[cluster]'")  # fmt: skip
+
+
+def runner_of(args: argparse.Namespace):
+    from ohsn_common.cluster import Runner
+
+    return Runner(workers=args.workers, cluster=args.cluster or None)
+
+
 if TYPE_CHECKING:
     Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]

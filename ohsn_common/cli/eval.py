@@ -7,7 +7,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ohsn_common import paths
-from ohsn_common.cli.common import add_scenarios_arg, note, positive_int, print_json, scenarios_of
+from ohsn_common.cli.common import (
+    add_runner_args,
+    add_scenarios_arg,
+    note,
+    positive_int,
+    print_json,
+    runner_of,
+    scenarios_of,
+)
 from ohsn_common.errors import OhsnError
 
 if TYPE_CHECKING:
@@ -22,7 +30,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     fig = args.figure or paths.out("coop_reliability.png")
     res = eval_coop(args.seed, args.episodes, scenarios_of(args), args.weights, fig,
-                    detector=args.detector)  # fmt: skip
+                    runner_of(args), detector=args.detector)  # fmt: skip
     if args.json:
         print_json(res)
     else:
@@ -51,7 +59,7 @@ def cmd_eval_predict(args: argparse.Namespace) -> int:
     names = [p.strip() for p in (args.predictors or "cv,social,learned").split(",") if p.strip()]
     from ohsn_common.predict.learned import WEIGHTS as PRED_WEIGHTS
 
-    if not args.predictors and not PRED_WEIGHTS.exists():
+    if not args.predictors and not paths.shipped(PRED_WEIGHTS).exists():
         note(f"no {PRED_WEIGHTS.name} (train it with `ohsn train predict`): cv and social only")
         names.remove("learned")
     if "future" in names:
@@ -59,7 +67,9 @@ def cmd_eval_predict(args: argparse.Namespace) -> int:
     ref = sim[0] if sim else real[0]
     makers = {n: (lambda n=n: make_predictor(n, ref)) for n in names}
     fig = args.figure or paths.out("predict.png")
-    res = eval_predict(sim, real, makers, args.seed, args.episodes, args.test_share, fig)
+    res = eval_predict(
+        sim, real, makers, args.seed, args.episodes, args.test_share, fig, runner_of(args)
+    )
     if args.docs:
         from ohsn_common.bench.harness import machine_info
         from ohsn_common.predict.evaluate import write_prediction_md
@@ -91,4 +101,5 @@ def add_eval(sub: Subparsers) -> None:
         "--figure", type=Path, help="coop: out/coop_reliability.png; predict: out/predict.png"
     )
     e.add_argument("--json", action="store_true")
+    add_runner_args(e)
     e.set_defaults(func=cmd_eval)

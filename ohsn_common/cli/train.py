@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ohsn_common import paths
-from ohsn_common.cli.common import positive_int
+from ohsn_common.cli.common import add_runner_args, positive_int, runner_of
 from ohsn_common.errors import OhsnError
 
 if TYPE_CHECKING:
@@ -33,6 +33,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     }
     if args.what not in trainers:
         raise OhsnError(f"unknown training target {args.what!r}")
+    if args.cluster and args.what not in ("coop", "predict"):
+        raise OhsnError(
+            f"--cluster runs the data step of `ohsn train coop|predict`; {args.what} trains with "
+            "PPO on one host (docs/cluster.md says why)"
+        )
     return trainers[args.what](args, command)
 
 
@@ -48,7 +53,7 @@ def _train_coop(args: argparse.Namespace, command: str) -> int:
     if args.epochs:
         tcfg = dataclasses.replace(tcfg, epochs=args.epochs)
     out = args.out or paths.ship_path(coop_model.DEFAULT_WEIGHTS)
-    info = train(dcfg, CoopModelConfig(), tcfg, out, command)
+    info = train(dcfg, CoopModelConfig(), tcfg, out, command, runner_of(args))
     near = info["test"]["by_distance"]["near (< 1.5 m)"]
     print(
         f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; test near: "
@@ -95,7 +100,7 @@ def _train_predict(args: argparse.Namespace, command: str) -> int:
     if args.epochs:
         pcfg = dataclasses.replace(pcfg, epochs=args.epochs)
     out = args.out or paths.ship_path(PRED_WEIGHTS)
-    info = train_predict(pcfg, out, command)
+    info = train_predict(pcfg, out, command, runner_of(args))
     print(f"wrote {out} and {out.with_suffix('.md')} in {info['wall_s'] / 60:.1f} min; "
           f"validation ADE {info['val_ade_m']:.3f} m (constant velocity "
           f"{info['val_cv_ade_m']:.3f} m)")  # fmt: skip
@@ -146,4 +151,5 @@ def add_train(sub: Subparsers) -> None:
     t.add_argument("--epochs", type=positive_int)
     t.add_argument("--seed", type=int, default=0, help="training seed")
     t.add_argument("--out", type=Path, help="weights path (default: the shipped weights)")
+    add_runner_args(t)  # the simulated data of coop and predict
     t.set_defaults(func=cmd_train)

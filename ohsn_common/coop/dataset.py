@@ -13,18 +13,16 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
-from multiprocessing import get_context
 
 import numpy as np
 
 from ohsn_common import paths
 from ohsn_common.baselines.wander import WanderRobot
+from ohsn_common.cluster import ON_THIS_HOST, Runner, run_jobs
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig
 from ohsn_common.coop.features import TrackHistory, min_robot_distance
 from ohsn_common.interfaces.policy import RobotPolicy
-from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.scenarios import EPISODE_PROTOCOL, load_scenario, make_episode
 from ohsn_common.sim.world import World
@@ -115,7 +113,7 @@ def _episode_job(args) -> tuple[int, int, tuple[np.ndarray, ...]]:
 def generate(
     dcfg: CoopDataConfig,
     mcfg: CoopModelConfig,
-    workers: int = 2,
+    runner: Runner = ON_THIS_HOST,
     label: str = "episodes",
     scenarios: list[Scenario] | None = None,
 ) -> Scenes:
@@ -133,17 +131,12 @@ def generate(
                 int(np.random.default_rng([dcfg.seed, si, index]).integers(len(dcfg.behaviours)))
             ]
             jobs.append((si, sc, dcfg.seed, index, b, mcfg, dcfg.stride))
+    results, _ = run_jobs(_episode_job, jobs, runner, f"simulating {label}")
     parts = []
-    with (
-        progress_bar() as progress,
-        ProcessPoolExecutor(workers, mp_context=get_context("fork")) as pool,
-    ):
-        bar = progress.add_task(f"simulating {label}", total=len(jobs))
-        for si, index, arrays in pool.map(_episode_job, jobs, chunksize=4):
-            n = arrays[0].shape[0]
-            episode = si * 100_000 + index
-            parts.append((*arrays, np.full(n, episode, np.int32), np.full(n, si, np.int8)))
-            progress.advance(bar)
+    for si, index, arrays in results:  # in job order, wherever they ran: the same set
+        n = arrays[0].shape[0]
+        episode = si * 100_000 + index
+        parts.append((*arrays, np.full(n, episode, np.int32), np.full(n, si, np.int8)))
     return Scenes(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
 
 
@@ -184,12 +177,14 @@ def cache_key(dcfg: CoopDataConfig, mcfg: CoopModelConfig) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
-def load_or_generate(dcfg: CoopDataConfig, mcfg: CoopModelConfig, workers: int = 2) -> Scenes:
+def load_or_generate(
+    dcfg: CoopDataConfig, mcfg: CoopModelConfig, runner: Runner = ON_THIS_HOST
+) -> Scenes:
     path = paths.cache("coop", f"scenes-{cache_key(dcfg, mcfg)}.npz")
     if path.exists():
         with np.load(path) as z:
             return Scenes(*(z[f] for f in Scenes.__dataclass_fields__))
-    scenes = generate(dcfg, mcfg, workers)
+    scenes = generate(dcfg, mcfg, runner)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, **{f: getattr(scenes, f) for f in Scenes.__dataclass_fields__})
     return scenes

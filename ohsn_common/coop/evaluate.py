@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ohsn_common.cluster import ON_THIS_HOST, Runner
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig
 from ohsn_common.coop.dataset import generate
@@ -26,7 +27,7 @@ def eval_coop(
     scenarios: list[Scenario],
     weights: Path | None,
     figure: Path | None,
-    workers: int = 2,
+    runner: Runner = ON_THIS_HOST,
     detector: bool = False,
 ) -> dict[str, Any]:
     net = coop_model.load(weights)
@@ -45,7 +46,7 @@ def eval_coop(
         CoopDataConfig(), seed=seed, episodes_per_scenario=episodes, scenarios=names,
         recorded_episodes=episodes,
     )  # fmt: skip
-    scenes = generate(dcfg, net.cfg, workers, label="fresh episodes", scenarios=scenarios)
+    scenes = generate(dcfg, net.cfg, runner, label="fresh episodes", scenarios=scenarios)
     probs = predict(net, scenes)
     res = evaluate(scenes, probs, names)
     if detector:

@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ohsn_common import paths
 from ohsn_common.coop.config import CoopModelConfig
 from ohsn_common.coop.features import POS_SCALE
 from ohsn_common.errors import WeightsError, short_reason
@@ -167,7 +168,7 @@ def save(model: CoopTransformer, path: Path, extra: dict[str, Any]) -> str:
 
 def load(path: Path | None = None) -> CoopTransformer:
     """Load shipped or trained weights; a clear error names the file and how to rebuild it."""
-    path = Path(path or DEFAULT_WEIGHTS)
+    path = Path(path or paths.shipped(DEFAULT_WEIGHTS))
     if not path.exists():
         raise WeightsError(
             f"Stage I weights not found: {path}. Regenerate them with `{REGENERATE}`."

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ohsn_common import paths
+from ohsn_common.cluster import ON_THIS_HOST, Runner
 from ohsn_common.coop import model as coop_model
 from ohsn_common.coop.config import CoopDataConfig, CoopModelConfig, CoopTrainConfig
 from ohsn_common.coop.dataset import Scenes, load_or_generate, scenario_list, split
@@ -85,14 +86,19 @@ def loss_of(net, feats, mask, labels) -> torch.Tensor:
 
 
 def train(
-    dcfg: CoopDataConfig, mcfg: CoopModelConfig, tcfg: CoopTrainConfig, out: Path, command: str
+    dcfg: CoopDataConfig,
+    mcfg: CoopModelConfig,
+    tcfg: CoopTrainConfig,
+    out: Path,
+    command: str,
+    runner: Runner = ON_THIS_HOST,
 ) -> dict[str, Any]:
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(tcfg.threads)
     rng = np.random.default_rng(tcfg.seed)
     t_start = time.perf_counter()
 
-    scenes = load_or_generate(dcfg, mcfg)
+    scenes = load_or_generate(dcfg, mcfg, runner)  # the data step: on a cluster if asked
     train_set, val_set, test_set = split(scenes, dcfg)
     net = coop_model.CoopTransformer(mcfg)
     ckpt = paths.cache("coop", "coop_best.pt")

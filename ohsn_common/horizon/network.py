@@ -15,6 +15,7 @@ from typing import Any, TypedDict
 import torch
 from torch import nn
 
+from ohsn_common import paths
 from ohsn_common.errors import WeightsError, short_reason
 from ohsn_common.interfaces.graph_encoder import GraphAttentionEncoder
 
@@ -101,7 +102,7 @@ def save(net: HorizonPolicyNet, path: Path, extra: dict[str, Any]) -> None:
 
 
 def load(path: Path | None = None) -> tuple[HorizonPolicyNet, dict[str, Any]]:
-    path = Path(path or WEIGHTS)
+    path = Path(path or paths.shipped(WEIGHTS))
     if not path.exists():
         raise WeightsError(
             f"horizon policy weights not found: {path}. Regenerate them with `{REGENERATE}`."

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ohsn_common.cluster import Runner, run_jobs
+from ohsn_common.interfaces.policy import RobotPolicy
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.recorded import Recording
 from ohsn_common.sim.scenarios import make_episode, recording_of
@@ -50,6 +52,34 @@ class TrackLog:
         """The robot's realised positions from step k (what it planned, at best)."""
         idx = np.minimum(np.arange(k, k + steps + 1), len(self.robot) - 1)
         return np.array([self.robot[j].position for j in idx])
+
+
+@dataclass(frozen=True)
+class LogJob:
+    """One simulated episode to log, driven by the ORCA robot or a wandering one."""
+
+    scenario: Scenario
+    seed: int
+    index: int
+    robot: str = "orca"  # or "wander"
+
+
+def log_of(job: LogJob) -> TrackLog:
+    from ohsn_common.baselines.orca_robot import OrcaRobot
+    from ohsn_common.baselines.wander import WanderRobot
+
+    robot: RobotPolicy = (
+        OrcaRobot(job.scenario)
+        if job.robot == "orca"
+        else WanderRobot(np.random.default_rng([job.seed, job.index]))
+    )
+    return simulated_log(job.scenario, job.seed, job.index, robot)
+
+
+def simulated_logs(jobs: list[LogJob], runner: Runner, label: str) -> list[TrackLog]:
+    """The logs of `jobs`, in their order, wherever `runner` runs them."""
+    logs, _ = run_jobs(log_of, jobs, runner, label)
+    return logs
 
 
 def simulated_log(sc: Scenario, seed: int, index: int, policy) -> TrackLog:

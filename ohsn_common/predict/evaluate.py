@@ -22,8 +22,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ohsn_common.predict.data import TrackLog, recorded_log, simulated_log
-from ohsn_common.progress import tracked
+from ohsn_common.cluster import ON_THIS_HOST, Runner
+from ohsn_common.predict.data import LogJob, TrackLog, recorded_log, simulated_logs
 from ohsn_common.sim.config import Scenario
 
 LOOKAHEADS_S = (1.0, 2.0, 4.0)
@@ -67,17 +67,15 @@ def eval_predict(
     episodes: int,
     test_share: float,
     figure: Path | None,
+    runner: Runner = ON_THIS_HOST,
 ) -> dict[str, Any]:
-    from ohsn_common.baselines.orca_robot import OrcaRobot
-
     steps = round(max(LOOKAHEADS_S) / (sim[0].dt if sim else real[0].dt))
     res: dict[str, Any] = {"seed": seed, "episodes": episodes, "test_share": test_share,
                            "lookahead_steps": steps, "sim": {}, "real": {}}  # fmt: skip
     logs: list[tuple[str, str, TrackLog]] = []
-    for sc in sim:
-        robot = OrcaRobot(sc)
-        for i in tracked(range(episodes), f"simulating {sc.name}"):
-            logs.append(("sim", sc.name, simulated_log(sc, seed, i, robot)))
+    jobs = [LogJob(sc, seed, i) for sc in sim for i in range(episodes)]
+    for job, log in zip(jobs, simulated_logs(jobs, runner, "simulating"), strict=True):
+        logs.append(("sim", job.scenario.name, log))
     for sc in real:
         logs.append(("real", sc.name, recorded_log(sc, 1.0 - test_share, 1.0)))
     for group, name, kind_logs in _groups(logs):

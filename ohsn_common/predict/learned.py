@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ohsn_common import paths
 from ohsn_common.errors import WeightsError, short_reason
 from ohsn_common.predict.base import Prediction, growing_sigma
 from ohsn_common.state import Observation, RobotState
@@ -141,7 +142,7 @@ def save(net: TrajectoryNet, path: Path, meta: dict[str, Any]) -> str:
 
 
 def load(path: Path | None = None) -> tuple[TrajectoryNet, dict[str, Any]]:
-    path = path or WEIGHTS
+    path = path or paths.shipped(WEIGHTS)
     if not path.exists():
         raise WeightsError(f"{path}: no trajectory-predictor weights; train them with "
                            "`ohsn train predict`")  # fmt: skip

@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from ohsn_common.cluster import ON_THIS_HOST, Runner
 from ohsn_common.predict import learned
-from ohsn_common.predict.data import TrackLog, recorded_log, simulated_log
+from ohsn_common.predict.data import LogJob, TrackLog, recorded_log, simulated_logs
 from ohsn_common.progress import progress as progress_bar
 from ohsn_common.sim.config import Scenario
 
@@ -77,29 +78,28 @@ def _stack(parts: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
     return tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
 
 
-def build_data(tcfg: PredictTrainConfig, ncfg: learned.PredictorNetConfig):
-    from ohsn_common.baselines.orca_robot import OrcaRobot
-    from ohsn_common.baselines.wander import WanderRobot
+def build_data(
+    tcfg: PredictTrainConfig, ncfg: learned.PredictorNetConfig, runner: Runner = ON_THIS_HOST
+):
     from ohsn_common.sim.scenarios import load_scenario, load_scenarios
 
     rng = np.random.default_rng(tcfg.seed)
     train: list[tuple[np.ndarray, ...]] = []
     val: list[tuple[np.ndarray, ...]] = []
     sims: list[Scenario] = [load_scenario(s) for s in tcfg.sim_scenarios]
-    jobs = [(sc, tcfg.data_seed, i, train) for sc in sims for i in range(tcfg.sim_episodes)]
-    jobs += [(sc, tcfg.val_seed, i, val) for sc in sims for i in range(tcfg.sim_val_episodes)]
+    # Every other episode is driven by the ORCA robot, the rest by a wandering one.
+    jobs = [LogJob(sc, seed, i, "orca" if i % 2 == 0 else "wander")
+            for seed, n in ((tcfg.data_seed, tcfg.sim_episodes), (tcfg.val_seed, tcfg.sim_val_episodes))
+            for sc in sims for i in range(n)]  # fmt: skip
+    n_train = len(sims) * tcfg.sim_episodes
+    # The episodes are simulated anywhere; the samples are drawn here, in order, from one rng.
+    for k, log in enumerate(simulated_logs(jobs, runner, "predictor data")):
+        (train if k < n_train else val).extend(samples_from_log(log, ncfg, tcfg.stride, rng))
     real = load_scenarios(tcfg.recorded) if tcfg.recorded else []
-    with progress_bar() as bar:
-        task = bar.add_task("predictor data", total=len(jobs) + len(real))
-        for sc, seed, i, into in jobs:
-            robot = OrcaRobot(sc) if i % 2 == 0 else WanderRobot(np.random.default_rng([seed, i]))
-            into.extend(samples_from_log(simulated_log(sc, seed, i, robot), ncfg, tcfg.stride, rng))
-            bar.advance(task)
-        a, b = tcfg.recorded_train, tcfg.recorded_train + tcfg.recorded_val
-        for sc in real:
-            train.extend(samples_from_log(recorded_log(sc, 0.0, a), ncfg, tcfg.stride, rng))
-            val.extend(samples_from_log(recorded_log(sc, a, b), ncfg, tcfg.stride, rng))
-            bar.advance(task)
+    a, b = tcfg.recorded_train, tcfg.recorded_train + tcfg.recorded_val
+    for sc in real:
+        train.extend(samples_from_log(recorded_log(sc, 0.0, a), ncfg, tcfg.stride, rng))
+        val.extend(samples_from_log(recorded_log(sc, a, b), ncfg, tcfg.stride, rng))
     return _stack(train), _stack(val), [sc.name for sc in real]
 
 
@@ -124,14 +124,16 @@ def cv_ade(data: tuple[np.ndarray, ...], cfg: learned.PredictorNetConfig) -> flo
     return float(np.linalg.norm(pred - target, axis=-1).mean())
 
 
-def train(tcfg: PredictTrainConfig, out: Path, command: str) -> dict[str, Any]:
+def train(
+    tcfg: PredictTrainConfig, out: Path, command: str, runner: Runner = ON_THIS_HOST
+) -> dict[str, Any]:
     from ohsn_common.predict.evaluate import rate_fit
 
     t0 = time.perf_counter()
     torch.manual_seed(tcfg.seed)
     torch.set_num_threads(tcfg.threads)
     ncfg = learned.PredictorNetConfig()
-    tr, va, real_names = build_data(tcfg, ncfg)
+    tr, va, real_names = build_data(tcfg, ncfg, runner)
     net = learned.TrajectoryNet(ncfg)
     opt = torch.optim.Adam(net.parameters(), lr=tcfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=tcfg.epochs)

@@ -20,6 +20,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from ohsn_common import paths
 from ohsn_common.errors import WeightsError, short_reason
 from ohsn_common.interfaces.graph_encoder import NEG, GraphAttentionEncoder
 
@@ -156,7 +157,7 @@ def save(net: NavPolicyNet, path: Path, extra: dict[str, Any]) -> None:
 
 
 def load(algo: str, path: Path | None = None) -> NavPolicyNet:
-    path = Path(path or weights_path(algo))
+    path = Path(path or paths.shipped(weights_path(algo)))
     fix = f"ohsn train {algo}"
     if not path.exists():
         raise WeightsError(f"{algo} weights not found: {path}. Regenerate them with `{fix}`.")
