@@ -49,6 +49,7 @@ ADDERS: tuple[Callable[[Subparsers], None], ...] = (
     stack.add_certs,
     stack.add_goal,
     bench.add_bench_inference,
+    bench.add_bench_cluster,
     stack.add_bench_stack,
     stack.add_fuzz,
     stack.add_replay,

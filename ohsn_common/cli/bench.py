@@ -157,6 +157,14 @@ def cmd_sweep_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_cluster(args: argparse.Namespace) -> int:
+    from ohsn_common.cluster.overhead import bench_cluster
+
+    res = bench_cluster(args.cluster, args.jobs, args.workers)
+    print_json(res) if args.json else print(res["text"])
+    return 0
+
+
 def cmd_bench_inference(args: argparse.Namespace) -> int:
     from ohsn_common.bench import inference
 
@@ -265,6 +273,16 @@ def add_sweep_mpc(sub: Subparsers) -> None:
     sm.add_argument("--out", type=Path, default=paths.out("sweep_mpc"))
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_sweep_mpc)
+
+
+def add_bench_cluster(sub: Subparsers) -> None:
+    c = sub.add_parser("bench-cluster", help="what Ray adds per job, against the process pool")
+    c.add_argument("--cluster", default="local", metavar="ADDRESS",
+                   help="local (default), auto, ray://HOST:10001")  # fmt: skip
+    c.add_argument("--jobs", type=positive_int, default=2000)
+    c.add_argument("--workers", type=positive_int, default=2, help="the pool it is compared with")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_bench_cluster)
 
 
 def add_bench_inference(sub: Subparsers) -> None:
