@@ -77,7 +77,8 @@ def test_a_worker_reads_the_drivers_maps_and_recordings_from_the_payload(tmp_pat
             r.pop("solve_ms")
         assert here == there
     finally:
-        paths.deliver_weights(None)
+        mine.remove()
+    assert not (tmp_path / "worker").exists()
 
 
 def test_the_delivered_weights_are_the_ones_loaded(tmp_path):
@@ -87,7 +88,7 @@ def test_the_delivered_weights_are_the_ones_loaded(tmp_path):
         payload,
         weights=payload.weights | {"fixed_horizon.json": json.dumps({"horizon": 3}).encode()},
     )
-    Installed(changed, tmp_path / "worker")
+    mine = Installed(changed, tmp_path / "worker")
     try:
         assert (
             paths.shipped(methods.FIXED_HORIZON_FILE)
@@ -95,7 +96,7 @@ def test_the_delivered_weights_are_the_ones_loaded(tmp_path):
         )
         assert methods.best_fixed_horizon() == 3  # the driver's choice, not this install's
     finally:
-        paths.deliver_weights(None)
+        mine.remove()
     assert paths.shipped(methods.FIXED_HORIZON_FILE) == methods.FIXED_HORIZON_FILE
 
 

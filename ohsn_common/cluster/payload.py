@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,6 +111,10 @@ class Installed:
                 (folder / rel).write_bytes(data)
             self.local[driver_path] = str(folder / next(iter(members)))
         paths.deliver_weights(weights)
+
+    def remove(self) -> None:
+        paths.deliver_weights(None)
+        shutil.rmtree(self.root, ignore_errors=True)
 
     def localize(self, obj: Any) -> Any:
         """`obj` with every Scenario's recording and map pointing at this worker's copies."""

@@ -117,6 +117,8 @@ def run_in_worker(fn, job, boxed_payload: list) -> Any:
         from ohsn_common.cluster.jobs import worker_init
 
         worker_init()
+        for old in _INSTALLED.values():  # a worker of a long-lived cluster, a new run
+            old.remove()
         _INSTALLED.clear()
         _INSTALLED[key] = payload_mod.Installed(ray.get(ref))
     return fn(_INSTALLED[key].localize(job))
