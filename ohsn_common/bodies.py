@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -59,5 +61,5 @@ def coop_for(obs: Observation, coop: Message | None) -> np.ndarray:
     return np.array([table.get(int(i), 0.0) for i in obs.ids], dtype=float)
 
 
-def cmd_of(msg: Message) -> Command:
+def cmd_of(msg: Message | Mapping[str, Any]) -> Command:
     return Command(msg["v"], msg["omega"])

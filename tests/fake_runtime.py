@@ -75,11 +75,14 @@ class FakeBus:
         self.put_raw(k, payload)
         return seq
 
-    def put_raw(self, key: str, payload: bytes) -> None:
+    def put_raw(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         self.sent.append((self.rt.now, key, payload))
         for topic_key, schema, react in self.rt.replies:
             if topic_key == key:
                 react(self.rt.now, m.decode(payload, schema))
+        for raw_key, react_raw in self.rt.raw_replies:
+            if raw_key == key:
+                react_raw(self.rt.now, payload, attachment)
 
     def close(self) -> None:
         pass
@@ -111,6 +114,7 @@ class FakeRuntime(Runtime):
         self._order = itertools.count()
         self._seqs: dict[tuple[str, str], int] = {}
         self.replies: list[tuple[str, m.Schema, Callable[[float, m.Message], None]]] = []
+        self.raw_replies: list[tuple[str, Callable[[float, bytes, bytes | None], None]]] = []
 
     def clock(self) -> float:
         return self.now
@@ -132,6 +136,19 @@ class FakeRuntime(Runtime):
             self.inbox.due.append(Received(key, payload, self.now, self.wall_ns()))
 
         self._push(t, deliver)
+
+    def raw_at(self, t: float, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        """A sample on any key (a ROS topic's), as it is, arrives at fake time `t`."""
+
+        def deliver() -> None:
+            self.inbox.due.append(Received(key, payload, self.now, self.wall_ns(), attachment))
+
+        self._push(t, deliver)
+
+    def reply_raw(self, key: str, react: Callable[[float, bytes, bytes | None], None]) -> None:
+        """A scripted peer of raw samples: `react(now, payload, attachment)` for each the loop
+        puts on `key`."""
+        self.raw_replies.append((key, react))
 
     def alive_at(self, t: float, service: str, up: bool = True) -> None:
         """`service`'s liveliness token appears (or goes) at fake time `t`."""

@@ -12,11 +12,14 @@ from ohsn_common.launch.launcher import Proc, ServiceSpec, load_profile, supervi
 
 
 def test_shipped_profiles_load():
-    for name in ("local", "robot", "workstation"):
+    for name in ("local", "robot", "workstation", "ros2-sim"):
         p = load_profile(name)
         assert p.services and all(s.name in launcher.SERVICES for s in p.services)
     assert [s.name for s in load_profile("local").services if s.main] == ["sim_source"]
     assert [s.name for s in load_profile("robot").services if s.main] == ["ros2_bridge"]
+    sim_robot = load_profile("ros2-sim")  # the simulator plays the ROS robot for the bridge
+    assert [s.args for s in sim_robot.services if s.main] == [["--ros2-robot"]]
+    assert sim_robot.params.ros2.use_sim_time and sim_robot.has("ros2_bridge")
 
 
 def test_bad_profile_names_the_problem(tmp_path):

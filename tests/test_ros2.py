@@ -123,7 +123,7 @@ def goal_cdr(ad, x, y, frame="odom"):
 
 
 def test_goal_pose_in_the_odometry_frame_only(ad):
-    assert ad.goal(goal_cdr(ad, 4.5, -2.0)) == pytest.approx((4.5, -2.0))
+    assert ad.goal(goal_cdr(ad, 4.5, -2.0)) == pytest.approx((4.5, -2.0, 1.0))
     with pytest.raises(FrameRejected):
         ad.goal(goal_cdr(ad, 4.5, -2.0, frame="map"))
     with pytest.raises(ValueError):

@@ -44,8 +44,8 @@ RENAMED = {
     "(a real robot); drop --source. A recording is replayed by `ohsn replay FILE.rrd`",
 }
 LOCKSTEP_AWARE = ("coop_inference", "horizon_policy", "mpc")
-# They take --params FILE (ohsn_common/params.py).
-PARAMS_AWARE = ("coop_inference", "horizon_policy", "mpc", "ros2_bridge")
+# They take --params FILE (ohsn_common/params.py); sim_source reads [ros2] with --ros2-robot.
+PARAMS_AWARE = ("coop_inference", "horizon_policy", "mpc", "ros2_bridge", "sim_source")
 SERVICE_KEYS = ("name", "args", "main", "offboard", "restart", "cpus")
 RESTART = ("always", "never")
 STOP_GRACE_S = 3.0
@@ -209,7 +209,9 @@ def build_commands(
             cmd += ["--fixed", str(opts["fixed_horizon"])]
         if spec.name == "sim_source":
             cmd += ["--clock", opts["clock"], "--results", str(run_dir / "results.json")]
-            stages = [x.name for x in profile.services if x.name in LOCKSTEP_AWARE]
+            # the stages, and the ROS 2 bridge when the simulator plays a ROS robot for it
+            waits = (*LOCKSTEP_AWARE, "ros2_bridge")
+            stages = [x.name for x in profile.services if x.name in waits]
             if stages:
                 cmd += ["--wait-for", ",".join(stages)]
             for flag in ("scenario", "frame_period", "seed", "episodes", "first"):

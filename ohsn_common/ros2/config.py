@@ -73,6 +73,10 @@ class Ros2Config:
     # global route while it ends at the goal (docs/ros2.md); "" = none (the MPC routes itself)
     path_topic: str = "plan"
     odom_frame: str = "odom"  # the frame odometry, people, goals and the map must be in
+    # ROS's use_sim_time: the robot's clock is its messages' stamps (a simulator's). The
+    # bridge's timeouts run on it, and TwistStamped carries the stamp of the people message it
+    # answers (so a lockstep simulator knows its step: `ohsn up ros2-sim`), not the wall clock.
+    use_sim_time: bool = False
     fixed_frames: tuple[FixedFrame, ...] = ()  # other people frames, with their transform
 
     def __post_init__(self) -> None:

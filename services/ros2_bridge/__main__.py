@@ -13,6 +13,7 @@ counted by its reason.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -29,7 +30,13 @@ from ohsn_common.ros2.occupancy import MAX_GRID_BYTES
 from ohsn_common.ros2.people import FrameRejected
 from ohsn_common.state import Observation, RobotState
 from services.common import Runtime, add_common_args, run_main
-from services.ros2_bridge.core import ODOM_MAX_AGE_S, CmdGate, MapIntake, Ros2Adapter
+from services.ros2_bridge.core import (
+    ODOM_MAX_AGE_S,
+    CmdGate,
+    MapIntake,
+    Ros2Adapter,
+    SimTimeHold,
+)
 from services.ros2_bridge.link import Link, Rejected
 
 NAME = "ros2_bridge"
@@ -54,47 +61,97 @@ class Bridge:
         self.feed: MapFeed | None = None
         self.map_t = 0.0  # the map's own stamp (the Map's data time before any odometry)
         self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, monotonic deadline
-        self.route: tuple[np.ndarray, float] | None = None  # ROS path: points, monotonic deadline
+        self.route: tuple[np.ndarray, float] | None = None  # ROS path: points, deadline
+        self.sim_t: float | None = None  # use_sim_time: the robot's newest stamp (None: none yet)
+        self.hold = SimTimeHold()  # use_sim_time: people wait for the odometry of their time
+        if self.cfg.use_sim_time:
+            self.gate.restart_clock(math.inf)  # no zero before the robot's clock has started
 
-    def twist(self, v: float, w: float) -> None:
+    def clock(self, t_recv: float) -> float:
+        """The clock of the bridge's timeouts (gate, odometry age, goal and path deadlines): a
+        sample's arrival (monotonic s), or with [ros2] use_sim_time the robot's own, the newest
+        stamp it sent, which stands still while a simulator waits for our command (ROS's
+        /clock semantics), so that a slow answer is not taken for a dead planner."""
+        if not self.cfg.use_sim_time:
+            return t_recv
+        return 0.0 if self.sim_t is None else self.sim_t
+
+    def advance_sim_time(self, stamp: float) -> None:
+        """use_sim_time: the robot's clock is its newest stamp. When it starts or runs
+        backwards (a simulator's next episode), the gate's timeout counts from there, and the
+        odometry and goal of the old clock are dropped: they belong to another episode."""
+        if not self.cfg.use_sim_time:
+            return
+        if self.sim_t is None or stamp < self.sim_t:
+            self.gate.restart_clock(stamp)
+            self.hold.clock_ran_back(had_goal=self.goal is not None)
+            self.odom, self.goal = None, None
+        self.sim_t = stamp
+
+    def twist(self, v: float, w: float, answers_t: float | None = None) -> None:
+        """cmd_vel to the base. TwistStamped's stamp is the wall clock, or with use_sim_time
+        the stamp of the people message the command answers (`answers_t`; a zero: the robot's
+        current time), which is how a simulator knows which of its steps it answers."""
+        if self.cfg.use_sim_time:
+            t_ns = round((self.clock(0.0) if answers_t is None else answers_t) * 1e9)
+        else:
+            t_ns = time.time_ns()
         key, attachment = self.link.out()
-        self.rt.bus.put_raw(key, self.ad.command(v, w, time.time_ns()), attachment)
+        self.rt.bus.put_raw(key, self.ad.command(v, w, t_ns), attachment)
 
     def on_command(self, r: Received) -> None:
         """A VelocityCmd: forwarded (clamped) only if it answers one of our own recent Tracks."""
         rt = self.rt
         cmd = rt.decode(r, m.VELOCITY_CMD)
-        out = self.gate.command(cmd, r.t_recv) if cmd is not None else None
+        out = self.gate.command(cmd, self.clock(r.t_recv)) if cmd is not None else None
         if cmd is not None and out is None:
             rt.count("out_of_window")  # stale, or not an answer to our own tracks
-        if out is not None:
-            self.twist(out[0], out[1])
+        if cmd is not None and out is not None:
+            self.twist(out[0], out[1], cmd["t"])
             rt.count("twists")
             if out[2]:
                 rt.count("clamped")
 
     def on_robot_data(self, r: Received) -> None:
-        """Odometry and goals are kept; people become Tracks, with the odometry of that instant;
-        a map waits for its conversion (MapIntake)."""
+        """Odometry and goals are kept; people become Tracks, with the odometry of that instant
+        (on sim time, once it has come: SimTimeHold); a map waits for its conversion
+        (MapIntake)."""
         obs = self.guarded(r.key, self.take, r)
-        if obs is not None:
+        if obs is not None and not self.cfg.use_sim_time:
             self.send_tracks(bodies.tracks_body(obs), obs.t, r.t_recv)
+            return
+        if obs is not None:
+            self.advance_sim_time(obs.t)
+            early = self.hold.hold(obs, time.monotonic())
+            if early is not None:  # a newer people message came first: the older goes now
+                self.send_tracks(bodies.tracks_body(early), early.t, self.clock(0.0))
+        self.release_held()
+
+    def release_held(self) -> None:
+        """use_sim_time: the held people message as Tracks, once it may go on."""
+        obs = self.hold.release(time.monotonic())
+        if obs is not None:
+            self.send_tracks(bodies.tracks_body(obs), obs.t, self.clock(0.0))
 
     def take(self, r: Received) -> Observation | None:
         """The sample decoded and kept; people are returned (Tracks to send)."""
         rt = self.rt
         role = self.link.classify(r.key, r.attachment).role
         if role == "odom":
-            robot, self.odom_t = self.ad.odometry(r.payload)
-            self.odom = (robot, r.t_recv)
+            robot, t = self.ad.odometry(r.payload)
+            self.advance_sim_time(t)
+            self.odom, self.odom_t = (robot, self.clock(r.t_recv)), t
+            self.hold.odometry(t)
         elif role == "map":
             self.intake.offer(r.payload)
         elif role == "goal":
-            x, y = self.ad.goal(r.payload)
-            self.goal = (x, y, r.t_recv + self.cfg.goal_ttl_s)
+            x, y, t = self.ad.goal(r.payload)
+            self.advance_sim_time(t)
+            self.goal = (x, y, self.clock(r.t_recv) + self.cfg.goal_ttl_s)
+            self.hold.goal()
             rt.count("goals")
         elif role == "path":
-            self.route = (self.ad.path(r.payload), r.t_recv + self.cfg.goal_ttl_s)
+            self.route = (self.ad.path(r.payload), self.clock(r.t_recv) + self.cfg.goal_ttl_s)
             rt.count("routes")
         else:
             return self.ad.people(r.payload, self.odom[0] if self.odom else None)
@@ -152,7 +209,7 @@ class Bridge:
 
     def send_tracks(self, body: dict, t: float, now: float) -> None:
         rt, args = self.rt, self.args
-        if self.odom is None or time.monotonic() - self.odom[1] > ODOM_MAX_AGE_S:
+        if self.odom is None or now - self.odom[1] > ODOM_MAX_AGE_S:
             rt.count("tracks_without_odom")  # no pairing: the MPC will stop the robot
             rt.publish(tp.TRACKS, m.TRACKS, body)
             return
@@ -168,7 +225,7 @@ class Bridge:
         rt.publish(tp.ODOM, m.ODOMETRY, bodies.odom_body(self.odom[0], t))
         seq = rt.publish(tp.TRACKS, m.TRACKS, body)
         if seq is not None:
-            self.gate.tracks_sent(seq, t, time.monotonic())
+            self.gate.tracks_sent(seq, t, now)
             rt.count("tracks")
 
     def run(self) -> int:
@@ -191,13 +248,14 @@ class Bridge:
                     self.cfg.transport, ", ".join(self.link.subscriptions()), self.link.cmd_key(),
                     self.cfg.cmd_type)  # fmt: skip
         while not rt.stop.is_set():
-            rt.inbox.wait(min(0.05, self.gate.next_due(time.monotonic())))
+            rt.inbox.wait(min(0.05, self.gate.next_due(self.clock(time.monotonic()))))
             for r in [*rt.inbox.pop_all(), *self.map_inbox.pop_all()]:
                 try:
                     self.on_command(r) if r.key == self.cmd_key else self.on_robot_data(r)
                 except Exception as exc:  # never die on input; the base still gets its zeros
                     rt.step_failed("ros2 bridge", exc)
-            if self.gate.zero_due(time.monotonic()):
+            self.release_held()  # use_sim_time: a people message whose wait is over
+            if self.gate.zero_due(self.clock(time.monotonic())):
                 self.twist(0.0, 0.0)
                 rt.count("zero_twists")
             raw = self.intake.due(time.monotonic())

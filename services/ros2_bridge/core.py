@@ -38,6 +38,8 @@ SENT_WINDOW = 64  # Tracks whose commands are still accepted
 # peer flooding big maps must not starve the commands; slam_toolbox re-publishes its growing
 # map every 5 s (map_update_interval), map_server once.
 MAP_PERIOD_S = 1.0
+# use_sim_time: how long (wall s) a people message waits for the odometry of its own time
+PAIR_WAIT_S = 0.2
 
 
 def yaw_of(q) -> float:
@@ -78,15 +80,16 @@ class Ros2Adapter:
                 raise ValueError(f"odometry {f.name} is not finite or implausible")
         return robot, t
 
-    def goal(self, raw: bytes) -> tuple[float, float]:
-        """A PoseStamped (RViz's "2D Goal Pose", Nav2) -> the goal's x, y in the odometry frame."""
+    def goal(self, raw: bytes) -> tuple[float, float, float]:
+        """A PoseStamped (RViz's "2D Goal Pose", Nav2) -> the goal's x, y in the odometry frame
+        and its stamp (s)."""
         msg = self.ts.deserialize_cdr(raw, types.GOAL)
         self._frame("goal", msg.header)
         x, y = float(msg.pose.position.x), float(msg.pose.position.y)
         f = next(f for f in m.GOAL.fields if f.name == "x")
         if not all(math.isfinite(c) and f.lo <= c <= f.hi for c in (x, y)):
             raise ValueError("goal position is not finite or out of range")
-        return x, y
+        return x, y, stamp_s(msg.header)
 
     def map(self, raw: bytes) -> RosMap:
         """An OccupancyGrid -> its walls in the odometry frame (ValueError / FrameRejected)."""
@@ -141,6 +144,13 @@ class CmdGate:
         self.last_fresh = now
         return v, w, (v, w) != (msg["v"], msg["omega"])
 
+    def restart_clock(self, now: float) -> None:
+        """A robot on sim time whose clock starts (or runs backwards: a simulator's new
+        episode) at `now`: the timeout counts from there. Otherwise a zero would be due at once,
+        stamped with the robot's current time, which a lockstep simulator takes as the answer
+        to its step."""
+        self.last_fresh, self.last_zero = now, -math.inf
+
     def zero_due(self, now: float) -> bool:
         """Whether to send a zero Twist now (and note that it was sent)."""
         if now - self.last_fresh < CMD_VEL_TIMEOUT_S or now - self.last_zero < ZERO_PERIOD_S:
@@ -153,6 +163,47 @@ class CmdGate:
         return max(
             0.0, max(self.last_fresh + CMD_VEL_TIMEOUT_S, self.last_zero + ZERO_PERIOD_S) - now
         )
+
+
+class SimTimeHold:
+    """use_sim_time, pure: which people message may go on as Tracks now.
+
+    The robot's topics come through separate subscriptions and may overtake one another on the
+    way here, and a lockstep simulator's odometry (and goal, at an episode's start) changes
+    every step: a people message stamped t is held until odometry stamped at or after t has
+    come and, after the robot's clock ran backwards (a simulator's next episode) while it had
+    a goal, a goal on the new clock; PAIR_WAIT_S of wall time at most, then it goes on with
+    what there is (a robot that sends its goal once, a lost sample)."""
+
+    def __init__(self) -> None:
+        self.held: tuple[Observation, float] | None = None  # people, monotonic deadline
+        self.odom_t = -math.inf
+        self.need_goal = False
+
+    def clock_ran_back(self, had_goal: bool) -> None:
+        self.odom_t, self.need_goal = -math.inf, had_goal
+
+    def odometry(self, t: float) -> None:
+        self.odom_t = t
+
+    def goal(self) -> None:
+        self.need_goal = False
+
+    def hold(self, obs: Observation, now: float) -> Observation | None:
+        """Hold `obs`; the people message it replaces (to go on at once), if one was held."""
+        early = self.held[0] if self.held else None
+        self.held = (obs, now + PAIR_WAIT_S)
+        return early
+
+    def release(self, now: float) -> Observation | None:
+        """The held people message if it may go on at `now` (monotonic s)."""
+        if self.held is None:
+            return None
+        obs, deadline = self.held
+        if (self.odom_t >= obs.t and not self.need_goal) or now >= deadline:
+            self.held = None
+            return obs
+        return None
 
 
 class MapIntake:

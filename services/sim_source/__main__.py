@@ -4,7 +4,8 @@ The scenario says what is simulated: a name or a .toml (the simulated crowd), or
 `.txt` of recorded people replayed around the simulated robot (`--scenario path/to/scene.txt`).
 It also publishes the simulator's truth and episode events, and writes the episode records
 and metrics (`--results`). A real robot's source is the ros2_bridge service; a recording is
-republished by `ohsn replay FILE.rrd`.
+republished by `ohsn replay FILE.rrd`. With `--ros2-robot` the simulator plays a ROS 2 robot
+on rmw_zenoh for the ROS 2 bridge (`ohsn up ros2-sim`: services/sim_source/ros2_robot.py).
 """
 
 from __future__ import annotations
@@ -17,12 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from ohsn_common.errors import OhsnError, short_reason
+from ohsn_common.params import add_params_arg, load_params
 from ohsn_common.sim.config import Scenario
 from ohsn_common.sim.metrics import EpisodeRecord, summarize
 from ohsn_common.sim.scenarios import DEFAULT_SCENARIO, load_scenario
 from services.common import Runtime, add_common_args, run_main
 from services.sim_source.core import SimSource
 from services.sim_source.loop import SimLoop
+from services.sim_source.ros2_robot import RosRobot, check_config
 
 NAME = "sim_source"
 
@@ -70,7 +73,7 @@ def wait_for_peers(rt: Runtime, services: list[str], timeout: float) -> None:
     time.sleep(0.2)  # tokens come right after subscriptions; give the routes a moment
 
 
-def run(rt: Runtime, args: argparse.Namespace, sc: Scenario) -> int:
+def run(rt: Runtime, args: argparse.Namespace, sc: Scenario, ros: RosRobot | None = None) -> int:
     done = resume_records(args.results, sc.name, args.seed)
     first, episodes = args.first, (None if args.forever else args.episodes)
     if done:
@@ -81,12 +84,13 @@ def run(rt: Runtime, args: argparse.Namespace, sc: Scenario) -> int:
     src.records = done
     if src.finished:
         return 0
-    loop = SimLoop(rt, src, args.robot_id, args.clock == "lockstep", sc.dt)  # subscribes
+    loop = SimLoop(rt, src, args.robot_id, args.clock == "lockstep", sc.dt, ros)  # subscribes
     rt.bus.announce()
     wait_for_peers(rt, args.wait_for.split(",") if args.wait_for else [], args.startup_wait)
     rt.state = "running"
-    rt.log.info("%s episodes of %s, seed %d, %s clock", "endless" if args.forever else episodes,
-                sc.name, args.seed, args.clock)  # fmt: skip
+    rt.log.info("%s episodes of %s, seed %d, %s clock%s", "endless" if args.forever else episodes,
+                sc.name, args.seed, args.clock,
+                f", as a ROS 2 robot (commands on {ros.cmd_key})" if ros else "")  # fmt: skip
 
     def results() -> None:
         write_results(args.results, src, loop.stats(args.clock))
@@ -99,9 +103,14 @@ def run(rt: Runtime, args: argparse.Namespace, sc: Scenario) -> int:
 
 def main(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario, args.frame_period)  # a bad scenario fails here, before Zenoh
+    ros = None
+    if args.ros2_robot:
+        cfg = load_params(args).ros2
+        check_config(cfg, sc)
+        ros = RosRobot(cfg)
     rt = Runtime(NAME, args)
     try:
-        return run(rt, args, sc)
+        return run(rt, args, sc, ros)
     finally:
         rt.close()
 
@@ -130,6 +139,10 @@ def parser() -> argparse.ArgumentParser:
         "--wait-for", default="", help="comma list of services to wait for before the first step"
     )
     p.add_argument("--startup-wait", type=float, default=60.0, help="longest wait for them, s")
+    p.add_argument("--ros2-robot", action="store_true",
+                   help="play a ROS 2 robot on rmw_zenoh as the --params file's [ros2] table says "
+                        "(odometry, people, goal out; TwistStamped in), for the ROS 2 bridge")  # fmt: skip
+    add_params_arg(p)  # with --ros2-robot: its [ros2] table
     return p
 
 

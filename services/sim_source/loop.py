@@ -9,6 +9,10 @@ simulation waits for it instead, and steps as soon as it is back. Realtime: one 
 Either clock, the current Map window is re-sent once a second of wall time (also while the
 simulation waits for a dead MPC), so a service or recorder that joins late has the walls
 within a second; a new window (an episode start, a robot that moved on) goes out at once.
+
+As a ROS 2 robot (`ros`: services/sim_source/ros2_robot.py) the robot's side goes out as ROS
+topics for the ROS 2 bridge, and the command comes back as a TwistStamped whose stamp names
+the step it answers; the rest of the loop is the same.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from ohsn_common.maps.window import RESEND_PERIOD_S
 from ohsn_common.state import Command
 from services.pairing import Peers
 from services.sim_source.core import Out, SimSource
+from services.sim_source.ros2_robot import ROBOT_TOPICS, RosRobot, stamp_ns
 
 # Long enough for a slow step on a loaded host (0.75 s was exceeded under CI load among walls,
 # and the episode then left the in-process one), short enough to recover a lost message.
@@ -34,6 +39,9 @@ LOCKSTEP_CMD_TIMEOUT_S = 2.0
 PLAN_WAIT_S = 0.05  # lockstep: how long the step waits for the plan that follows its command
 SENT_WINDOW = 64  # the Tracks messages whose answers are still accepted
 LATENCY_SAMPLES = 100_000  # the latency statistics cover the most recent steps
+# A command or plan answering one of our steps: the message, or as a ROS robot what a
+# TwistStamped (or a plan matched by its t) stands for, with our own seq
+Answer = m.Message | dict[str, Any]
 
 
 def publish_all(rt, outs: list[Out]) -> tuple[int, float]:
@@ -68,27 +76,34 @@ class Sent:
         while len(self.rows) > SENT_WINDOW:
             del self.rows[next(iter(self.rows))]
 
-    def answers(self, msg: m.Message) -> bool:
+    def answers(self, msg: Answer) -> bool:
         row = self.rows.get(msg["tracks_seq"])
         return row is not None and row[0] == msg["t"]
 
 
 class SimLoop:
-    def __init__(self, rt, src: SimSource, robot_id: str, lockstep: bool, dt: float) -> None:
+    def __init__(
+        self, rt, src: SimSource, robot_id: str, lockstep: bool, dt: float,
+        ros: RosRobot | None = None,
+    ) -> None:  # fmt: skip
         self.rt = rt
         self.src = src
         self.lockstep = lockstep
         self.dt = dt
+        self.ros = ros
         self.cmd_key, self.plan_key = tp.key(robot_id, tp.CMD_VEL), tp.key(robot_id, tp.PLAN)
+        if ros is not None:  # the command comes as ROS's (the plans still on our bus)
+            self.cmd_key = ros.cmd_key
         rt.bus.subscribe([self.cmd_key, self.plan_key], rt.inbox)
+        self.ros_seq = -1  # as a ROS robot: our own count of the people messages sent
         self.mpc = Peers(["mpc"])
         clock = rt.clock
         rt.bus.watch_alive(self.mpc.alive, lambda n, up: self.mpc.on_alive(n, up, clock()))
         self.sent = Sent()
         self.latencies: deque[float] = deque(maxlen=LATENCY_SAMPLES)
-        self.plans: dict[int, m.Message] = {}
-        self.cmds: dict[int, m.Message] = {}
-        self.last_cmd: tuple[m.Message, float] | None = None  # (command, arrival)
+        self.plans: dict[int, Answer] = {}
+        self.cmds: dict[int, Answer] = {}
+        self.last_cmd: tuple[Answer, float] | None = None  # (command, arrival)
         self.seq = -1  # the current Tracks
         self.waiting_for_mpc = False
         self.map_sent_at = -math.inf  # monotonic time of the latest Map message
@@ -97,7 +112,29 @@ class SimLoop:
         """publish_all, noting when a Map went out (the re-send clock restarts)."""
         if any(o.topic is tp.MAP for o in outs):
             self.map_sent_at = self.rt.clock()
-        return publish_all(self.rt, outs)
+        if self.ros is None:
+            return publish_all(self.rt, outs)
+        return self.publish_as_ros(outs)
+
+    def publish_as_ros(self, outs: list[Out]) -> tuple[int, float]:
+        """The robot's side as ROS samples, the rest on our bus (a ROS robot has no Map: the
+        worlds it plays are open planes); the seq and t of the people message, as publish_all's."""
+        ros, rt = self.ros, self.rt
+        assert ros is not None
+        seq, t = -1, 0.0
+        for o in outs:
+            if o.topic is tp.MAP:
+                continue
+            if o.topic not in ROBOT_TOPICS:
+                rt.publish(o.topic, o.schema, o.body)
+                continue
+            step_t = self.src.world.t if self.src.world is not None else 0.0
+            s = ros.sample(o.topic, o.body, step_t)
+            rt.bus.put_raw(s.key, s.payload, s.attachment)
+            if o.topic is tp.TRACKS:
+                self.ros_seq += 1
+                seq, t = self.ros_seq, o.body["t"]
+        return seq, t
 
     def resend_map(self, now: float) -> None:
         if now - self.map_sent_at < RESEND_PERIOD_S:
@@ -134,9 +171,42 @@ class SimLoop:
             if cmd is not None and self.step(cmd):
                 on_episode()
 
+    def ros_command(self, r) -> dict[str, Any] | None:
+        """A TwistStamped as the VelocityCmd it stands for (the step is found by its stamp);
+        None, counted, for what a ROS subscriber drops or a stamp of no step sent lately."""
+        assert self.ros is not None
+        try:
+            tw = self.ros.twist(r.payload, r.attachment)
+        except Exception as exc:  # a bad sample from the network: count it, keep serving
+            self.rt.count("bad_cmd")
+            self.rt.warn("bad_cmd", "dropped a cmd_vel sample: %s", str(exc)[:120])
+            return None
+        seq = self.step_at(tw.t_ns)
+        if seq is None:
+            self.rt.count("out_of_window")
+            return None
+        return {"tracks_seq": seq, "t": self.sent.rows[seq][0], "v": tw.v, "omega": tw.omega}
+
+    def step_at(self, t_ns: int) -> int | None:
+        """As a ROS robot: the seq of the people message sent lately at data time `t_ns`."""
+        rows = reversed(self.sent.rows.items())  # the newest first: every episode has a t = 0
+        return next((k for k, row in rows if stamp_ns(row[0]) == t_ns), None)
+
+    def ros_plan(self, r) -> dict[str, Any] | None:
+        """As a ROS robot: a plan answers the bridge's Tracks (its seq), ours by its t."""
+        msg = self.rt.decode(r, m.MPC_PLAN)
+        seq = None if msg is None else self.step_at(stamp_ns(msg["t"]))
+        if msg is None or seq is None:
+            return None if msg is None else {"tracks_seq": -1, "t": msg["t"]}  # out of window
+        return {"tracks_seq": seq, "t": msg["t"], "h": msg["h"], "solve_ms": msg["solve_ms"],
+                "ok": msg["ok"]}  # fmt: skip
+
     def ingest(self, items) -> None:
         for r in items:
-            msg = self.rt.decode(r, m.VELOCITY_CMD if r.key == self.cmd_key else m.MPC_PLAN)
+            if self.ros is not None:
+                msg = self.ros_command(r) if r.key == self.cmd_key else self.ros_plan(r)
+            else:
+                msg = self.rt.decode(r, m.VELOCITY_CMD if r.key == self.cmd_key else m.MPC_PLAN)
             if msg is None:
                 continue
             if not self.sent.answers(msg):

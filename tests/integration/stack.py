@@ -102,16 +102,19 @@ def decode_all(inbox: Inbox, key: str, schema: m.Schema) -> list[tuple[float, m.
 
 
 class Launched:
-    """`ohsn up local` as a user runs it (supervisor, restarts, recorder), in a folder of its own."""
+    """`ohsn up local` (or another `profile`) as a user runs it (supervisor, restarts,
+    recorder), in a folder of its own."""
 
-    def __init__(self, tmp: Path, clock: str, robot_id: str = "itest", *extra: str) -> None:
+    def __init__(
+        self, tmp: Path, clock: str, robot_id: str = "itest", *extra: str, profile: str = "local"
+    ) -> None:
         self.tmp = tmp
         self.port = free_port()
         self.robot_id = robot_id
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.log_path = tmp / "launcher.log"
         self.probes: list[Bus] = []  # the tests' own sessions, closed with the stack
-        cmd = [sys.executable, "-m", "ohsn_common.cli", "up", "local", "--clock", clock,
+        cmd = [sys.executable, "-m", "ohsn_common.cli", "up", profile, "--clock", clock,
                "--robot-id", robot_id, "--port", str(self.port), *extra]  # fmt: skip
         env = dict(os.environ, OMP_NUM_THREADS="1")
         with open(self.log_path, "wb") as fh:
