@@ -274,11 +274,12 @@ COUNTERS: dict[str, str] = {
     "unknown_key": "ros2_bridge: samples on a key that is none of its ROS topics (also rejected)",
     "wrong_type": "ros2_bridge (rmw_zenoh): samples whose key has another type or type hash than "
     "the topic's (also rejected)",
-    "bad_attachment": "ros2_bridge (rmw_zenoh): samples without rmw_zenoh's 33-byte attachment "
-    "(also rejected)",
+    "bad_attachment": "ros2_bridge (rmw_zenoh): samples without rmw_zenoh's 33-byte attachment; "
+    "sim_source as a ROS robot (`ohsn up ros2-sim`): cmd_vel samples without it (also rejected)",
     "wrong_frame": "ros2_bridge: people, odometry, goals or maps in a frame that is neither the "
     "odometry frame nor a configured fixed transform (also rejected)",
-    "bad_cdr": "ros2_bridge: payloads that are not valid CDR of the topic's type, or carry "
+    "bad_cdr": "ros2_bridge, and sim_source as a ROS robot (its cmd_vel): payloads that are not "
+    "valid CDR of the topic's type, or carry "
     "implausible values: a map whose size does not add up, too large (over 2^23 cells), not "
     "finite, out of range or without a free cell (also rejected)",
     "recorded": "recorder: messages written to the recording",

@@ -16,7 +16,7 @@ from ohsn_common.sim.scenarios import SUITE_DIR, load_scenario
 from services.ros2_bridge.core import Ros2Adapter
 from services.sim_source.core import SimSource
 from services.sim_source.loop import SimLoop
-from services.sim_source.ros2_robot import RosRobot, check_config, stamp_ns
+from services.sim_source.ros2_robot import Dropped, RosRobot, check_config, stamp_ns
 from tests.fake_runtime import FakeRuntime
 
 CFG = Ros2Config(transport="rmw_zenoh", cmd_type="TwistStamped", use_sim_time=True)
@@ -61,10 +61,11 @@ def test_a_twist_is_taken_only_with_its_attachment_and_decodable():
     raw = twist_sample(robot, stamp_ns(1.25), 0.4, -0.1)
     tw = robot.twist(raw, wire.Writer().next())
     assert (tw.t_ns, tw.v, tw.omega) == (1_250_000_000, pytest.approx(0.4), pytest.approx(-0.1))
-    with pytest.raises(ValueError):
+    with pytest.raises(Dropped) as no_attachment:
         robot.twist(raw, None)  # a ROS subscriber drops a sample without the attachment
-    with pytest.raises(ValueError, match="not a TwistStamped"):
+    with pytest.raises(Dropped, match="not a TwistStamped") as truncated:
         robot.twist(raw[:9], wire.Writer().next())
+    assert (no_attachment.value.reason, truncated.value.reason) == ("bad_attachment", "bad_cdr")
 
 
 def test_the_simulated_robot_needs_sim_time_stamped_commands_and_an_open_plane():
@@ -115,7 +116,7 @@ def test_lockstep_as_a_ros_robot_steps_on_the_twist_stamped_with_its_step():
     # none of our own Tracks, Odometry or Goal on our bus: the bridge makes them
     assert not rt.published(tp.TRACKS, m.TRACKS) and not rt.published(tp.ODOM, m.ODOMETRY)
     assert rt.published(tp.TRUTH, m.SIM_TRUTH)  # the simulator's truth stays ours
-    assert rt.counters["out_of_window"] >= 15 and rt.counters["bad_cmd"] >= 15
+    assert rt.counters["out_of_window"] >= 15 and rt.counters["bad_attachment"] >= 15
     assert rt.counters["cmd_timeouts"] == 0
     assert loop.src.world is not None and loop.src.world.robot.v > 0.1
     meter = loop.src.meter  # the plans' stats reach the episode's record, matched by t

@@ -9,8 +9,9 @@ velocities, like a tracker that reports them) and the episode's goal as RViz's
 re-sends its Goal. The stack must come back with `geometry_msgs/msg/TwistStamped` on cmd_vel,
 through the ROS 2 bridge, stamped with the stamp of the people message it answers ([ros2]
 use_sim_time): that stamp is how a lockstep step knows its answer, as our own Tracks' seq and t
-are for the plain simulator. A command without rmw_zenoh's attachment, of another type or
-hash, or undecodable is dropped and counted, as a ROS subscriber would drop it.
+are for the plain simulator. A command without rmw_zenoh's attachment or undecodable is dropped
+and counted (`rejected`, and `bad_attachment` or `bad_cdr`, as the bridge counts its inputs),
+as a ROS subscriber would drop it.
 
 The simulator's truth and episode events stay on our bus (a ROS robot has neither), so the
 recorder and `ohsn view` show them. Worlds with walls are refused: their map would reach the
@@ -69,6 +70,14 @@ class Sample:
     attachment: bytes
 
 
+class Dropped(ValueError):
+    """A cmd_vel sample a ROS subscriber would drop; `reason` is the counter's name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
 @dataclass(frozen=True)
 class Twist:
     """A TwistStamped from the stack: the step it answers (its stamp) and the command."""
@@ -107,17 +116,21 @@ class RosRobot:
         return Sample(self.keys[topic.topic], encode(body, t), self.writers[topic.topic].next())
 
     def twist(self, payload: bytes, attachment: bytes | None) -> Twist:
-        """ValueError for what a ROS subscriber would drop: no well-formed attachment, CDR that
-        does not decode, values that are not finite."""
-        wire.unpack_attachment(attachment)
+        """Dropped for what a ROS subscriber would drop: no well-formed attachment
+        (`bad_attachment`), CDR that does not decode or values that are not finite (`bad_cdr`),
+        the bridge's counters for the same faults."""
+        try:
+            wire.unpack_attachment(attachment)
+        except ValueError as exc:
+            raise Dropped("bad_attachment", str(exc)) from None
         try:
             msg = self.ts.deserialize_cdr(payload, types.CMD["TwistStamped"])
         except Exception as exc:  # rosbags raises what the bytes make it raise
-            raise ValueError(f"not a TwistStamped: {type(exc).__name__}") from None
+            raise Dropped("bad_cdr", f"not a TwistStamped: {type(exc).__name__}") from None
         st = msg.header.stamp
         v, w = float(msg.twist.linear.x), float(msg.twist.angular.z)
         if not (math.isfinite(v) and math.isfinite(w)):
-            raise ValueError("a command that is not finite")
+            raise Dropped("bad_cdr", "a command that is not finite")
         return Twist(int(st.sec) * 10**9 + int(st.nanosec), v, w)
 
     # -- CDR ---------------------------------------------------------------------------------

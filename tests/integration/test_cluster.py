@@ -140,6 +140,9 @@ def two_nodes(tmp_path):
 
 
 BENCH = ["bench", "--methods", "mpc-h4-nocoop", "--scenarios", "mid", "--episodes", "120"]
+# Cut short by Ctrl-C: so long that it cannot end by itself before the signal (120 episodes took
+# 10 s, and the worker node may get its first task late)
+LONG = [*BENCH[:-1], "2000"]
 
 
 def test_a_node_killed_mid_run_loses_no_episode_and_counts_none_twice(tmp_path, two_nodes):
@@ -170,7 +173,7 @@ def test_a_node_killed_mid_run_loses_no_episode_and_counts_none_twice(tmp_path, 
 def test_ctrl_c_cancels_the_clusters_tasks_and_writes_nothing(tmp_path, two_nodes):
     _, worker, env = two_nodes
     out = tmp_path / "cut"
-    run = subprocess.Popen([sys.executable, "-m", "ohsn_common.cli", *BENCH, "--cluster", "auto",
+    run = subprocess.Popen([sys.executable, "-m", "ohsn_common.cli", *LONG, "--cluster", "auto",
                             "--out", str(out)], env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)  # fmt: skip
     end = time.monotonic() + 120
