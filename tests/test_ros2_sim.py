@@ -139,3 +139,29 @@ def test_the_bridge_on_sim_time_stamps_the_answered_step_and_waits_with_the_simu
     gate.restart_clock(0.0)  # the simulator's next episode: time ran backwards
     assert not gate.zero_due(0.0)
     assert math.isclose(stamp_ns(12.25) * 1e-9, 12.25)
+
+
+def test_on_sim_time_people_wait_for_the_odometry_and_goal_of_their_own_time():
+    from ohsn_common.state import Observation
+    from services.ros2_bridge.core import PAIR_WAIT_S, SimTimeHold
+
+    hold = SimTimeHold()
+    hold.odometry(1.0)
+    assert hold.hold(Observation(1.25), now=0.0) is None
+    assert hold.release(now=0.01) is None  # the odometry of 1.25 has not come (overtaken)
+    hold.odometry(1.25)
+    assert hold.release(now=0.02).t == 1.25
+    # the next episode: the clock ran back while the old goal was held
+    hold.clock_ran_back(need_goal=True)
+    hold.hold(Observation(0.0), now=1.0)
+    hold.odometry(0.0)
+    assert hold.release(now=1.01) is None  # the new episode's goal has not come
+    hold.goal()
+    assert hold.release(now=1.02).t == 0.0
+    # a lost sample: the people go on with what there is after PAIR_WAIT_S
+    hold.hold(Observation(0.25), now=2.0)
+    assert hold.release(now=2.0 + PAIR_WAIT_S / 2) is None
+    assert hold.release(now=2.0 + PAIR_WAIT_S).t == 0.25
+    # a newer people message while one is held: the held one goes at once
+    hold.hold(Observation(0.5), now=3.0)
+    assert hold.hold(Observation(0.75), now=3.01).t == 0.5

@@ -11,11 +11,15 @@ with their own message. Ctrl-C cancels every task still queued or running.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
 import socket
 import sys
 import tempfile
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -133,6 +137,22 @@ def _system_failures(ray) -> tuple[type[BaseException], ...]:
     return tuple(getattr(ray.exceptions, n) for n in SYSTEM_FAILURES if hasattr(ray.exceptions, n))
 
 
+@contextlib.contextmanager
+def ctrl_c_between_calls() -> Iterator[threading.Event]:
+    """Ctrl-C as a flag that the driver's loop looks at between Ray calls, instead of a
+    KeyboardInterrupt raised inside one (in the middle of a gRPC call to the cluster, after
+    which cancelling the tasks could hang: seen once, the driver alive 60 s after Ctrl-C)."""
+    pressed = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield pressed  # signals go to the main thread only: nothing to catch here
+        return
+    previous = signal.signal(signal.SIGINT, lambda *_: pressed.set())
+    try:
+        yield pressed
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def run_on_ray(fn, jobs, address: str, bar, size, describe, stats) -> list:
     ray = import_ray()
     connect(address)
@@ -150,34 +170,44 @@ def run_on_ray(fn, jobs, address: str, bar, size, describe, stats) -> list:
     nodes = alive_nodes()
     stats.nodes = nodes
     try:
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=POLL_S)
-            if done:
-                nodes = alive_nodes()
-                stats.nodes = max(stats.nodes, nodes)
-            for ref in done:
-                i = pending.pop(ref)
-                try:
-                    results[i] = ray.get(ref)
-                except failures as exc:
-                    if attempts[i] > MAX_RETRIES:
-                        raise OhsnError(
-                            f"a job failed {attempts[i]} times on the cluster ({type(exc).__name__}); "
-                            "is a node short of memory?"
-                        ) from None
-                    stats.retried += 1
-                    print(f"note: a worker died ({type(exc).__name__}); running its job again",
-                          file=sys.stderr, flush=True)  # fmt: skip
-                    pending[submit(i)] = i
-                    continue
-                except ray.exceptions.RayTaskError as exc:
-                    cause = getattr(exc, "cause", None)
-                    if isinstance(cause, OhsnError):  # a user mistake, said as it is said here
-                        raise cause from None
-                    raise
-                bar.advance(size(jobs[i]), describe(jobs[i]), nodes)
+        with ctrl_c_between_calls() as ctrl_c:
+            while pending:
+                if ctrl_c.is_set():
+                    raise KeyboardInterrupt
+                done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=POLL_S)
+                if done:
+                    nodes = alive_nodes()
+                    stats.nodes = max(stats.nodes, nodes)
+                for ref in done:
+                    i = pending.pop(ref)
+                    if _take(ray, ref, i, results, attempts, failures, stats):
+                        bar.advance(size(jobs[i]), describe(jobs[i]), nodes)
+                    else:
+                        pending[submit(i)] = i
     except BaseException:  # Ctrl-C or a failed job: nothing half-done stays queued
         for ref in pending:
             ray.cancel(ref, force=True)
         raise
     return results
+
+
+def _take(ray, ref, i: int, results: list, attempts: list[int], failures, stats) -> bool:
+    """Job i's result into `results`; False if its worker or node died (to run it again)."""
+    try:
+        results[i] = ray.get(ref)
+        return True
+    except failures as exc:
+        if attempts[i] > MAX_RETRIES:
+            raise OhsnError(
+                f"a job failed {attempts[i]} times on the cluster ({type(exc).__name__}); "
+                "is a node short of memory?"
+            ) from None
+        stats.retried += 1
+        print(f"note: a worker died ({type(exc).__name__}); running its job again",
+              file=sys.stderr, flush=True)  # fmt: skip
+        return False
+    except ray.exceptions.RayTaskError as exc:
+        cause = getattr(exc, "cause", None)
+        if isinstance(cause, OhsnError):  # a user mistake, said as it is said here
+            raise cause from None
+        raise

@@ -60,7 +60,8 @@ class Bridge:
         self.intake = MapIntake()
         self.feed: MapFeed | None = None
         self.map_t = 0.0  # the map's own stamp (the Map's data time before any odometry)
-        self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, monotonic deadline
+        self.goal: tuple[float, float, float] | None = None  # ROS goal: x, y, deadline
+        self.goal_t = 0.0  # the goal's own stamp
         self.route: tuple[np.ndarray, float] | None = None  # ROS path: points, deadline
         self.sim_t: float | None = None  # use_sim_time: the robot's newest stamp (None: none yet)
         self.hold = SimTimeHold()  # use_sim_time: people wait for the odometry of their time
@@ -77,15 +78,20 @@ class Bridge:
         return 0.0 if self.sim_t is None else self.sim_t
 
     def advance_sim_time(self, stamp: float) -> None:
-        """use_sim_time: the robot's clock is its newest stamp. When it starts or runs
-        backwards (a simulator's next episode), the gate's timeout counts from there, and the
-        odometry and goal of the old clock are dropped: they belong to another episode."""
+        """use_sim_time: the robot's clock is the newest stamp of its odometry and people (a
+        goal is stamped when it was set, maybe long ago: it does not move the clock). When
+        the clock starts or runs backwards (a simulator's next episode), the gate's timeout
+        counts from there, and the odometry and the goal of the old clock are dropped: they
+        belong to another episode (a goal stamped on the new clock, come first, stays)."""
         if not self.cfg.use_sim_time:
             return
         if self.sim_t is None or stamp < self.sim_t:
             self.gate.restart_clock(stamp)
-            self.hold.clock_ran_back(had_goal=self.goal is not None)
-            self.odom, self.goal = None, None
+            old_goal = self.goal is not None and self.goal_t > stamp
+            self.hold.clock_ran_back(need_goal=old_goal)
+            self.odom = None
+            if old_goal:
+                self.goal = None
         self.sim_t = stamp
 
     def twist(self, v: float, w: float, answers_t: float | None = None) -> None:
@@ -145,9 +151,11 @@ class Bridge:
         elif role == "map":
             self.intake.offer(r.payload)
         elif role == "goal":
-            x, y, t = self.ad.goal(r.payload)
-            self.advance_sim_time(t)
-            self.goal = (x, y, self.clock(r.t_recv) + self.cfg.goal_ttl_s)
+            x, y, self.goal_t = self.ad.goal(r.payload)
+            # on sim time a goal holds from its own stamp (it may come before the new clock's
+            # odometry); else from its arrival
+            since = self.goal_t if self.cfg.use_sim_time else r.t_recv
+            self.goal = (x, y, since + self.cfg.goal_ttl_s)
             self.hold.goal()
             rt.count("goals")
         elif role == "path":
@@ -217,11 +225,11 @@ class Bridge:
             rt.publish(tp.GOAL, m.GOAL, bodies.goal_body(np.asarray(args.goal), args.goal_ttl))
         elif self.goal is not None and now < self.goal[2] - 0.05:
             # re-sent with every Tracks, valid until the ROS goal's own end
-            rt.publish(
-                tp.GOAL, m.GOAL, bodies.goal_body(np.asarray(self.goal[:2]), self.goal[2] - now)
-            )
+            ttl = min(self.goal[2] - now, self.cfg.goal_ttl_s)  # a stamp ahead of the clock
+            rt.publish(tp.GOAL, m.GOAL, bodies.goal_body(np.asarray(self.goal[:2]), ttl))
         if self.route is not None and now < self.route[1] - 0.05:  # re-sent as the goal is
-            rt.publish(tp.ROUTE, m.ROUTE, {"points": self.route[0], "ttl_s": self.route[1] - now})
+            ttl = min(self.route[1] - now, self.cfg.goal_ttl_s)
+            rt.publish(tp.ROUTE, m.ROUTE, {"points": self.route[0], "ttl_s": ttl})
         rt.publish(tp.ODOM, m.ODOMETRY, bodies.odom_body(self.odom[0], t))
         seq = rt.publish(tp.TRACKS, m.TRACKS, body)
         if seq is not None:

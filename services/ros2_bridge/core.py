@@ -180,8 +180,10 @@ class SimTimeHold:
         self.odom_t = -math.inf
         self.need_goal = False
 
-    def clock_ran_back(self, had_goal: bool) -> None:
-        self.odom_t, self.need_goal = -math.inf, had_goal
+    def clock_ran_back(self, need_goal: bool) -> None:
+        """The robot's clock started again: odometry on the new clock is needed, and a goal
+        if the one held was of the old clock."""
+        self.odom_t, self.need_goal = -math.inf, need_goal
 
     def odometry(self, t: float) -> None:
         self.odom_t = t
