@@ -16,7 +16,7 @@ from ohsn_common.sim.scenarios import SUITE_DIR, load_scenario
 from services.ros2_bridge.core import Ros2Adapter
 from services.sim_source.core import SimSource
 from services.sim_source.loop import SimLoop
-from services.sim_source.ros2_robot import Dropped, RosRobot, check_config, stamp_ns
+from services.sim_source.ros2_robot import RosRobot, check_config, stamp_ns
 from tests.fake_runtime import FakeRuntime
 
 CFG = Ros2Config(transport="rmw_zenoh", cmd_type="TwistStamped", use_sim_time=True)
@@ -61,9 +61,9 @@ def test_a_twist_is_taken_only_with_its_attachment_and_decodable():
     raw = twist_sample(robot, stamp_ns(1.25), 0.4, -0.1)
     tw = robot.twist(raw, wire.Writer().next())
     assert (tw.t_ns, tw.v, tw.omega) == (1_250_000_000, pytest.approx(0.4), pytest.approx(-0.1))
-    with pytest.raises(Dropped) as no_attachment:
+    with pytest.raises(wire.Rejected) as no_attachment:
         robot.twist(raw, None)  # a ROS subscriber drops a sample without the attachment
-    with pytest.raises(Dropped, match="not a TwistStamped") as truncated:
+    with pytest.raises(wire.Rejected, match="not a TwistStamped") as truncated:
         robot.twist(raw[:9], wire.Writer().next())
     assert (no_attachment.value.reason, truncated.value.reason) == ("bad_attachment", "bad_cdr")
 

@@ -11,7 +11,8 @@ from ohsn_common.params import ServiceParams, params_from
 from ohsn_common.ros2 import types, wire
 from ohsn_common.ros2.config import PEOPLE_TYPES, FixedFrame, Ros2Config
 from ohsn_common.ros2.trackers import ADAPTERS
-from services.ros2_bridge.link import Link, Rejected
+from ohsn_common.ros2.wire import Rejected
+from services.ros2_bridge.link import Link
 
 # Published RIHS01 hashes (../shared/references/ros2-zenoh.md, from rosbags' stores and the
 # rmw_zenoh keys of a live system): copied here so that the test stands without that file.

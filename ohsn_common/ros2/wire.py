@@ -33,6 +33,15 @@ ADMIN = "@ros2_lv"
 BRIDGE_CACHE = "@ros2_pub_cache"
 
 
+class Rejected(ValueError):
+    """A sample refused by either side of the wire (the bridge's inputs, the simulated robot's
+    cmd_vel); `reason` is the counter's name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
 def dds_type(ros_type: str) -> str:
     """ "geometry_msgs/msg/Twist" -> "geometry_msgs::msg::dds_::Twist_" (rmw_zenoh's type name)."""
     pkg, kind, name = ros_type.split("/")

@@ -28,6 +28,7 @@ from ohsn_common.maps.window import MapFeed, map_body
 from ohsn_common.params import add_params_arg, load_params
 from ohsn_common.ros2.occupancy import MAX_GRID_BYTES
 from ohsn_common.ros2.people import FrameRejected
+from ohsn_common.ros2.wire import Rejected
 from ohsn_common.state import Observation, RobotState
 from services.common import Runtime, add_common_args, run_main
 from services.ros2_bridge.core import (
@@ -37,7 +38,7 @@ from services.ros2_bridge.core import (
     Ros2Adapter,
     SimTimeHold,
 )
-from services.ros2_bridge.link import Link, Rejected
+from services.ros2_bridge.link import Link
 
 NAME = "ros2_bridge"
 

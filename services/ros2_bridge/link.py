@@ -13,14 +13,7 @@ from dataclasses import dataclass, field
 
 from ohsn_common.ros2 import types, wire
 from ohsn_common.ros2.config import Ros2Config
-
-
-class Rejected(ValueError):
-    """A sample refused before its payload is decoded; `reason` is the counter's name."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
+from ohsn_common.ros2.wire import Rejected
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,11 @@ from ohsn_common import bodies
 from ohsn_common import messages as m
 from ohsn_common import topics as tp
 from ohsn_common.maps.window import RESEND_PERIOD_S
+from ohsn_common.ros2.wire import Rejected
 from ohsn_common.state import Command
 from services.pairing import Peers
 from services.sim_source.core import Out, SimSource
-from services.sim_source.ros2_robot import ROBOT_TOPICS, Dropped, RosRobot, stamp_ns
+from services.sim_source.ros2_robot import ROBOT_TOPICS, RosRobot, stamp_ns
 
 # Long enough for a slow step on a loaded host (0.75 s was exceeded under CI load among walls,
 # and the episode then left the in-process one), short enough to recover a lost message.
@@ -177,7 +178,7 @@ class SimLoop:
         assert self.ros is not None
         try:
             tw = self.ros.twist(r.payload, r.attachment)
-        except Dropped as exc:  # a bad sample from the network: count it, keep serving
+        except Rejected as exc:  # a bad sample from the network: count it, keep serving
             self.rt.count("rejected")
             self.rt.count(exc.reason)
             self.rt.warn(exc.reason, "dropped a cmd_vel sample: %s", str(exc)[:120])

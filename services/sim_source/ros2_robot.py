@@ -70,14 +70,6 @@ class Sample:
     attachment: bytes
 
 
-class Dropped(ValueError):
-    """A cmd_vel sample a ROS subscriber would drop; `reason` is the counter's name."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-
-
 @dataclass(frozen=True)
 class Twist:
     """A TwistStamped from the stack: the step it answers (its stamp) and the command."""
@@ -116,21 +108,21 @@ class RosRobot:
         return Sample(self.keys[topic.topic], encode(body, t), self.writers[topic.topic].next())
 
     def twist(self, payload: bytes, attachment: bytes | None) -> Twist:
-        """Dropped for what a ROS subscriber would drop: no well-formed attachment
+        """wire.Rejected for what a ROS subscriber would drop: no well-formed attachment
         (`bad_attachment`), CDR that does not decode or values that are not finite (`bad_cdr`),
         the bridge's counters for the same faults."""
         try:
             wire.unpack_attachment(attachment)
         except ValueError as exc:
-            raise Dropped("bad_attachment", str(exc)) from None
+            raise wire.Rejected("bad_attachment", str(exc)) from None
         try:
             msg = self.ts.deserialize_cdr(payload, types.CMD["TwistStamped"])
         except Exception as exc:  # rosbags raises what the bytes make it raise
-            raise Dropped("bad_cdr", f"not a TwistStamped: {type(exc).__name__}") from None
+            raise wire.Rejected("bad_cdr", f"not a TwistStamped: {type(exc).__name__}") from None
         st = msg.header.stamp
         v, w = float(msg.twist.linear.x), float(msg.twist.angular.z)
         if not (math.isfinite(v) and math.isfinite(w)):
-            raise Dropped("bad_cdr", "a command that is not finite")
+            raise wire.Rejected("bad_cdr", "a command that is not finite")
         return Twist(int(st.sec) * 10**9 + int(st.nanosec), v, w)
 
     # -- CDR ---------------------------------------------------------------------------------
