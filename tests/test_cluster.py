@@ -122,23 +122,22 @@ def test_a_sweep_variant_is_known_by_its_name_in_any_process():
         methods.factory("mpc-h4[mpc.nope=1]")
 
 
+def small_bench(out, *extra: str, before: str = "", after: str = "") -> subprocess.CompletedProcess:
+    """`ohsn bench` of two `stay` episodes in a fresh Python: `before` runs ahead of the
+    import, `after` (given `rc`) once it returned."""
+    args = ["bench", "--methods", "stay", "--scenarios", "low", "--episodes", "2", *extra,
+            "--out", str(out)]  # fmt: skip
+    code = f"import sys; {before}\nfrom ohsn_common.cli import main\nrc = main({args!r})\n{after}\nsys.exit(rc)"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+
+
 def test_without_cluster_ray_is_never_imported(tmp_path):
-    code = (
-        "import sys; from ohsn_common.cli import main; "
-        f"rc = main(['bench', '--methods', 'stay', '--scenarios', 'low', '--episodes', '2', "
-        f"'--out', {str(tmp_path)!r}]); assert rc == 0; assert 'ray' not in sys.modules, 'ray imported'"
-    )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    run = small_bench(tmp_path, after="assert 'ray' not in sys.modules, 'ray imported'")
     assert run.returncode == 0, run.stderr[-2000:]
 
 
 def test_cluster_without_ray_installed_is_one_line(tmp_path):
-    code = (
-        "import sys; sys.modules['ray'] = None; from ohsn_common.cli import main; "
-        f"sys.exit(main(['bench', '--methods', 'stay', '--scenarios', 'low', '--episodes', '2', "
-        f"'--cluster', 'local', '--out', {str(tmp_path)!r}]))"
-    )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    run = small_bench(tmp_path, "--cluster", "local", before="sys.modules['ray'] = None")
     assert run.returncode == 2
     assert "--cluster needs Ray: pip install 'ohsn[cluster]'" in run.stderr
     assert "Traceback" not in run.stderr

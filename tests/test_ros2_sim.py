@@ -2,8 +2,6 @@
 wire, how it takes a TwistStamped as the answer to its step (by the stamp), what it drops; the
 ROS 2 bridge's sim clock (use_sim_time) that stamps each command with the step it answers."""
 
-import math
-
 import numpy as np
 import pytest
 
@@ -22,7 +20,7 @@ from tests.fake_runtime import FakeRuntime
 CFG = Ros2Config(transport="rmw_zenoh", cmd_type="TwistStamped", use_sim_time=True)
 
 
-def twist_sample(robot: RosRobot, t_ns: int, v: float, w: float = 0.0) -> bytes:
+def twist_cdr(t_ns: int, v: float, w: float = 0.0) -> bytes:
     """What the bridge writes: its own adapter's TwistStamped CDR."""
     return Ros2Adapter(CFG).command(v, w, t_ns)
 
@@ -58,7 +56,7 @@ def test_what_the_simulated_robot_says_is_what_the_bridge_reads():
 
 def test_a_twist_is_taken_only_with_its_attachment_and_decodable():
     robot = RosRobot(CFG)
-    raw = twist_sample(robot, stamp_ns(1.25), 0.4, -0.1)
+    raw = twist_cdr(stamp_ns(1.25), 0.4, -0.1)
     tw = robot.twist(raw, wire.Writer().next())
     assert (tw.t_ns, tw.v, tw.omega) == (1_250_000_000, pytest.approx(0.4), pytest.approx(-0.1))
     with pytest.raises(wire.Rejected) as no_attachment:
@@ -97,18 +95,18 @@ def test_lockstep_as_a_ros_robot_steps_on_the_twist_stamped_with_its_step():
     def bridge(now, payload, attachment):  # answers each people message 0.1 s later
         msg = ts.deserialize_cdr(payload, "people_msgs/msg/People")
         t_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        rt.raw_at(now + 0.05, robot.cmd_key, twist_sample(robot, t_ns + 1, 9.0), writer.next())
-        rt.raw_at(now + 0.06, robot.cmd_key, twist_sample(robot, t_ns, 0.5), None)  # dropped
-        rt.raw_at(now + 0.1, robot.cmd_key, twist_sample(robot, t_ns, 0.5), writer.next())
+        rt.raw_at(now + 0.05, robot.cmd_key, twist_cdr(t_ns + 1, 9.0), writer.next())
+        rt.raw_at(now + 0.06, robot.cmd_key, twist_cdr(t_ns, 0.5), None)  # dropped
+        rt.raw_at(now + 0.1, robot.cmd_key, twist_cdr(t_ns, 0.5), writer.next())
         # the MPC's plan, on our bus, answers the bridge's own Tracks (another seq), same t
         plan = {"t": msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, "tracks_seq": 1000 + len(rt.bus.sent), "plan": np.zeros((2, 3)),
                 "h": 4, "solve_ms": 1.0, "ok": True, "fallback": "", "mode": "nominal"}  # fmt: skip
         rt.at(now + 0.1, tp.PLAN, m.MPC_PLAN, plan, source="mpc")
 
-    rt.reply_raw(robot.keys[tp.TRACKS.topic], bridge)
+    rt.reply_raw(robot.key_of(tp.TRACKS), bridge)
     loop.run(on_episode=lambda: None)
     people = [(t, ts.deserialize_cdr(p, "people_msgs/msg/People")) for t, k, p in rt.bus.sent
-              if k == robot.keys[tp.TRACKS.topic]]  # fmt: skip
+              if k == robot.key_of(tp.TRACKS)]  # fmt: skip
     sent_at = np.array([t for t, _ in people])
     assert len(people) >= 15 and np.allclose(np.diff(sent_at), 0.1, atol=0.006)
     stamps = [p.header.stamp.sec + p.header.stamp.nanosec * 1e-9 for _, p in people]
@@ -138,7 +136,8 @@ def test_the_bridge_on_sim_time_stamps_the_answered_step_and_waits_with_the_simu
     assert gate.zero_due(12.25 + CMD_VEL_TIMEOUT_S + 0.25)
     gate.restart_clock(0.0)  # the simulator's next episode: time ran backwards
     assert not gate.zero_due(0.0)
-    assert math.isclose(stamp_ns(12.25) * 1e-9, 12.25)
+    # a step's time as ROS nanoseconds is rounded, not truncated (0.1 * 3 is 0.30000000000000004)
+    assert stamp_ns(0.1 * 3) == 300_000_000 and stamp_ns(2.9999999999) == 3_000_000_000
 
 
 def test_on_sim_time_people_wait_for_the_odometry_and_goal_of_their_own_time():

@@ -74,8 +74,10 @@ class Bridge:
         sample's arrival (monotonic s), or with [ros2] use_sim_time the robot's own, the newest
         stamp it sent, which stands still while a simulator waits for our command (ROS's
         /clock semantics), so that a slow answer is not taken for a dead planner."""
-        if not self.cfg.use_sim_time:
-            return t_recv
+        return self.robot_time() if self.cfg.use_sim_time else t_recv
+
+    def robot_time(self) -> float:
+        """use_sim_time: the robot's clock (0 before its first stamp)."""
         return 0.0 if self.sim_t is None else self.sim_t
 
     def advance_sim_time(self, stamp: float) -> None:
@@ -100,7 +102,7 @@ class Bridge:
         the stamp of the people message the command answers (`answers_t`; a zero: the robot's
         current time), which is how a simulator knows which of its steps it answers."""
         if self.cfg.use_sim_time:
-            t_ns = round((self.clock(0.0) if answers_t is None else answers_t) * 1e9)
+            t_ns = round((self.robot_time() if answers_t is None else answers_t) * 1e9)
         else:
             t_ns = time.time_ns()
         key, attachment = self.link.out()
@@ -131,14 +133,14 @@ class Bridge:
             self.advance_sim_time(obs.t)
             early = self.hold.hold(obs, time.monotonic())
             if early is not None:  # a newer people message came first: the older goes now
-                self.send_tracks(bodies.tracks_body(early), early.t, self.clock(0.0))
+                self.send_tracks(bodies.tracks_body(early), early.t, self.robot_time())
         self.release_held()
 
     def release_held(self) -> None:
         """use_sim_time: the held people message as Tracks, once it may go on."""
         obs = self.hold.release(time.monotonic())
         if obs is not None:
-            self.send_tracks(bodies.tracks_body(obs), obs.t, self.clock(0.0))
+            self.send_tracks(bodies.tracks_body(obs), obs.t, self.robot_time())
 
     def take(self, r: Received) -> Observation | None:
         """The sample decoded and kept; people are returned (Tracks to send)."""

@@ -123,13 +123,13 @@ class SimLoop:
         ros, rt = self.ros, self.rt
         assert ros is not None
         seq, t = -1, 0.0
+        step_t = self.src.world.t if self.src.world is not None else 0.0  # the goal's stamp
         for o in outs:
             if o.topic is tp.MAP:
                 continue
             if o.topic not in ROBOT_TOPICS:
                 rt.publish(o.topic, o.schema, o.body)
                 continue
-            step_t = self.src.world.t if self.src.world is not None else 0.0
             s = ros.sample(o.topic, o.body, step_t)
             rt.bus.put_raw(s.key, s.payload, s.attachment)
             if o.topic is tp.TRACKS:
@@ -197,9 +197,12 @@ class SimLoop:
     def ros_plan(self, r) -> dict[str, Any] | None:
         """As a ROS robot: a plan answers the bridge's Tracks (its seq), ours by its t."""
         msg = self.rt.decode(r, m.MPC_PLAN)
-        seq = None if msg is None else self.step_at(stamp_ns(msg["t"]))
-        if msg is None or seq is None:
-            return None if msg is None else {"tracks_seq": -1, "t": msg["t"]}  # out of window
+        if msg is None:
+            return None
+        seq = self.step_at(stamp_ns(msg["t"]))
+        if seq is None:
+            self.rt.count("out_of_window")
+            return None
         return {"tracks_seq": seq, "t": msg["t"], "h": msg["h"], "solve_ms": msg["solve_ms"],
                 "ok": msg["ok"]}  # fmt: skip
 

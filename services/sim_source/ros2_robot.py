@@ -86,12 +86,12 @@ class RosRobot:
         self.cfg = cfg
         self.ts = types.typestore(cfg.distro)
         self.T = self.ts.types
-        # one GID per publisher; by the topic's name (a Topic holds its schema: not hashable)
-        self.writers = {t.topic: wire.Writer() for t in ROBOT_TOPICS}
-        self.keys = {
-            tp.GOAL.topic: self._key(cfg.goal_topic, types.GOAL),
-            tp.ODOM.topic: self._key(cfg.odom_topic, types.ODOM),
-            tp.TRACKS.topic: self._key(cfg.people_topic, PEOPLE),
+        # Per topic the robot publishes (by name: a Topic holds its schema, not hashable): its
+        # key, its publisher's attachment state (a GID of its own) and its CDR.
+        self._pubs = {
+            tp.GOAL.topic: (self._key(cfg.goal_topic, types.GOAL), wire.Writer(), self._goal),
+            tp.ODOM.topic: (self._key(cfg.odom_topic, types.ODOM), wire.Writer(), self._odom),
+            tp.TRACKS.topic: (self._key(cfg.people_topic, PEOPLE), wire.Writer(), self._people),
         }
         self.cmd_key = self._key(cfg.cmd_vel_topic, types.CMD["TwistStamped"])
 
@@ -101,11 +101,14 @@ class RosRobot:
             cfg.domain_id, cfg.fq(topic), ros_type, types.type_hash(ros_type, cfg.distro)
         )
 
+    def key_of(self, topic: tp.Topic) -> str:
+        """The rmw_zenoh key one of ROBOT_TOPICS goes out on."""
+        return self._pubs[topic.topic][0]
+
     def sample(self, topic: tp.Topic, body: dict, t: float) -> Sample:
         """One of ROBOT_TOPICS' bodies (`t`: the step's data time, for the goal's stamp)."""
-        encode = {tp.GOAL.topic: self._goal, tp.ODOM.topic: self._odom,
-                  tp.TRACKS.topic: self._people}[topic.topic]  # fmt: skip
-        return Sample(self.keys[topic.topic], encode(body, t), self.writers[topic.topic].next())
+        key, writer, encode = self._pubs[topic.topic]
+        return Sample(key, encode(body, t), writer.next())
 
     def twist(self, payload: bytes, attachment: bytes | None) -> Twist:
         """wire.Rejected for what a ROS subscriber would drop: no well-formed attachment
