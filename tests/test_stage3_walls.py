@@ -142,3 +142,76 @@ def test_constant_velocity_slides_along_walls_and_is_unchanged_in_the_open():
     )
     seen = cv.predict(RobotState(0, 0, 0, 0, 0), walled, np.zeros(2), None, steps)
     np.testing.assert_array_equal(seen.pos, slid)
+
+
+def walker(start, vel, steps):
+    t = np.arange(steps + 1) * 0.25
+    return np.asarray(start, float)[None, :] + t[:, None] * np.asarray(vel, float)[None, :]
+
+
+def test_pass_caps_shrink_only_the_margin_of_someone_walking_the_robots_way_beside_a_wall():
+    steps, robot, goal = 24, np.array([0.0, 1.0]), np.array([10.0, 0.0])
+    people = np.stack([
+        walker([2.0, 0.3], [0.45, 0.0], steps),   # ahead, the robot's way, 0.3 m off the middle
+        walker([6.0, -0.3], [-1.0, 0.0], steps),  # oncoming
+        walker([4.0, -0.8], [0.0, 0.0], steps),   # standing
+        walker([3.0, 0.0], [0.05, 0.6], steps),   # crossing
+    ])  # fmt: skip
+    beside_wall, floor = RC.radius + CFG.wall_margin + CFG.pass_slack, RC.radius + 0.3 + CFG.d0
+    caps = wallmod.pass_caps(robot, goal, people, 0.25, CORRIDOR, beside_wall, floor, 0.2)
+    # The robot is on the walker's left (y > 0.3): 1.2 m to that wall leave 1.2 - beside_wall.
+    np.testing.assert_allclose(caps[0], max(floor, 1.2 - beside_wall))
+    full = RC.radius + 0.3 + CFG.d_safety(0.0)
+    assert caps[0, 0] < full  # ... less than their whole margin: the robot may pass them
+    assert np.all(np.isinf(caps[1:]))  # the others keep their whole margins
+    # Straight behind them, either side will do: the roomier one (1.8 m to the lower wall).
+    behind = wallmod.pass_caps(np.array([0.0, 0.3]), goal, people[:1], 0.25, CORRIDOR,
+                               beside_wall, floor, 0.2)  # fmt: skip
+    np.testing.assert_allclose(behind[0, 0], 1.8 - beside_wall)
+    # In a 10 m hall the same walker has room for the whole margin: no ceiling binds.
+    hall = CORRIDOR * np.array([1.0, 10 / 3, 1.0, 10 / 3])
+    wide = wallmod.pass_caps(robot, goal, people[:1], 0.25, hall, beside_wall, floor, 0.2)
+    assert np.all(wide >= full)
+
+
+def test_foresight_passes_a_slow_walker_in_a_corridor_instead_of_following():
+    # A non-cooperative person walks the robot's way at 0.45 m/s down the middle of a 2.4 m
+    # corridor: beside them the robot's disc fits, but not their whole margin.
+    narrow = np.array([[-5.0, -1.2, 20.0, -1.2], [-5.0, 1.2, 20.0, 1.2]])
+    steps = 24
+    pos = walker([1.5, 0.0], [0.45, 0.0], steps)
+    margin = np.array([RC.radius + 0.3 + CFG.d_safety(0.0)])
+    x0, goal = np.array([0.0, 0.6, 0.0]), np.array([12.0, 0.0])
+    plain = Prediction(pos[None], np.zeros((1, steps + 1)), 0.25)
+    floor = RC.radius + 0.3 + CFG.d0
+    caps = wallmod.pass_caps(x0[:2], goal, plain.pos, 0.25, narrow,
+                             RC.radius + CFG.wall_margin + CFG.pass_slack, floor,
+                             CFG.pass_same_way)  # fmt: skip
+    fs = Foresight(RC, 0.3)
+    follows = fs.plan(x0, 1.0, goal, plain, margin, steps=steps, walls=narrow)
+    fs.reset()
+    passes = fs.plan(x0, 1.0, goal, plain.with_pass_cap(caps), margin, steps=steps,
+                     walls=narrow)  # fmt: skip
+    assert follows.states[-1, 0] < pos[-1, 0]  # whole margin: it stays behind them
+    assert passes.states[-1, 0] > pos[-1, 0] + 1.0  # the ceiling: it is past them in 6 s
+    assert passes.conflict_step == steps + 1  # ... inside no margin it was left
+    d = [point_wall_distance(x, y, narrow) for x, y in passes.states[:, :2]]
+    assert min(d) >= RC.radius + fs.cfg.wall_margin - 1e-6  # walls stay hard
+
+
+def test_a_failed_solve_never_follows_the_old_plan_into_a_wall():
+    # The robot stands 0.35 m below the corridor's upper wall; its last plan turned up into it.
+    x0 = np.array([0.0, 1.5 - RC.radius - 0.05, 0.0])
+    robot = RobotState(*x0, 0.8, 0.0)
+    into = np.array([[0.8, 0.0], [0.8, 1.5], [0.8, 1.5]])
+    along = np.array([[0.8, 0.0], [0.8, 0.0], [0.8, 0.0]])
+    for prev, walls, kind in [(into, CORRIDOR, "brake"), (along, CORRIDOR, "shifted_plan"),
+                              (into, None, "shifted_plan")]:  # fmt: skip
+        mpc = MpcController(RC, 0.3, CFG)
+        mpc._prev_u = prev
+        r = mpc._fallback(x0, robot, 3, "PIQP_PRIMAL_INFEASIBLE", 0, 0.0, walls)
+        assert (r.ok, r.fallback) == (False, kind)
+        if kind == "brake":
+            assert r.command.v < robot.v and r.command.omega == 0.0
+        else:
+            np.testing.assert_array_equal([r.command.v, r.command.omega], prev[1])

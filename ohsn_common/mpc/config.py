@@ -37,6 +37,13 @@ class MpcConfig:
     # always runs with a map sets it in its profile ([mpc] map_required = true).
     map_required: bool = False
     wall_gamma: float = 0.6
+    # Passing someone who walks the robot's way beside a wall (mpc/walls.py, `pass_caps`):
+    # their margin shrinks to what the wall leaves, the robot's centre keeping r_r +
+    # wall_margin + pass_slack from it (room to steer; measured on development seeds 4100 and
+    # 4000: robot_overtaking 70 -> 87 and 68 -> 92 %, the suite's mean 85.9 -> 87.4 and
+    # 84.2 -> 87.5 %; docs/stage3.md). Oncoming, crossing and standing people keep theirs.
+    pass_slack: float = 0.2  # m
+    pass_same_way: float = 0.2  # m/s along the robot's way to its goal
     # Cost (eq 14). Position terms are divided by the current distance to the
     # goal (at least 1 m), so their pull is ~constant in magnitude from far and near.
     q_goal: float = 1.0  # stage goal tracking, per step

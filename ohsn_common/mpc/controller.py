@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ohsn_common.errors import OhsnError
+from ohsn_common.maps.geometry import point_wall_distance, swept_disc_hits
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.foresight import ForesightPlan
 from ohsn_common.mpc.qp import weights_vector
@@ -208,6 +209,7 @@ class MpcController:
             + cfg.kappa_sigma * pred.sigma
             + cfg.kappa_track * pred.track_sigma
         )
+        radius = np.minimum(radius, pred.pass_cap)  # room beside a wall (Planner.pass_caps)
         ref_u, target, w_target = self.targets(x0, robot, goal, h, reference)
         segs = None
         if walls is not None and len(walls):
@@ -221,7 +223,7 @@ class MpcController:
                 cmd, sqp.plan, sqp.inputs, h, True, "", sqp.status,
                 (time.perf_counter() - t_start) * 1e3, sqp.iterations, n, sqp.max_slack,
             )  # fmt: skip
-        return self._fallback(x0, robot, h, sqp.status, n, t_start)
+        return self._fallback(x0, robot, h, sqp.status, n, t_start, segs)
 
     def _checked(
         self,
@@ -303,12 +305,19 @@ class MpcController:
         return _SqpResult(best_u, ref_x, status, iters, max_slack)
 
     def _fallback(
-        self, x0: np.ndarray, robot: RobotState, h: int, status: str, n: int, t_start: float
-    ) -> MpcResult:
-        """Solver failed: follow the previous plan shifted by one step, else brake."""
+        self, x0: np.ndarray, robot: RobotState, h: int, status: str, n: int, t_start: float,
+        segs: np.ndarray | None = None,
+    ) -> MpcResult:  # fmt: skip
+        """Solver failed: follow the previous plan shifted by one step, else brake. Among walls
+        the shifted plan is followed only while its next step keeps the wall margin (or the
+        clearance the robot has now, if less): the plan was safe where the last solve's rows
+        were linearised, not necessarily from where the robot now is (measured: pillars_room
+        seed 0 episode 83 drove into a table this way at 0.86 m/s)."""
         self.failures += 1
         rc = self.robot_cfg
-        if self._prev_u is not None and self._prev_u.shape[0] >= 2:
+        if self._prev_u is not None and self._prev_u.shape[0] >= 2 and not self._into_wall(
+            x0, self._prev_u[1], segs
+        ):
             u = self._prev_u[1:]
             kind = "shifted_plan"
         else:
@@ -320,3 +329,12 @@ class MpcController:
             Command(float(u[0, 0]), float(u[0, 1])), plan, u, h, False, kind, status,
             (time.perf_counter() - t_start) * 1e3, 0, n, 0.0,
         )  # fmt: skip
+
+    def _into_wall(self, x0: np.ndarray, u: np.ndarray, segs: np.ndarray | None) -> bool:
+        if segs is None:
+            return False
+        r = self.robot_cfg.radius + self.cfg.wall_margin
+        segs = np.ascontiguousarray(segs, dtype=float)
+        r = min(r, point_wall_distance(x0[0], x0[1], segs) - 1e-6)
+        nxt = rollout(x0, u[None], self.cfg.dt)[1]
+        return bool(swept_disc_hits(x0[:2].copy(), nxt[:2].copy(), r, segs))

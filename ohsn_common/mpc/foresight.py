@@ -338,6 +338,7 @@ class Foresight:
         need = (
             margin[:, None] + c.clearance + c.kappa_sigma * p.sigma + c.kappa_track * p.track_sigma
         )
+        need = np.minimum(need, p.pass_cap)  # room beside a wall (Planner.pass_caps)
         prev = self.previous_plan(steps)
         prev_arr = np.zeros((0, 2)) if prev is None else np.vstack([x0[None, :2], prev])
         cost, first = score_candidates(

@@ -21,7 +21,8 @@ from ohsn_common.maps.known import KnownMap
 from ohsn_common.mpc.config import MpcConfig
 from ohsn_common.mpc.controller import MpcController, MpcResult
 from ohsn_common.mpc.foresight import Foresight, ForesightConfig, ForesightPlan
-from ohsn_common.predict.base import Predictor
+from ohsn_common.mpc.walls import pass_caps
+from ohsn_common.predict.base import Prediction, Predictor
 from ohsn_common.predict.registry import DEFAULT_PREDICTOR, make_predictor
 from ohsn_common.sim.config import RobotConfig, Scenario
 from ohsn_common.state import Observation, RobotState
@@ -99,16 +100,29 @@ class Planner:
             steps = max(h, look)
             pred = self.predictor.predict(robot, obs, p_coop, self.robot_plan(robot), steps)
             pred = pred.with_track_uncertainty(obs.cov)
+        walls = self.near_walls(robot, look)
+        if pred is not None and walls is not None:
+            pred = pred.with_pass_cap(self.pass_caps(robot, goal, pred, walls))
         if self.foresight is not None:
             assert pred is not None
             margin = self.robot_cfg.radius + self.human_radius + self.cfg.d_safety(p_coop)
             shifted = self._last.inputs[1:] if self._last is not None and self._last.ok else None
             x0 = np.array([robot.x, robot.y, robot.theta], dtype=float)  # one kernel signature
-            walls = self.near_walls(robot, look)
             plan = self.foresight.plan(x0, robot.v, goal, pred, margin, shifted, look, walls)
         walls = self.near_walls(robot, h)
         self._last = self.mpc.solve(robot, goal, obs.pos, obs.vel, p_coop, h, pred, plan, walls)
         return Step(self._last, plan)
+
+    def pass_caps(self, robot: RobotState, goal: np.ndarray, pred: Prediction, walls: np.ndarray
+                  ) -> np.ndarray:  # fmt: skip
+        """(n, steps + 1) margins' ceilings where walls beside someone walking the robot's way
+        leave no room for the whole margin (mpc/walls.py, `pass_caps`); inf elsewhere."""
+        r, c = self.robot_cfg, self.cfg
+        return pass_caps(
+            robot.position, goal, pred.pos, c.dt, walls,
+            beside_wall=r.radius + c.wall_margin + c.pass_slack,
+            floor=r.radius + self.human_radius + c.d0, same_way=c.pass_same_way,
+        )  # fmt: skip
 
     def local_goal(self, robot: RobotState, goal: np.ndarray, obs: Observation) -> np.ndarray:
         """The goal, or among walls the point `route_lookahead` along the shortest route on the

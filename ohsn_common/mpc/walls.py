@@ -21,6 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ohsn_common.maps.geometry import _ray_segment
 from ohsn_common.mpc.qp import INF
 
 W_ROWS = 4  # wall rows per stage
@@ -107,3 +108,73 @@ def fill_wall_rows(
 def wall_counts(h: int, n_rows: int) -> tuple[int, int]:
     """(nnz, rows) the wall rows add to G."""
     return n_rows * (2 * h + 2 * (h - 1)), n_rows * h
+
+
+# Passing someone in a corridor (docs/stage3.md, "Among walls"). A person walking the robot's
+# way with a wall close beside them leaves no room for their whole margin (r_r + r_i +
+# d_safety): a 3 m corridor and a non-cooperative person half a metre off its middle already
+# do not. Following them at their pace then beats every way past in the foresight's cost, and
+# the robot timed out behind slow walkers (robot_overtaking: 30 % of episodes). There the
+# margin shrinks to what the walls leave, never below r_r + r_i + d0.
+PASS_REACH = 3.0  # m: a side open this far is open
+PASS_BAND = 0.3  # m: a robot this close to straight behind someone may pass either side
+
+
+@njit(cache=True)
+def passing_room(robot_xy: np.ndarray, ways: np.ndarray, people: np.ndarray, segs: np.ndarray,
+                 reach: float, centre_band: float) -> np.ndarray:  # fmt: skip
+    """(n, T+1): for each person's predicted positions (n, T+1, 2), the distance from their
+    centre to the nearest wall across their way (`ways`, (n, 2) unit vectors) on the side the
+    robot is on now; the roomier side while the robot is within `centre_band` of straight
+    behind or ahead of them; `reach` where that side is open within it."""
+    n, t1 = people.shape[0], people.shape[1]
+    out = np.empty((n, t1))
+    for i in range(n):
+        ux, uy = ways[i, 0], ways[i, 1]
+        lateral = ux * (robot_xy[1] - people[i, 0, 1]) - uy * (robot_xy[0] - people[i, 0, 0])
+        for k in range(t1):
+            px, py = people[i, k, 0], people[i, k, 1]
+            best = 0.0
+            for side in (1.0, -1.0):  # + is the person's left
+                if abs(lateral) >= centre_band and side * lateral < 0.0:
+                    continue
+                dx, dy = -side * uy, side * ux
+                d = reach
+                for j in range(segs.shape[0]):
+                    d = min(d, _ray_segment(px, py, dx, dy, segs[j, 0], segs[j, 1], segs[j, 2],
+                                            segs[j, 3]))  # fmt: skip
+                best = max(best, d)
+            out[i, k] = best
+    return out
+
+
+def pass_caps(
+    robot_xy: np.ndarray,
+    goal: np.ndarray,
+    people: np.ndarray,  # (n, T+1, 2) predicted positions
+    dt: float,
+    segs: np.ndarray,
+    beside_wall: float,  # m the robot's centre keeps from a wall when it passes: r_r + margins
+    floor: float,  # m: the least centre distance, r_r + r_i + d0
+    same_way: float,  # m/s: only people walking the robot's way at least this fast
+) -> np.ndarray:
+    """(n, T+1) the most centre distance the robot need keep from each predicted position:
+    what the walls beside a person walking its way leave (at least `floor`); inf for everyone
+    else (oncoming, crossing or standing people keep their whole margin)."""
+    n, t1 = people.shape[0], people.shape[1]
+    caps = np.full((n, t1), np.inf)
+    if n == 0 or t1 < 2 or segs.shape[0] == 0:
+        return caps
+    to_goal = np.asarray(goal, dtype=float) - robot_xy
+    u = to_goal / max(float(np.hypot(*to_goal)), 1e-9)
+    vel = (people[:, 1] - people[:, 0]) / dt
+    walking_along = vel @ u > same_way
+    if not walking_along.any():
+        return caps
+    sel = np.flatnonzero(walking_along)
+    ways = vel[sel] / np.hypot(vel[sel, 0], vel[sel, 1])[:, None]
+    room = passing_room(np.ascontiguousarray(robot_xy, dtype=float), np.ascontiguousarray(ways),
+                        np.ascontiguousarray(people[sel], dtype=float),
+                        np.ascontiguousarray(segs, dtype=float), PASS_REACH, PASS_BAND)  # fmt: skip
+    caps[sel] = np.maximum(floor, room - beside_wall)
+    return caps

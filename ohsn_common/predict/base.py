@@ -30,10 +30,16 @@ class Prediction:
     # (n, steps + 1) m: the part of the error that comes from the tracks themselves (the track
     # filter's covariance carried forward at constant velocity); zeros for exact tracks.
     track_sigma: np.ndarray = field(default_factory=lambda: np.zeros((0, 1)))
+    # (n, steps + 1) m: the most centre distance the robot need keep from each predicted
+    # position, where the walls beside it leave no room for the full margin (Planner.room_caps);
+    # inf in the open.
+    pass_cap: np.ndarray = field(default_factory=lambda: np.zeros((0, 1)))
 
     def __post_init__(self) -> None:
         if self.track_sigma.shape != self.sigma.shape:
             object.__setattr__(self, "track_sigma", np.zeros(self.sigma.shape))
+        if self.pass_cap.shape != self.sigma.shape:
+            object.__setattr__(self, "pass_cap", np.full(self.sigma.shape, np.inf))
 
     @property
     def steps(self) -> int:
@@ -46,16 +52,19 @@ class Prediction:
         """The first `steps` steps (repeating the last one if this prediction is shorter)."""
         if steps <= self.steps:
             k = steps + 1
-            return Prediction(self.pos[:, :k], self.sigma[:, :k], self.dt, self.track_sigma[:, :k])
+            return Prediction(self.pos[:, :k], self.sigma[:, :k], self.dt, self.track_sigma[:, :k],
+                              self.pass_cap[:, :k])  # fmt: skip
         pad = steps - self.steps
 
         def padded(a: np.ndarray) -> np.ndarray:
             return np.concatenate([a, np.repeat(a[:, -1:], pad, axis=1)], axis=1)
 
-        return Prediction(padded(self.pos), padded(self.sigma), self.dt, padded(self.track_sigma))
+        return Prediction(padded(self.pos), padded(self.sigma), self.dt, padded(self.track_sigma),
+                          padded(self.pass_cap))  # fmt: skip
 
     def select(self, rows: np.ndarray) -> Prediction:
-        return Prediction(self.pos[rows], self.sigma[rows], self.dt, self.track_sigma[rows])
+        return Prediction(self.pos[rows], self.sigma[rows], self.dt, self.track_sigma[rows],
+                          self.pass_cap[rows])  # fmt: skip
 
     def with_track_uncertainty(self, cov: np.ndarray | None) -> Prediction:
         """This prediction with the tracks' own error (Observation.cov) carried forward."""
@@ -63,7 +72,11 @@ class Prediction:
             return self
         t = self.dt * np.arange(self.steps + 1)
         var = cov[:, :1] + 2.0 * t[None] * cov[:, 1:2] + t[None] ** 2 * cov[:, 2:3]
-        return Prediction(self.pos, self.sigma, self.dt, np.sqrt(np.maximum(var, 0.0)))
+        return Prediction(self.pos, self.sigma, self.dt, np.sqrt(np.maximum(var, 0.0)),
+                          self.pass_cap)  # fmt: skip
+
+    def with_pass_cap(self, cap: np.ndarray) -> Prediction:
+        return Prediction(self.pos, self.sigma, self.dt, self.track_sigma, cap)
 
 
 def constant_velocity(pos: np.ndarray, vel: np.ndarray, steps: int, dt: float) -> np.ndarray:
