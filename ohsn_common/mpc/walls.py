@@ -121,31 +121,48 @@ PASS_BAND = 0.3  # m: a robot this close to straight behind someone may pass eit
 
 
 @njit(cache=True)
-def passing_room(robot_xy: np.ndarray, ways: np.ndarray, people: np.ndarray, segs: np.ndarray,
-                 reach: float, centre_band: float) -> np.ndarray:  # fmt: skip
-    """(n, T+1): for each person's predicted positions (n, T+1, 2), the distance from their
-    centre to the nearest wall across their way (`ways`, (n, 2) unit vectors) on the side the
-    robot is on now; the roomier side while the robot is within `centre_band` of straight
-    behind or ahead of them; `reach` where that side is open within it."""
+def passing_room(robot_xy: np.ndarray, ux: float, uy: float, path: np.ndarray, segs: np.ndarray,
+                 reach: float, centre_band: float, out: np.ndarray) -> None:  # fmt: skip
+    """Into out (T+1,): for one person's predicted positions `path` (T+1, 2), the distance from
+    their centre to the nearest wall across their way (unit (ux, uy)) on the side the robot is
+    on now; the roomier side while the robot is within `centre_band` of straight behind or
+    ahead of them; `reach` where that side is open within it."""
+    lateral = ux * (robot_xy[1] - path[0, 1]) - uy * (robot_xy[0] - path[0, 0])
+    for k in range(path.shape[0]):
+        px, py = path[k, 0], path[k, 1]
+        best = 0.0
+        for side in (1.0, -1.0):  # + is the person's left
+            if abs(lateral) >= centre_band and side * lateral < 0.0:
+                continue
+            dx, dy = -side * uy, side * ux
+            d = reach
+            for j in range(segs.shape[0]):
+                d = min(d, _ray_segment(px, py, dx, dy, segs[j, 0], segs[j, 1], segs[j, 2],
+                                        segs[j, 3]))  # fmt: skip
+            best = max(best, d)
+        out[k] = best
+
+
+@njit(cache=True)
+def _pass_caps(robot_xy: np.ndarray, goal: np.ndarray, people: np.ndarray, dt: float,
+               segs: np.ndarray, beside_wall: float, floor: float, same_way: float
+               ) -> np.ndarray:  # fmt: skip
     n, t1 = people.shape[0], people.shape[1]
-    out = np.empty((n, t1))
+    caps = np.full((n, t1), np.inf)
+    gx, gy = goal[0] - robot_xy[0], goal[1] - robot_xy[1]
+    gn = max(math.hypot(gx, gy), 1e-9)
+    room = np.empty(t1)
     for i in range(n):
-        ux, uy = ways[i, 0], ways[i, 1]
-        lateral = ux * (robot_xy[1] - people[i, 0, 1]) - uy * (robot_xy[0] - people[i, 0, 0])
+        vx = (people[i, 1, 0] - people[i, 0, 0]) / dt
+        vy = (people[i, 1, 1] - people[i, 0, 1]) / dt
+        if (vx * gx + vy * gy) / gn <= same_way:
+            continue  # oncoming, crossing or standing: the whole margin
+        speed = math.hypot(vx, vy)
+        passing_room(robot_xy, vx / speed, vy / speed, people[i], segs, PASS_REACH, PASS_BAND,
+                     room)  # fmt: skip
         for k in range(t1):
-            px, py = people[i, k, 0], people[i, k, 1]
-            best = 0.0
-            for side in (1.0, -1.0):  # + is the person's left
-                if abs(lateral) >= centre_band and side * lateral < 0.0:
-                    continue
-                dx, dy = -side * uy, side * ux
-                d = reach
-                for j in range(segs.shape[0]):
-                    d = min(d, _ray_segment(px, py, dx, dy, segs[j, 0], segs[j, 1], segs[j, 2],
-                                            segs[j, 3]))  # fmt: skip
-                best = max(best, d)
-            out[i, k] = best
-    return out
+            caps[i, k] = max(floor, room[k] - beside_wall)
+    return caps
 
 
 def pass_caps(
@@ -162,19 +179,11 @@ def pass_caps(
     what the walls beside a person walking its way leave (at least `floor`); inf for everyone
     else (oncoming, crossing or standing people keep their whole margin)."""
     n, t1 = people.shape[0], people.shape[1]
-    caps = np.full((n, t1), np.inf)
     if n == 0 or t1 < 2 or segs.shape[0] == 0:
-        return caps
-    to_goal = np.asarray(goal, dtype=float) - robot_xy
-    u = to_goal / max(float(np.hypot(*to_goal)), 1e-9)
-    vel = (people[:, 1] - people[:, 0]) / dt
-    walking_along = vel @ u > same_way
-    if not walking_along.any():
-        return caps
-    sel = np.flatnonzero(walking_along)
-    ways = vel[sel] / np.hypot(vel[sel, 0], vel[sel, 1])[:, None]
-    room = passing_room(np.ascontiguousarray(robot_xy, dtype=float), np.ascontiguousarray(ways),
-                        np.ascontiguousarray(people[sel], dtype=float),
-                        np.ascontiguousarray(segs, dtype=float), PASS_REACH, PASS_BAND)  # fmt: skip
-    caps[sel] = np.maximum(floor, room - beside_wall)
-    return caps
+        return np.full((n, t1), np.inf)
+    f8 = np.float64
+    return _pass_caps(
+        np.ascontiguousarray(robot_xy, dtype=f8), np.ascontiguousarray(goal, dtype=f8),
+        np.ascontiguousarray(people, dtype=f8), float(dt), np.ascontiguousarray(segs, dtype=f8),
+        float(beside_wall), float(floor), float(same_way),
+    )  # fmt: skip
