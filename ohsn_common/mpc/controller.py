@@ -315,8 +315,10 @@ class MpcController:
         seed 0 episode 83 drove into a table this way at 0.86 m/s)."""
         self.failures += 1
         rc = self.robot_cfg
-        if self._prev_u is not None and self._prev_u.shape[0] >= 2 and not self._into_wall(
-            x0, self._prev_u[1], segs
+        if (
+            self._prev_u is not None
+            and self._prev_u.shape[0] >= 2
+            and not self._into_wall(x0, self._prev_u[1], segs)
         ):
             u = self._prev_u[1:]
             kind = "shifted_plan"
