@@ -215,3 +215,27 @@ def test_a_failed_solve_never_follows_the_old_plan_into_a_wall():
             assert r.command.v < robot.v and r.command.omega == 0.0
         else:
             np.testing.assert_array_equal([r.command.v, r.command.omega], prev[1])
+
+
+def test_a_growing_map_rebuilds_the_same_route_graph_from_its_last_one():
+    from ohsn_common.maps import route as R
+
+    rng = np.random.default_rng(3)
+    # Random walls come into view a few at a time, as a robot's map grows (some cut old edges,
+    # some sit on old nodes): each step's graph equals the one built from scratch.
+    segs = rng.uniform(-5, 5, (30, 2))
+    segs = np.hstack([segs, segs + rng.uniform(-1.5, 1.5, (30, 2))])
+    km = KnownMap(RC.radius)
+    grown = 0
+    for k in range(0, 30, 4):
+        before = km._graph
+        km.update(segs[k : k + 4])
+        grown += before is not None
+        ref = R.route_graph(km.walls, km._graph.radius)
+        np.testing.assert_array_equal(km._graph.nodes, ref.nodes)
+        np.testing.assert_array_equal(km._graph.weights.toarray(), ref.weights.toarray())
+    assert grown == 7 and km._graph.nodes.shape[0] > 100
+    # ... and the free-space test the build uses is is_free's, point for point.
+    pts = rng.uniform(-6, 6, (200, 2))
+    expect = [R.is_free(p, km.walls, 0.4) for p in pts]
+    np.testing.assert_array_equal(R.free_mask(pts, km.walls, 0.4), expect)

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ohsn_common.maps.geometry import Walls, swept_disc_hits
-from ohsn_common.maps.route import RouteGraph, route_graph
+from ohsn_common.maps.route import RouteGraph, grown_graph, route_graph
 
 MARGIN = 0.1  # m the route keeps from walls beyond the robot's radius
 GIVEN_END_TOL_M = 0.5  # a given route (Nav2's) serves only the goal it ends at, this near
@@ -56,7 +56,10 @@ class KnownMap:
         self._seen |= new
         self.segments = np.array(sorted(self._seen), dtype=float).reshape(-1, 4)
         self.walls = Walls(self.segments)
-        self._graph = route_graph(self.walls, self.radius + MARGIN)
+        if self._graph is None:
+            self._graph = route_graph(self.walls, self.radius + MARGIN)
+        else:  # the same graph, from the last one: only new walls and nodes are checked
+            self._graph = grown_graph(self._graph, self.walls, np.array(sorted(new)))
 
     def route(self, p: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Waypoints after p, ending at the goal; None when nothing is known or no route."""

@@ -36,7 +36,12 @@ from numba import njit
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from ohsn_common.maps.geometry import Walls, point_wall_distance, swept_disc_hits
+from ohsn_common.maps.geometry import (
+    Walls,
+    point_wall_distance,
+    points_wall_distance,
+    swept_disc_hits,
+)
 
 EPS = 0.02  # m of slack between a node's disc and the walls it turns around
 N_AROUND = 8  # nodes per vertex
@@ -253,9 +258,77 @@ def route_graph(walls: Walls, r: float) -> RouteGraph:
     if walls.empty:
         return RouteGraph(walls, r, np.empty((0, 2)), csr_matrix((0, 0)))
     cand = _candidates(walls, r)
-    keep = [i for i, p in enumerate(cand) if is_free(p, walls, r + 0.5 * EPS)]
-    nodes = np.ascontiguousarray(cand[keep])
+    nodes = np.ascontiguousarray(cand[free_mask(cand, walls, r + 0.5 * EPS)])
     return RouteGraph(walls, r, nodes, csr_matrix(_edges(nodes, r, walls.segments)))
+
+
+def free_mask(pts: np.ndarray, walls: Walls, r: float) -> np.ndarray:
+    """(n,) `is_free` of each point: one compiled distance sweep, then the solids' test."""
+    pts = np.ascontiguousarray(pts, dtype=float).reshape(-1, 2)
+    if walls.empty:
+        return np.ones(pts.shape[0], dtype=bool)
+    d = np.empty(pts.shape[0])
+    points_wall_distance(pts, walls.segments, d)
+    free = ~(d < r)
+    if walls.polygons:
+        for i in np.flatnonzero(free):
+            free[i] = not in_solid(pts[i], walls)
+    return free
+
+
+@njit(cache=True)
+def _edges_grown(
+    nodes: np.ndarray, was: np.ndarray, old_w: np.ndarray, r: float, segs: np.ndarray,
+    added: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """`_edges(nodes, r, segs)`, where `segs` are the old walls plus `added` and node i was
+    old node was[i] (-1: new): an old edge stands unless an added wall cuts it (a wall only
+    ever takes edges away), the rest is checked against every wall. Same pairs, same order,
+    same arithmetic: the same matrix."""
+    k = nodes.shape[0]
+    w = np.zeros((k, k))
+    for i in range(k):
+        for j in range(i + 1, k):
+            if was[i] >= 0 and was[j] >= 0:
+                d = old_w[was[i], was[j]]
+                if d > 0.0 and swept_disc_hits(nodes[i], nodes[j], r, added):
+                    d = 0.0
+            elif swept_disc_hits(nodes[i], nodes[j], r, segs):
+                d = 0.0
+            else:
+                d = math.hypot(nodes[i, 0] - nodes[j, 0], nodes[i, 1] - nodes[j, 1])
+            w[i, j] = d
+            w[j, i] = d
+    return w
+
+
+def grown_graph(old: RouteGraph, walls: Walls, added: np.ndarray) -> RouteGraph:
+    """`route_graph(walls, old.radius)` where `walls` are old.walls plus the segments `added`
+    (no polygons): the same nodes, in the same order, and the same edges, built from the old
+    graph. Only what involves a new node or a new wall is checked: a growing map's rebuild
+    (maps/known.py) at a fraction of a build's cost."""
+    r = old.radius
+    if old.walls.polygons or walls.polygons:
+        return route_graph(walls, r)
+    cand = _candidates(walls, r)
+    add = Walls(np.ascontiguousarray(added, dtype=float).reshape(-1, 4))
+    # Which candidate was which old node: the same vertices give the same coordinates, exactly.
+    k_old = old.nodes.shape[0]
+    _, label = np.unique(np.vstack([old.nodes, cand]), axis=0, return_inverse=True)
+    label = label.reshape(-1)
+    old_of = np.full(k_old + cand.shape[0], -1, dtype=np.int64)
+    old_of[label[:k_old]] = np.arange(k_old)
+    was = old_of[label[k_old:]]
+    # An old node only meets the new walls; a candidate that was not a node is new, or was not
+    # free then and is not now (walls are only added): both are checked in full.
+    old_free = was >= 0
+    free = np.zeros(cand.shape[0], dtype=bool)
+    free[old_free] = free_mask(cand[old_free], add, r + 0.5 * EPS)
+    free[~old_free] = free_mask(cand[~old_free], walls, r + 0.5 * EPS)
+    nodes = np.ascontiguousarray(cand[free])
+    w = _edges_grown(nodes, np.ascontiguousarray(was[free]), old.weights.toarray(), r,
+                     walls.segments, add.segments)  # fmt: skip
+    return RouteGraph(walls, r, nodes, csr_matrix(w))
 
 
 def path_length(points: np.ndarray) -> float:
