@@ -141,3 +141,38 @@ def test_cluster_without_ray_installed_is_one_line(tmp_path):
     assert run.returncode == 2
     assert "--cluster needs Ray: pip install 'ohsn[cluster]'" in run.stderr
     assert "Traceback" not in run.stderr
+
+
+class FlakyRay:
+    """ray.init failing `fails` times with `error`, then joining."""
+
+    def __init__(self, fails: int, error: Exception) -> None:
+        self.fails, self.error, self.inits, self.shutdowns = fails, error, 0, 0
+
+    def init(self, **kwargs) -> None:
+        self.inits += 1
+        if self.inits <= self.fails:
+            raise self.error
+
+    def shutdown(self) -> None:
+        self.shutdowns += 1
+
+
+def test_a_ray_client_server_that_dies_at_start_is_tried_again_and_nothing_else_is(monkeypatch):
+    from ohsn_common.cluster import ray_backend
+
+    monkeypatch.setattr(ray_backend.time, "sleep", lambda s: None)
+    died = ConnectionError(
+        "Initialization failure from server:\nRuntimeError: Starting Ray client server failed."
+    )
+    once = FlakyRay(1, died)
+    ray_backend._init(once, {"address": "ray://h:1"})
+    assert (once.inits, once.shutdowns) == (2, 1)
+    always = FlakyRay(99, died)
+    with pytest.raises(ConnectionError):
+        ray_backend._init(always, {"address": "ray://h:1"})
+    assert always.inits == ray_backend.CLIENT_TRIES
+    other = FlakyRay(1, ConnectionError("no cluster at h:1"))
+    with pytest.raises(ConnectionError):
+        ray_backend._init(other, {"address": "ray://h:1"})
+    assert other.inits == 1  # any other failure is the user's to see, at once

@@ -19,6 +19,7 @@ import socket
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -60,13 +61,35 @@ def connect(address: str) -> None:
         kwargs["address"] = address
         kwargs.pop("include_dashboard")  # only for a cluster this process starts
     try:
-        ray.init(**kwargs)
+        _init(ray, kwargs)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise OhsnError(f"--cluster {address}: cannot join the Ray cluster ({exc})") from None
     except Exception as exc:  # e.g. ray.exceptions.AuthenticationError: no token here
         if type(exc).__module__.startswith("ray"):
             raise OhsnError(f"--cluster {address}: {exc}") from None
         raise
+
+
+# Ray Client's proxy forks a server per driver; now and then that server dies at once (gRPC
+# threads were busy at the fork: "Other threads are currently calling into gRPC, skipping fork()
+# handlers" in the proxy's log, seen once in 4 CI runs) and the join fails with this message.
+# The next try gets a fresh server.
+CLIENT_SERVER_FAILED = "Starting Ray client server failed"
+CLIENT_TRIES = 3
+
+
+def _init(ray: Any, kwargs: dict[str, Any]) -> None:
+    for attempt in range(CLIENT_TRIES):
+        try:
+            ray.init(**kwargs)
+            return
+        except (ConnectionError, RuntimeError) as exc:
+            if CLIENT_SERVER_FAILED not in str(exc) or attempt == CLIENT_TRIES - 1:
+                raise
+            print("[ohsn] Ray Client's server did not start; trying again", file=sys.stderr)
+            with contextlib.suppress(Exception):
+                ray.shutdown()  # whatever the failed join left behind
+            time.sleep(1.0)
 
 
 def cluster_address(address: str) -> str:
