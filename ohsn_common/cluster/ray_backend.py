@@ -72,7 +72,7 @@ def connect(address: str) -> None:
 
 # Ray Client's proxy forks a server per driver; now and then that server dies at once (gRPC
 # threads were busy at the fork: "Other threads are currently calling into gRPC, skipping fork()
-# handlers" in the proxy's log, seen once in 4 CI runs) and the join fails with this message.
+# handlers" in the proxy's log, seen once in CI) and the join fails with this message.
 # The next try gets a fresh server.
 CLIENT_SERVER_FAILED = "Starting Ray client server failed"
 CLIENT_TRIES = 3

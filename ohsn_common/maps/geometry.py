@@ -202,19 +202,26 @@ def _ray_segment(
 
 
 @njit(cache=True)
+def ray_distance(
+    ox: float, oy: float, dx: float, dy: float, max_range: float, segs: np.ndarray
+) -> float:
+    """Distance along the unit ray (dx, dy) from (ox, oy) to its first wall; max_range when it
+    meets none within it."""
+    best = max_range
+    for j in range(segs.shape[0]):
+        t = _ray_segment(ox, oy, dx, dy, segs[j, 0], segs[j, 1], segs[j, 2], segs[j, 3])
+        best = min(best, t)
+    return best
+
+
+@njit(cache=True)
 def ray_wall_hits(
     ox: float, oy: float, angles: np.ndarray, max_range: float, segs: np.ndarray, out: np.ndarray
 ) -> None:
     """Distance along each ray from (ox, oy) at `angles` (rad) to its first wall, into out;
     max_range when a ray meets none within it."""
     for i in range(angles.shape[0]):
-        dx = math.cos(angles[i])
-        dy = math.sin(angles[i])
-        best = max_range
-        for j in range(segs.shape[0]):
-            t = _ray_segment(ox, oy, dx, dy, segs[j, 0], segs[j, 1], segs[j, 2], segs[j, 3])
-            best = min(best, t)
-        out[i] = best
+        out[i] = ray_distance(ox, oy, math.cos(angles[i]), math.sin(angles[i]), max_range, segs)
 
 
 @njit(cache=True)

@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ohsn_common.maps.geometry import _ray_segment
+from ohsn_common.maps.geometry import ray_distance
 from ohsn_common.mpc.qp import INF
 
 W_ROWS = 4  # wall rows per stage
@@ -134,12 +134,7 @@ def passing_room(robot_xy: np.ndarray, ux: float, uy: float, path: np.ndarray, s
         for side in (1.0, -1.0):  # + is the person's left
             if abs(lateral) >= centre_band and side * lateral < 0.0:
                 continue
-            dx, dy = -side * uy, side * ux
-            d = reach
-            for j in range(segs.shape[0]):
-                d = min(d, _ray_segment(px, py, dx, dy, segs[j, 0], segs[j, 1], segs[j, 2],
-                                        segs[j, 3]))  # fmt: skip
-            best = max(best, d)
+            best = max(best, ray_distance(px, py, -side * uy, side * ux, reach, segs))
         out[k] = best
 
 
