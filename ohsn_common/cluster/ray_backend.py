@@ -86,7 +86,9 @@ def _init(ray: Any, kwargs: dict[str, Any]) -> None:
         except (ConnectionError, RuntimeError) as exc:
             if CLIENT_SERVER_FAILED not in str(exc) or attempt == CLIENT_TRIES - 1:
                 raise
-            print("[ohsn] Ray Client's server did not start; trying again", file=sys.stderr)
+            print(
+                "note: Ray Client's server did not start; trying again", file=sys.stderr, flush=True
+            )
             with contextlib.suppress(Exception):
                 ray.shutdown()  # whatever the failed join left behind
             time.sleep(1.0)
