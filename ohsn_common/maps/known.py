@@ -56,7 +56,7 @@ class KnownMap:
         if self._last is not None and np.array_equal(walls, self._last):
             return
         self._last = np.array(walls, dtype=float)
-        new = {tuple(map(float, s)) for s in walls} - self._seen
+        new = {tuple(s) for s in self._last.tolist()} - self._seen  # (tolist: floats, fast)
         if not new:
             return
         self._seen |= new

@@ -54,7 +54,7 @@ def _finite(name: str, values: npt.ArrayLike, shape: tuple[int | None, ...]) -> 
     a = np.asarray(values, dtype=float)
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
         raise InvalidInputError(f"{name}: expected shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():  # the method, not np.all: a few us a call, seven calls a step
         raise InvalidInputError(f"{name}: contains NaN or inf")
     return a
 
@@ -76,6 +76,8 @@ class MpcController:
         self.cfg = cfg or MpcConfig()
         self._w = weights_vector(self.cfg)
         self._lim = np.array([robot.v_min, robot.v_max, robot.omega_max, robot.accel_max])
+        self._u_lo = np.array([robot.v_min, -robot.omega_max])  # (v, omega) bounds of a plan
+        self._u_hi = np.array([robot.v_max, robot.omega_max])
         self._v_reach = max(abs(robot.v_min), robot.v_max)
         # (h, slots): the people-only QP; (h, slots, W): with W wall rows per stage
         self._qps: dict[tuple[int, ...], PiqpQp] = {}
@@ -152,7 +154,7 @@ class MpcController:
         keep = (gap < outer) & (d0 < cfg.cbf_range)
         order = np.argsort(d0, kind="stable")
         order = order[keep[order]][: SLOT_BUCKETS[-1]]
-        return pred.select(order).head(h), p_coop[order]
+        return pred.select(order, h), p_coop[order]
 
     def targets(
         self,
@@ -245,7 +247,7 @@ class MpcController:
         n_all = ped_pos.shape[0]
         ped_vel = _finite("pedestrian velocities", ped_vel, (n_all, 2))
         p_coop = _finite("P(cooperative)", p_coop, (n_all,))
-        if np.any((p_coop < 0) | (p_coop > 1)):
+        if p_coop.size and (p_coop.min() < 0 or p_coop.max() > 1):  # (finite: checked above)
             raise InvalidInputError("P(cooperative): values outside [0, 1]")
         if not isinstance(horizon, int | np.integer) or not 1 <= horizon <= cfg.h_max:
             raise InvalidInputError(
@@ -256,7 +258,7 @@ class MpcController:
             prediction = Prediction(
                 constant_velocity(ped_pos, ped_vel, h, cfg.dt), np.zeros((n_all, h + 1)), cfg.dt
             )
-        elif len(prediction) != n_all or not np.all(np.isfinite(prediction.pos)):
+        elif len(prediction) != n_all or not np.isfinite(prediction.pos).all():
             raise InvalidInputError("prediction: one finite trajectory per tracked person needed")
         return x0, u_prev, goal, p_coop, h, prediction
 
@@ -293,9 +295,7 @@ class MpcController:
             if not ok:
                 break
             iters += 1
-            new_u = z[: 5 * h].reshape(h, 5)[:, :2].copy()
-            np.clip(new_u[:, 0], self._lim[0], self._lim[1], out=new_u[:, 0])
-            np.clip(new_u[:, 1], -self._lim[2], self._lim[2], out=new_u[:, 1])
+            new_u = np.clip(z[: 5 * h].reshape(h, 5)[:, :2], self._u_lo, self._u_hi)
             step = float(np.abs(new_u - ref_u).max())
             ref_u = best_u = new_u
             ref_x = rollout(x0, ref_u, cfg.dt)

@@ -134,21 +134,20 @@ def rollout_candidates(
         for k in range(steps):
             gx, gy = goal[0] - x, goal[1] - y
             dist = math.sqrt(gx * gx + gy * gy)
-            to_goal = math.atan2(gy, gx)
             arrived = arrived or dist < tol
             if arrived:  # goes on straight through: what follows arrival is never scored
                 target, v_t = th, v
             elif k < hold and (kind == DETOUR or (kind == SHALLOW and dist > SHALLOW_NEAR)):
                 target, v_t = line + off, speed
             elif kind == WAIT and k < hold:
-                target, v_t = to_goal, 0.0
+                target, v_t = math.atan2(gy, gx), 0.0
             elif kind == BACKOFF and k < hold:
                 target, v_t = th, v_min
             elif kind == LANE and k < hold:
                 lateral = -(x - x0[0]) * sl + (y - x0[1]) * cl  # left of the line through x0
                 target, v_t = line + math.atan2(off - lateral, LANE_LOOK), speed
-            else:
-                target, v_t = to_goal, v_max
+            else:  # (the heading to the goal only where it is used: most of the kernel's time)
+                target, v_t = math.atan2(gy, gx), v_max
             err = _wrap(target - th)
             w = min(max(err / dt, -w_max), w_max)
             if v_t > 0.0 and not arrived:
@@ -162,6 +161,31 @@ def rollout_candidates(
             us[c, k, 0], us[c, k, 1] = v, w
             xs[c, k + 1, 0], xs[c, k + 1, 1], xs[c, k + 1, 2] = x, y, th
     return xs, us
+
+
+@njit(cache=True)
+def _near_people(
+    xs: np.ndarray, peds: np.ndarray, need: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per step k, the people some candidate could come within need of: (T+1, n) indices, the
+    first n_near[k] of each row used. Every candidate starts at xs[:, 0]; at step k none is
+    farther from it than reach[k], so by the triangle inequality someone farther than
+    reach[k] + need from the start cannot be penetrated by any (most of a crowd, most steps).
+    Leaving them out changes no cost: they add nothing (a 1e-9 m allowance for rounding)."""
+    k_n, t1 = xs.shape[0], xs.shape[1]
+    n = peds.shape[0]
+    x0, y0 = xs[0, 0, 0], xs[0, 0, 1]
+    near = np.empty((t1, n), dtype=np.int64)
+    n_near = np.zeros(t1, dtype=np.int64)
+    for k in range(1, t1):
+        reach = 0.0
+        for c in range(k_n):
+            reach = max(reach, math.hypot(xs[c, k, 0] - x0, xs[c, k, 1] - y0))
+        for i in range(n):
+            if math.hypot(peds[i, k, 0] - x0, peds[i, k, 1] - y0) - reach < need[i, k] + 1e-9:
+                near[k, n_near[k]] = i
+                n_near[k] += 1
+    return near, n_near
 
 
 @njit(cache=True)
@@ -180,7 +204,7 @@ def score_candidates(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cost (K,) and first conflict step (K,) of each candidate."""
     k_n, t1 = xs.shape[0], xs.shape[1]
-    n = peds.shape[0]
+    near, n_near = _near_people(xs, peds, need)
     cost = np.zeros(k_n)
     first = np.full(k_n, t1, dtype=np.int64)
     for c in range(k_n):
@@ -194,7 +218,8 @@ def score_candidates(
         for k in range(1, done):
             wk *= decay
             rx, ry = xs[c, k, 0], xs[c, k, 1]
-            for i in range(n):
+            for m in range(n_near[k]):
+                i = near[k, m]
                 dx = rx - peds[i, k, 0]
                 dy = ry - peds[i, k, 1]
                 gap = need[i, k] - math.sqrt(dx * dx + dy * dy)

@@ -62,9 +62,13 @@ class Prediction:
         return Prediction(padded(self.pos), padded(self.sigma), self.dt, padded(self.track_sigma),
                           padded(self.pass_cap))  # fmt: skip
 
-    def select(self, rows: np.ndarray) -> Prediction:
-        return Prediction(self.pos[rows], self.sigma[rows], self.dt, self.track_sigma[rows],
-                          self.pass_cap[rows])  # fmt: skip
+    def select(self, rows: np.ndarray, steps: int | None = None) -> Prediction:
+        """These rows (people), and `head(steps)` of them when steps is given (in one go: the
+        MPC does this every step)."""
+        k = self.steps + 1 if steps is None else min(steps, self.steps) + 1
+        sel = Prediction(self.pos[rows, :k], self.sigma[rows, :k], self.dt,
+                         self.track_sigma[rows, :k], self.pass_cap[rows, :k])  # fmt: skip
+        return sel if steps is None or steps <= self.steps else sel.head(steps)
 
     def with_track_uncertainty(self, cov: np.ndarray | None) -> Prediction:
         """This prediction with the tracks' own error (Observation.cov) carried forward."""

@@ -93,6 +93,18 @@ class TrackFilter:
     def _fuse(self, obs: Observation) -> list[int]:
         """Each finite report into its id's track (a new id starts one); the slots reported."""
         z = np.concatenate([obs.pos, obs.vel], axis=1).reshape(-1, 4)
+        get = self._slot.get
+        slots = [get(tid, -1) for tid in obs.ids.tolist()]
+        if -1 not in slots and len(set(slots)) == len(slots) and np.isfinite(z).all():
+            # The usual step: every report, finite, goes on a track of its own. The same as the
+            # loop below, without its per-report Python (a third of the filter's time).
+            if slots:
+                self._correct(np.array(slots), z, obs.t)
+            return slots
+        return self._fuse_each(obs, z)
+
+    def _fuse_each(self, obs: Observation, z: np.ndarray) -> list[int]:
+        """_fuse report by report: new ids, repeated ids and non-finite reports."""
         finite = np.all(np.isfinite(z), axis=1)
         self.counts["nonfinite_tracks"] += len(obs) - int(np.count_nonzero(finite))
         reported: list[int] = []
@@ -147,7 +159,9 @@ class TrackFilter:
     def _drop_lost(self, t: float, robot: RobotState | None) -> None:
         c = self.cfg
         lost = self._active & (t - self._seen > c.coast_s + 1e-9)
-        if robot is not None and lost.any():
+        if not lost.any():
+            return
+        if robot is not None:
             lost &= self._in_view(robot) | (t - self._seen > c.unseen_coast_s + 1e-9)
         for slot in np.flatnonzero(lost):
             del self._slot[int(self._ids[slot])]
@@ -167,9 +181,9 @@ class TrackFilter:
 
     def _output(self, t: float, reported: list[int], obs: Observation) -> Observation:
         rows = np.array(reported, dtype=np.int64)
-        coasting = self._active.copy()
-        coasting[rows] = False
-        if coasting.any():
+        if np.count_nonzero(self._active) > len(rows):  # the reported slots are active, each once
+            coasting = self._active.copy()
+            coasting[rows] = False
             others = np.flatnonzero(coasting)
             rows = np.concatenate([rows, others[np.argsort(self._ids[others], kind="stable")]])
         st = np.empty((len(rows), 4))
