@@ -42,6 +42,7 @@ ADDERS: tuple[Callable[[Subparsers], None], ...] = (
     bench.add_bench_mpc,
     bench.add_sweep_horizon,
     bench.add_sweep_mpc,
+    bench.add_reachable,
     add_imports,
     train.add_train,
     eval_.add_eval,

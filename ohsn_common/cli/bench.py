@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -157,6 +158,20 @@ def cmd_sweep_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reachable(args: argparse.Namespace) -> int:
+    from ohsn_common.bench.reachable import format_reachable, reachable
+
+    try:
+        margins = [float(m) for m in args.margins.split(",") if m.strip()]
+    except ValueError:
+        margins = []
+    if not margins or not all(math.isfinite(m) and m >= 0 for m in margins):
+        raise OhsnError(f"--margins: metres >= 0, comma-separated (got {args.margins!r})")
+    res = reachable(scenarios_of(args), args.episodes, args.seed, margins)
+    print_json(res) if args.json else print(format_reachable(res))
+    return 0
+
+
 def cmd_bench_cluster(args: argparse.Namespace) -> int:
     from ohsn_common.cluster.overhead import bench_cluster
 
@@ -273,6 +288,20 @@ def add_sweep_mpc(sub: Subparsers) -> None:
     sm.add_argument("--out", type=Path, default=paths.out("sweep_mpc"))
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_sweep_mpc)
+
+
+def add_reachable(sub: Subparsers) -> None:
+    r = sub.add_parser(
+        "reachable",
+        help="success's upper bound where nobody sees the robot (any robot, any planner)",
+    )
+    add_scenarios_arg(r, default="pedestrian_overtaking,robot_overtaking,low")
+    r.add_argument("--episodes", type=positive_int, default=30)
+    r.add_argument("--seed", type=int, default=4100)
+    r.add_argument("--margins", default="0,0.05,0.1,0.3",
+                   help="surface distances (m) the robot must keep from everyone, comma list")  # fmt: skip
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=cmd_reachable)
 
 
 def add_bench_cluster(sub: Subparsers) -> None:
