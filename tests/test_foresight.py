@@ -112,3 +112,35 @@ def test_a_robot_that_cannot_see_behind_never_plans_to_back_up():
             assert step.plan is not None and step.plan.inputs[:, 0].min() >= 0.0
     # A service plans with its track filter's field of view, whatever the world model says.
     assert make_planner(Scenario(name="hand"), "cv", fov_deg=90.0).robot_cfg.v_min == 0.0
+
+
+def test_the_conflict_score_is_every_persons_penetration_summed_however_many_are_left_out():
+    # score_candidates leaves out, per step, whoever is farther from the start than any
+    # candidate's reach plus their margin (_near_people): the conflict part of the cost must
+    # still be the brute-force sum over everyone, for crowds near and far.
+    from ohsn_common.mpc.foresight import score_candidates
+
+    fs = Foresight(RC, 0.3)
+    rng = np.random.default_rng(3)
+    x0, goal = np.array([0.0, 0.0, 0.0]), np.array([30.0, 0.0])  # never reached in 6 s
+    xs, _ = rollout_candidates(x0, 1.0, goal, fs._specs, 24, 0.25, fs._lim, RC.goal_tolerance)
+    decay = 0.9 ** np.arange(25)
+    for _ in range(20):
+        n = 15
+        pos = rng.uniform(-12.0, 12.0, (n, 2))
+        vel = rng.normal(0.0, 1.0, (n, 2))
+        peds = constant_velocity(pos, vel, 24, 0.25)
+        need = rng.uniform(0.6, 1.5, (n, 25))
+
+        def cost(p, nd):
+            return score_candidates(xs, p, nd, goal, RC.goal_tolerance, np.zeros((0, 2)),
+                                    40.0, 0.9, 1.0, 0.5, 8)  # fmt: skip
+
+        with_crowd, first = cost(peds, need)
+        empty, _ = cost(np.zeros((0, 25, 2)), np.zeros((0, 25)))
+        dist = np.hypot(*(xs[:, None, :, :2] - peds[None]).transpose(3, 0, 1, 2))  # (K, n, T+1)
+        gap = np.maximum(need[None] - dist, 0.0)[:, :, 1:]
+        pen = (gap.sum(axis=1) * decay[1:][None]).sum(axis=1)
+        assert np.allclose(with_crowd - empty, 40.0 * pen, rtol=1e-12, atol=1e-9)
+        hit = gap.max(axis=1) > 0  # (K, T)
+        assert np.array_equal(first, np.where(hit.any(axis=1), hit.argmax(axis=1) + 1, 25))

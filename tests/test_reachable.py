@@ -7,7 +7,7 @@ import pytest
 
 from ohsn_common.bench.reachable import (
     GRID_M,
-    arrival_time,
+    arrival_times,
     crowd_paths,
     first_arrival_s,
     grid_of,
@@ -91,5 +91,5 @@ def test_crowds_that_see_the_robot_are_refused_and_blind_ones_are_stepped_withou
 
 def test_a_fast_crowd_from_behind_is_passable_touching_but_not_with_a_wide_margin():
     ep = make_episode(load_scenario("pedestrian_overtaking"), 4100, 0)
-    assert arrival_time(ep, 0.0) is not None
-    assert arrival_time(ep, 0.3) is None
+    touching, wide = arrival_times(ep, [0.0, 0.3])
+    assert touching is not None and wide is None

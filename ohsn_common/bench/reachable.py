@@ -196,15 +196,16 @@ def _at_sub_steps(a: np.ndarray) -> np.ndarray:
     return np.concatenate([inner.reshape(((a.shape[0] - 1) * SUB, *a.shape[1:])), a[-1:]])
 
 
-def arrival_time(episode: Episode, margin: float) -> float | None:
-    """Seconds the relaxed robot needs to reach the goal keeping `margin` (m, surface) from
-    everyone; None when no such robot can reach it within the time limit."""
+def arrival_times(episode: Episode, margins: list[float]) -> list[float | None]:
+    """Per margin (m, surface), the seconds the relaxed robot needs to reach the goal keeping
+    it from everyone; None where no such robot can within the time limit. The people's paths
+    and the grid are made once for all margins."""
     sc = episode.scenario
     pos, present = crowd_paths(episode, sc.max_steps)
-    return first_arrival_s(
-        world_grid(episode), episode.robot_start[:2], episode.goal, sc.robot.goal_tolerance,
-        pos, present, sc.robot.radius + sc.humans.radius + margin, sc.robot.v_max, sc.dt,
-    )  # fmt: skip
+    grid = world_grid(episode)
+    where = (grid, episode.robot_start[:2], episode.goal, sc.robot.goal_tolerance, pos, present)
+    touch = sc.robot.radius + sc.humans.radius
+    return [first_arrival_s(*where, touch + m, sc.robot.v_max, sc.dt) for m in margins]
 
 
 def first_arrival_s(
@@ -241,14 +242,8 @@ def reachable(
     for sc in scenarios:
         times: dict[float, list[float | None]] = {m: [] for m in margins}
         for i in tracked(range(episodes), sc.name):
-            ep = make_episode(sc, seed, i)
-            pos, present = crowd_paths(ep, sc.max_steps)
-            grid = world_grid(ep)
-            for m in margins:
-                times[m].append(first_arrival_s(
-                    grid, ep.robot_start[:2], ep.goal, sc.robot.goal_tolerance, pos, present,
-                    sc.robot.radius + sc.humans.radius + m, sc.robot.v_max, sc.dt,
-                ))  # fmt: skip
+            for m, t in zip(margins, arrival_times(make_episode(sc, seed, i), margins)):
+                times[m].append(t)
         for m in margins:
             ok = [t for t in times[m] if t is not None]
             lo, hi = wilson_interval(len(ok), episodes)
